@@ -1,0 +1,195 @@
+//! Geometry the station and the edge exchange: grasp frames, interaction fields,
+//! targets. The JSON form is the one `sim --ground-truth-targets` writes,
+//! `edge --targets` reads and `station perceive --json` prints.
+
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// A grasp frame in the robot base frame: x along the stick pointing up,
+/// y = n_wall × x, z = x × y (the palm's approach direction is +z).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GraspFrame {
+    pub position: [f64; 3],
+    pub x_axis: [f64; 3],
+    pub y_axis: [f64; 3],
+    pub z_axis: [f64; 3],
+}
+
+impl GraspFrame {
+    /// base_from_grasp.
+    pub fn isometry(&self) -> Isometry3<f64> {
+        let m = Matrix3::from_columns(&[
+            Vector3::from(self.x_axis),
+            Vector3::from(self.y_axis),
+            Vector3::from(self.z_axis),
+        ]);
+        let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m));
+        Isometry3::from_parts(Translation3::from(Vector3::from(self.position)), rotation)
+    }
+
+    pub fn from_isometry(pose: &Isometry3<f64>) -> Self {
+        let r = pose.rotation.to_rotation_matrix();
+        let col = |i: usize| -> [f64; 3] { r.matrix().column(i).into_owned().into() };
+        GraspFrame {
+            position: pose.translation.vector.into(),
+            x_axis: col(0),
+            y_axis: col(1),
+            z_axis: col(2),
+        }
+    }
+
+    /// Axes unit length and mutually orthogonal within `tol`, all values finite.
+    pub fn check(&self, tol: f64) -> Result<(), GeometryError> {
+        let all = self
+            .position
+            .iter()
+            .chain(&self.x_axis)
+            .chain(&self.y_axis)
+            .chain(&self.z_axis);
+        if all.into_iter().any(|v| !v.is_finite()) {
+            return Err(GeometryError::NonFinite("grasp"));
+        }
+        let (x, y, z) = (
+            Vector3::from(self.x_axis),
+            Vector3::from(self.y_axis),
+            Vector3::from(self.z_axis),
+        );
+        let unit = [x.norm(), y.norm(), z.norm()]
+            .iter()
+            .all(|n| (n - 1.0).abs() < tol);
+        let orthogonal = x.dot(&y).abs() < tol && y.dot(&z).abs() < tol && x.dot(&z).abs() < tol;
+        let right_handed = (x.cross(&y) - z).norm() < 10.0 * tol;
+        if unit && orthogonal && right_handed {
+            Ok(())
+        } else {
+            Err(GeometryError::NotOrthonormal)
+        }
+    }
+}
+
+/// A cylinder around a stick's axis: the TCP inside it means an interaction with
+/// that stick is expected (I_f of eq. 9).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InteractionField {
+    pub p0: [f64; 3],
+    pub p1: [f64; 3],
+    pub radius: f64,
+}
+
+impl InteractionField {
+    pub fn p0(&self) -> Point3<f64> {
+        Point3::from(self.p0)
+    }
+    pub fn p1(&self) -> Point3<f64> {
+        Point3::from(self.p1)
+    }
+
+    pub fn check(&self) -> Result<(), GeometryError> {
+        if self.p0.iter().chain(&self.p1).any(|v| !v.is_finite()) || !self.radius.is_finite() {
+            return Err(GeometryError::NonFinite("field"));
+        }
+        if self.radius <= 0.0 || (self.p1() - self.p0()).norm() <= 0.0 {
+            return Err(GeometryError::DegenerateField);
+        }
+        Ok(())
+    }
+}
+
+/// One graspable stick as perception (or ground truth) reports it, base frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Target {
+    pub grasp: GraspFrame,
+    pub field: InteractionField,
+    /// m
+    pub length: f64,
+    /// 0..1
+    pub confidence: f64,
+    /// 1-σ position uncertainty of the grasp point, m; bounds the Adjust travel.
+    pub uncertainty_m: f64,
+    /// Points of the cluster it was fitted to (0 for ground truth).
+    #[serde(default)]
+    pub points: u32,
+}
+
+impl Target {
+    pub fn check(&self) -> Result<(), GeometryError> {
+        self.grasp.check(1e-6)?;
+        self.field.check()?;
+        if !(0.0..=1.0).contains(&self.confidence) {
+            return Err(GeometryError::OutOfRange("confidence"));
+        }
+        if !(self.uncertainty_m.is_finite() && self.uncertainty_m >= 0.0) {
+            return Err(GeometryError::OutOfRange("uncertainty_m"));
+        }
+        if !(self.length.is_finite() && self.length > 0.0) {
+            return Err(GeometryError::OutOfRange("length"));
+        }
+        Ok(())
+    }
+}
+
+/// A set of targets from one camera frame, ordered as they should be removed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetSet {
+    /// Robot time of the camera frame the targets come from, ns.
+    pub frame_stamp_ns: u64,
+    /// Who produced them, e.g. "ground-truth" or "perception".
+    pub source: String,
+    pub targets: Vec<Target>,
+}
+
+impl TargetSet {
+    pub fn from_json(text: &str) -> Result<Self, GeometryError> {
+        let set: TargetSet =
+            serde_json::from_str(text).map_err(|e| GeometryError::Json(e.to_string()))?;
+        for t in &set.targets {
+            t.check()?;
+        }
+        Ok(set)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GeometryError {
+    #[error("{0} has a non-finite value")]
+    NonFinite(&'static str),
+    #[error("grasp axes are not an orthonormal right-handed frame")]
+    NotOrthonormal,
+    #[error("interaction field has zero length or non-positive radius")]
+    DegenerateField,
+    #[error("{0} is out of range")]
+    OutOfRange(&'static str),
+    #[error("target JSON: {0}")]
+    Json(String),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grasp_frame_isometry_round_trip() {
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.6, -0.1, 0.4),
+            UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1),
+        );
+        let g = GraspFrame::from_isometry(&pose);
+        g.check(1e-9).unwrap();
+        let back = g.isometry();
+        assert!((back.translation.vector - pose.translation.vector).norm() < 1e-12);
+        assert!(back.rotation.angle_to(&pose.rotation) < 1e-9);
+    }
+
+    #[test]
+    fn skewed_axes_are_rejected() {
+        let mut g = GraspFrame::from_isometry(&Isometry3::identity());
+        g.y_axis = [0.1, 1.0, 0.0];
+        assert_eq!(g.check(1e-6), Err(GeometryError::NotOrthonormal));
+        g.y_axis = [f64::NAN, 1.0, 0.0];
+        assert_eq!(g.check(1e-6), Err(GeometryError::NonFinite("grasp")));
+    }
+}

@@ -1,0 +1,8 @@
+//! Everything the edge, the station and the simulator agree on: the robot model,
+//! the FRI codec, configuration with validation, and the shared command line.
+//! No sockets, threads or clocks live here.
+
+pub mod cli;
+pub mod config;
+pub mod geometry;
+pub mod robot;
