@@ -3,6 +3,9 @@
 //! No sockets, threads or clocks live here.
 
 pub mod cli;
+pub mod cloud;
 pub mod config;
+pub mod fri;
 pub mod geometry;
+pub mod model;
 pub mod robot;

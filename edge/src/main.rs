@@ -1,30 +1,125 @@
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
 use clap::{Parser, Subcommand};
 use common::cli::CommonArgs;
+use edge::runtime::alloc_count::CountingAllocator;
+use edge::runtime::cli::RunArgs;
+
+// Counts allocations inside the control step for the run summary.
+#[global_allocator]
+static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 const EXAMPLES: &str = "\
 Examples:
+  edge --targets targets.json --once                 run the task once against the controller on port 30200
+  edge run --targets targets.json --once --fri-port 0 --summary-json summary.json --record run.mcap
+  edge run --config config/edge.toml                 serve the controller until Ctrl-C
+  edge replay run.mcap                               replay a flight log offline; prints the torque difference
   edge model --q 0,0.5,0,-1.2,0,0.8,0 --json
   edge model --q 0,0,0,0,0,0,0 --tcp flange";
 
-/// The edge computer beside the robot: FRI client, self-tuning impedance, FSM.
+/// The edge computer beside the robot: FRI client, self-tuning impedance, FSM,
+/// flight recorder. Without a subcommand it runs (as `edge run`).
 #[derive(Debug, Parser)]
-#[command(name = "edge", version, after_help = EXAMPLES)]
+#[command(name = "edge", version, after_help = EXAMPLES, args_conflicts_with_subcommands = true)]
 struct Cli {
     #[command(flatten)]
     common: CommonArgs,
+    #[command(flatten)]
+    run: RunArgs,
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run the FRI client and the controller (the default).
+    Run {
+        #[command(flatten)]
+        common: CommonArgs,
+        #[command(flatten)]
+        run: RunArgs,
+    },
+    /// Replay a flight log through a fresh controller and compare the torques.
+    Replay {
+        /// The MCAP file `edge run --record` wrote.
+        log: PathBuf,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Evaluate the robot model at one configuration (check a URDF, script tests).
     Model(edge::inspect::ModelArgs),
 }
 
-fn main() -> anyhow::Result<()> {
+fn run(common: &CommonArgs, args: &RunArgs) -> anyhow::Result<ExitCode> {
+    let report = edge::runtime::cli::run(
+        common,
+        args,
+        |stop| {
+            let handler = move || stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            if let Err(e) = ctrlc::set_handler(handler) {
+                eprintln!("edge: no Ctrl-C handler ({e}); the flight log may lose its last second");
+            }
+        },
+        |port| {
+            println!("edge: FRI client on UDP port {port}");
+            // Scripts wait for this line to learn an ephemeral port.
+            let _ = std::io::stdout().flush();
+        },
+        |status| eprintln!("edge: t = {:8.3} s  {}", status.t_ns as f64 * 1e-9, status.fsm_state),
+    )?;
+    if let Some(e) = &report.recorder_error {
+        eprintln!("edge: flight log incomplete: {e}");
+    }
+    let s = &report.summary;
+    eprintln!(
+        "edge: outcome {}, {} cycles, step p50/p99/p99.9 {:.1}/{:.1}/{:.1} us, {} late, {} missed, {} malformed",
+        s.outcome,
+        s.counters.cycles,
+        s.step_time_us.p50,
+        s.step_time_us.p99,
+        s.step_time_us.p999,
+        s.late_answers,
+        s.counters.missed_cycles,
+        s.counters.malformed,
+    );
+    let ok = !args.once || report.outcome == Some("done");
+    Ok(if ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}
+
+fn replay(log: &std::path::Path, json: bool) -> anyhow::Result<ExitCode> {
+    let report = edge::replay::replay_file(log)
+        .with_context(|| format!("replaying {}", log.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "{} cycles, {} target sets, {} commands replayed; max torque difference {:e} Nm; {} state mismatches{}",
+            report.cycles,
+            report.targets,
+            report.commands,
+            report.max_torque_difference,
+            report.state_mismatches,
+            if report.truncated { " (log truncated)" } else { "" },
+        );
+    }
+    let exact = report.max_torque_difference == 0.0 && report.state_mismatches == 0;
+    Ok(if exact { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+}
+
+fn main() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
-    match cli.command {
-        Command::Model(args) => edge::inspect::run(&cli.common, &args),
+    match &cli.command {
+        None => run(&cli.common, &cli.run),
+        Some(Command::Run { common, run: args }) => run(common, args),
+        Some(Command::Replay { log, json }) => replay(log, *json),
+        Some(Command::Model(args)) => {
+            edge::inspect::run(&cli.common, args)?;
+            Ok(ExitCode::SUCCESS)
+        }
     }
 }

@@ -1,1 +1,83 @@
-fn main() {}
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+use clap::{Parser, Subcommand, ValueEnum};
+use common::cli::CommonArgs;
+use common::robot::Handedness;
+use nalgebra::Isometry3;
+use station::perceive::{self, PerceiveOptions};
+
+/// The operator station of the debris-removal stack.
+#[derive(Debug, Parser)]
+#[command(name = "station", version)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    Perceive(PerceiveArgs),
+}
+
+/// Finds stick-like debris in front of a wall in one depth cloud and prints the
+/// grasp targets (removal order), the wall plane and what was rejected and why.
+#[derive(Debug, clap::Args)]
+#[command(after_help = "\
+Examples:
+  station perceive --cloud frame.ply
+  station perceive --cloud frame.ply --json > targets.json
+  station perceive --cloud frame.ply --hand left --grasp-height 0.6
+  station perceive --cloud frame.ply --camera-pose 0.05,0,0.30,0.5,-0.5,0.5,-0.5 --config my-station.toml")]
+struct PerceiveArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+
+    /// Depth cloud (PLY, ascii or binary little-endian, camera frame; organised when
+    /// the header has PCL's `obj_info num_cols`/`num_rows`).
+    #[arg(long, value_name = "FILE.ply")]
+    cloud: PathBuf,
+
+    /// base_from_camera as x,y,z,qw,qx,qy,qz (m, unit quaternion); default from the config.
+    #[arg(long, value_name = "x,y,z,qw,qx,qy,qz", value_parser = perceive::parse_pose, allow_hyphen_values = true)]
+    camera_pose: Option<Isometry3<f64>>,
+
+    /// Which hand grasps; default from the robot config's tool.
+    #[arg(long, value_enum)]
+    hand: Option<HandArg>,
+
+    /// Base-frame height of the grasp, m; default from the config.
+    #[arg(long, value_name = "H")]
+    grasp_height: Option<f64>,
+
+    /// Print one JSON object instead of a summary.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum HandArg {
+    Right,
+    Left,
+}
+
+fn main() -> anyhow::Result<()> {
+    let Command::Perceive(args) = Cli::parse().command;
+    let opts = PerceiveOptions {
+        cloud: args.cloud.clone(),
+        config: args.common.config_path("station.toml"),
+        camera_pose: args.camera_pose,
+        hand: args.hand.map(|h| match h {
+            HandArg::Right => Handedness::Right,
+            HandArg::Left => Handedness::Left,
+        }),
+        grasp_height: args.grasp_height,
+    };
+    let result = perceive::run(&opts).context("station perceive failed")?;
+    if args.json {
+        println!("{}", serde_json::to_string(&result)?);
+    } else {
+        print!("{}", perceive::describe(&result, &args.cloud));
+    }
+    Ok(())
+}

@@ -1,0 +1,245 @@
+//! The self-tuning law of the paper, eqs. 4–7, per Cartesian axis.
+//!
+//! Sign convention: F_ext is the wrench the environment exerts on the robot at the
+//! TCP, base axes (eq. 10 applied to the FRI external torque, which is the joint
+//! torque the environment applies). A mass m hanging from the hand therefore reads
+//! F_ext,z = −m g: while a payload loads the hand F_ext,z falls (ΔF < 0, eq. 6
+//! stiffens z), and when the carried object meets the ground the ground takes the
+//! weight and F_ext,z rises back (ΔF > 0, eq. 7 softens z). The same rule is applied
+//! to every axis, as in the paper.
+
+use nalgebra::Vector6;
+
+use crate::config::{AxisLaw, SelfTuneConfig};
+
+/// Per-axis state of the law; also conditions F_ext (low-pass, dead-band) before
+/// the difference of eq. 4.
+#[derive(Debug, Clone)]
+pub struct SelfTuner {
+    laws: [AxisLaw; 6],
+    filter_hz: f64,
+    deadband: [f64; 6],
+    filtered: Vector6<f64>,
+    /// Conditioned F_ext of this cycle and of the one before.
+    current: Option<Vector6<f64>>,
+    last: Option<Vector6<f64>>,
+    stiffness: Vector6<f64>,
+}
+
+impl SelfTuner {
+    pub fn new(cfg: &SelfTuneConfig, stiffness: Vector6<f64>) -> Self {
+        let (t, r) = (cfg.translation, cfg.rotation);
+        let (df, dm) = (cfg.deadband_force, cfg.deadband_torque);
+        SelfTuner {
+            laws: [t, t, t, r, r, r],
+            filter_hz: cfg.filter_hz,
+            deadband: [df, df, df, dm, dm, dm],
+            filtered: Vector6::zeros(),
+            current: None,
+            last: None,
+            stiffness,
+        }
+    }
+
+    /// Diagonal of K_c.
+    pub fn stiffness(&self) -> &Vector6<f64> {
+        &self.stiffness
+    }
+
+    /// Sets K_c directly (state defaults, resets), clamped to the bounds.
+    pub fn set_stiffness(&mut self, k: Vector6<f64>) {
+        for i in 0..6 {
+            self.stiffness[i] = k[i].clamp(self.laws[i].k_min, self.laws[i].k_max);
+        }
+    }
+
+    /// The conditioned F_ext of the last observation.
+    pub fn conditioned_force(&self) -> Vector6<f64> {
+        self.current.unwrap_or_else(Vector6::zeros)
+    }
+
+    /// Conditions `f_ext` and keeps it with the previous one for eq. 4. Runs
+    /// every cycle whatever I_e says, so the first ΔF after I_e turns on is a true
+    /// one-cycle difference. A non-finite wrench is skipped (the safety layer
+    /// reports it) so it cannot poison the filter.
+    pub fn observe(&mut self, f_ext: &Vector6<f64>, dt: f64) {
+        if !f_ext.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        let conditioned = self.condition(f_ext, dt);
+        self.last = self.current.replace(conditioned);
+    }
+
+    /// Eqs. 5–7 on the last observed ΔF_ext, with `error` = X_d − X_a, only when
+    /// `expected` (I_e).
+    pub fn adapt(&mut self, error: &Vector6<f64>, dt: f64, expected: bool) {
+        let (Some(current), Some(previous)) = (self.current, self.last) else {
+            return;
+        };
+        if !expected || !(dt > 0.0) {
+            return;
+        }
+        for i in 0..6 {
+            let law = &self.laws[i];
+            let force = current[i];
+            let delta_f = force - previous[i];
+            let delta_x = error[i].abs();
+            let k = self.stiffness[i];
+            let next = if delta_f < 0.0 && force.abs() < law.f_max {
+                k + law.alpha * delta_x * dt
+            } else if delta_f > 0.0 && delta_x < law.dx_max {
+                k - law.beta * delta_f * dt
+            } else {
+                k
+            };
+            self.stiffness[i] = next.clamp(law.k_min, law.k_max);
+        }
+    }
+
+    fn condition(&mut self, f_ext: &Vector6<f64>, dt: f64) -> Vector6<f64> {
+        let mut f = *f_ext;
+        for i in 0..6 {
+            if f[i].abs() < self.deadband[i] {
+                f[i] = 0.0;
+            }
+        }
+        if self.filter_hz > 0.0 && self.current.is_some() && dt > 0.0 {
+            let tau = 1.0 / (std::f64::consts::TAU * self.filter_hz);
+            let a = dt / (dt + tau);
+            self.filtered += (f - self.filtered) * a;
+        } else {
+            self.filtered = f;
+        }
+        self.filtered
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: f64 = 0.001;
+
+    impl SelfTuner {
+        fn update(&mut self, f: &Vector6<f64>, error: &Vector6<f64>, dt: f64, expected: bool) {
+            self.observe(f, dt);
+            self.adapt(error, dt, expected);
+        }
+    }
+
+    fn paper_law() -> SelfTuneConfig {
+        SelfTuneConfig {
+            translation: AxisLaw {
+                alpha: 1000.0,
+                beta: 2000.0,
+                k_min: 100.0,
+                k_max: 2000.0,
+                f_max: 30.0,
+                dx_max: 0.05,
+            },
+            rotation: AxisLaw {
+                alpha: 100.0,
+                beta: 200.0,
+                k_min: 20.0,
+                k_max: 150.0,
+                f_max: 10.0,
+                dx_max: 0.2,
+            },
+            filter_hz: 0.0,
+            deadband_force: 0.0,
+            deadband_torque: 0.0,
+        }
+    }
+
+    fn k0() -> Vector6<f64> {
+        Vector6::new(100.0, 100.0, 100.0, 20.0, 20.0, 20.0)
+    }
+
+    fn z(v: f64) -> Vector6<f64> {
+        Vector6::new(0.0, 0.0, v, 0.0, 0.0, 0.0)
+    }
+
+    fn primed(k: Vector6<f64>, f: Vector6<f64>) -> SelfTuner {
+        let mut t = SelfTuner::new(&paper_law(), k);
+        t.update(&f, &Vector6::zeros(), DT, true);
+        t
+    }
+
+    #[test]
+    fn falling_force_stiffens_by_alpha_dx_dt() {
+        let mut t = primed(k0(), z(-5.0));
+        t.update(&z(-6.0), &z(-0.04), DT, true);
+        assert!((t.stiffness()[2] - (100.0 + 1000.0 * 0.04 * DT)).abs() < 1e-12);
+        assert_eq!(t.stiffness()[0], 100.0, "other axes see ΔF = 0");
+    }
+
+    #[test]
+    fn no_stiffening_at_or_above_f_max() {
+        let mut t = primed(k0(), z(-29.0));
+        t.update(&z(-31.0), &z(0.04), DT, true);
+        assert_eq!(t.stiffness()[2], 100.0);
+    }
+
+    #[test]
+    fn rising_force_softens_by_beta_df_dt() {
+        let mut t = primed(Vector6::new(100.0, 100.0, 1500.0, 20.0, 20.0, 20.0), z(-19.0));
+        t.update(&z(-17.0), &z(0.01), DT, true);
+        assert!((t.stiffness()[2] - (1500.0 - 2000.0 * 2.0 * DT)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn no_softening_at_or_above_dx_max() {
+        let mut t = primed(Vector6::new(100.0, 100.0, 1500.0, 20.0, 20.0, 20.0), z(-19.0));
+        t.update(&z(-17.0), &z(0.06), DT, true);
+        assert_eq!(t.stiffness()[2], 1500.0);
+    }
+
+    #[test]
+    fn stiffness_is_clamped_to_its_bounds() {
+        let mut t = primed(Vector6::new(100.0, 100.0, 1999.99, 20.0, 20.0, 20.0), z(0.0));
+        t.update(&z(-1.0), &z(0.5), DT, true);
+        assert_eq!(t.stiffness()[2], 2000.0);
+        let mut t = primed(Vector6::new(100.0, 100.0, 100.1, 20.0, 20.0, 20.0), z(-20.0));
+        t.update(&z(0.0), &z(0.0), DT, true);
+        assert_eq!(t.stiffness()[2], 100.0);
+    }
+
+    #[test]
+    fn rotation_axes_use_their_own_law() {
+        let f = Vector6::new(0.0, 0.0, 0.0, 1.0, 0.0, 0.0);
+        let mut t = primed(k0(), f);
+        t.update(&Vector6::zeros(), &Vector6::zeros(), DT, true);
+        assert_eq!(t.stiffness()[3], 20.0, "already at the rotational k_min");
+        t.update(&Vector6::new(0.0, 0.0, 0.0, -1.0, 0.0, 0.0), &Vector6::new(0.0, 0.0, 0.0, 0.1, 0.0, 0.0), DT, true);
+        assert!((t.stiffness()[3] - (20.0 + 100.0 * 0.1 * DT)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn nothing_changes_without_interaction_expectancy() {
+        let mut t = primed(k0(), Vector6::zeros());
+        for i in 0..2000 {
+            let push = 40.0 * (i as f64 * 0.01).sin();
+            let f = Vector6::new(push, -push, push, 1.0, -1.0, 0.5);
+            t.update(&f, &Vector6::repeat(0.1), DT, false);
+        }
+        assert_eq!(*t.stiffness(), k0());
+    }
+
+    #[test]
+    fn dead_band_and_filter_suppress_noise_but_keep_the_load() {
+        let mut cfg = paper_law();
+        cfg.deadband_force = 0.5;
+        cfg.filter_hz = 5.0;
+        let mut t = SelfTuner::new(&cfg, k0());
+        for i in 0..1000 {
+            let noise = if i % 2 == 0 { 0.3 } else { -0.3 };
+            t.update(&z(noise), &z(0.01), DT, true);
+        }
+        assert_eq!(t.stiffness()[2], 100.0, "noise inside the dead-band is no load");
+        for _ in 0..1000 {
+            t.update(&z(-19.6), &z(0.1), DT, true);
+        }
+        assert!(t.stiffness()[2] > 150.0);
+        assert!(t.conditioned_force()[2] < -19.0);
+    }
+}

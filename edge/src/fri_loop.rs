@@ -1,0 +1,341 @@
+//! The FRI client loop, run on the RT thread: it owns the UDP socket and the
+//! [`Edge`], steps the controller on every monitoring message with the robot's
+//! time, and answers inside the cycle in TORQUE mode.
+//!
+//! It blocks only in `recv_from` (with a timeout, so it notices a stop request)
+//! and allocates nothing after [`FriLoop::new`]: the rings, buffers and histograms
+//! are all sized up front, and targets arrive boxed and leave boxed.
+
+use std::io;
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use common::fri::{
+    ClientCommand, FriError, IoDirection, IoValue, MAX_DATAGRAM_LEN, MonitoringMessage,
+    SessionState,
+};
+use common::model::JointVector;
+
+use crate::cycle::{CycleInput, CycleOutput, Edge, Event, EventSink};
+use crate::runtime::alloc_count::{allocations, count_allocations};
+use crate::runtime::channels::{CycleLog, Inbound, LogItem, StatusCell};
+use crate::runtime::histogram::Histogram;
+use crate::summary::LoopCounters;
+
+/// How long one `recv_from` waits before the loop checks for a stop request.
+const RECV_TIMEOUT: Duration = Duration::from_millis(50);
+/// Answer deadline when the controller does not state its send period.
+const DEFAULT_PERIOD: Duration = Duration::from_millis(1);
+/// Sunrise IO the SoftHand's closure is commanded on (0 open .. 1 closed); the
+/// controller's IO configuration (and the simulator's) must use these names.
+pub const HAND_COMMAND_IO: &str = "SoftHandClose";
+/// Sunrise IO carrying the hand's measured closure.
+pub const HAND_STATE_IO: &str = "SoftHandClosure";
+/// Cycles between the percentile figures in [`Status`] and the stats records.
+const STATS_EVERY: u64 = 1000;
+
+/// What the loop hands back when it stops.
+pub struct LoopReport {
+    pub edge: Edge,
+    pub counters: LoopCounters,
+    pub step_time: Histogram,
+    pub answer_latency: Histogram,
+    /// Allocations counted inside `Edge::step` (0 unless the counting allocator
+    /// is installed).
+    pub allocations_in_step: u64,
+}
+
+/// The RT side's ends of the queues.
+pub struct LoopChannels {
+    pub inbound: rtrb::Consumer<Inbound>,
+    pub log: rtrb::Producer<LogItem>,
+    pub status: StatusCell,
+    pub stop: Arc<AtomicBool>,
+}
+
+pub struct FriLoop {
+    socket: UdpSocket,
+    port: u16,
+    edge: Edge,
+    channels: LoopChannels,
+    output: CycleOutput,
+    counters: LoopCounters,
+    step_time: Histogram,
+    answer_latency: Histogram,
+    allocations_in_step: u64,
+    receive: [u8; MAX_DATAGRAM_LEN],
+    send: [u8; MAX_DATAGRAM_LEN],
+    cycle: u64,
+    sequence_counter: u32,
+    last_monitoring_sequence: Option<u32>,
+    since_answer: u32,
+}
+
+/// Events go straight into the log ring; a full ring drops and counts.
+struct LogSink<'a> {
+    log: &'a mut rtrb::Producer<LogItem>,
+    dropped: &'a mut u64,
+    cycle: u64,
+    t_ns: u64,
+}
+
+impl EventSink for LogSink<'_> {
+    fn push(&mut self, event: Event) {
+        let item = LogItem::Event {
+            cycle: self.cycle,
+            t_ns: self.t_ns,
+            event,
+        };
+        if self.log.push(item).is_err() {
+            *self.dropped += 1;
+        }
+    }
+}
+
+/// Decodes a datagram into the controller's input; `None` when it lacks what
+/// a step needs.
+fn decode(datagram: &[u8]) -> Result<(MonitoringMessage, CycleInput), FriError> {
+    let message = MonitoringMessage::decode(datagram)?;
+    let input = cycle_input(&message).ok_or(FriError::MissingField {
+        field: "monitorData",
+    })?;
+    Ok((message, input))
+}
+
+fn cycle_input(m: &MonitoringMessage) -> Option<CycleInput> {
+    Some(CycleInput {
+        robot_time_ns: m.timestamp_ns()?,
+        q: JointVector::from(*m.measured_joint_position()?),
+        tau_measured: JointVector::from(*m.measured_torque()?),
+        tau_external: JointVector::from(*m.external_torque()?),
+        session: m.session_state()?,
+        quality: m.quality()?,
+        // An open hand when the controller reports no closure.
+        hand_measured: m
+            .read_io(HAND_STATE_IO)
+            .and_then(|io| io.analog_value)
+            .unwrap_or(0.0),
+    })
+}
+
+fn commands_allowed(session: SessionState) -> bool {
+    matches!(
+        session,
+        SessionState::CommandingWait | SessionState::CommandingActive
+    )
+}
+
+impl FriLoop {
+    /// Takes over a bound socket; everything the loop needs is allocated here.
+    pub fn new(socket: UdpSocket, edge: Edge, channels: LoopChannels) -> io::Result<Self> {
+        socket.set_read_timeout(Some(RECV_TIMEOUT))?;
+        let port = socket.local_addr()?.port();
+        Ok(FriLoop {
+            socket,
+            port,
+            edge,
+            channels,
+            output: CycleOutput::default(),
+            counters: LoopCounters::default(),
+            step_time: Histogram::new(),
+            answer_latency: Histogram::new(),
+            allocations_in_step: 0,
+            receive: [0; MAX_DATAGRAM_LEN],
+            send: [0; MAX_DATAGRAM_LEN],
+            cycle: 0,
+            sequence_counter: 0,
+            last_monitoring_sequence: None,
+            since_answer: 0,
+        })
+    }
+
+    pub fn port(&self) -> u16 {
+        self.port
+    }
+
+    /// Runs until the stop flag is set.
+    pub fn run(mut self) -> LoopReport {
+        self.publish_status(0);
+        while !self.channels.stop.load(Ordering::Relaxed) {
+            match self.socket.recv_from(&mut self.receive) {
+                Ok((len, from)) => {
+                    let arrived = Instant::now();
+                    self.on_datagram(len, from, arrived);
+                }
+                // Timeouts are the idle case; other errors (an ICMP "port
+                // unreachable" from a previous answer) say nothing about the next
+                // datagram.
+                Err(_) => continue,
+            }
+        }
+        LoopReport {
+            edge: self.edge,
+            counters: self.counters,
+            step_time: self.step_time,
+            answer_latency: self.answer_latency,
+            allocations_in_step: self.allocations_in_step,
+        }
+    }
+
+    fn on_datagram(&mut self, len: usize, from: SocketAddr, arrived: Instant) {
+        let (message, input) = match decode(&self.receive[..len]) {
+            Ok(decoded) => decoded,
+            Err(_) => {
+                self.counters.malformed += 1;
+                return;
+            }
+        };
+        self.count_missed(message.header.sequence_counter);
+        self.apply_inbound(input.robot_time_ns);
+
+        let started = Instant::now();
+        let before = allocations();
+        let mut sink = LogSink {
+            log: &mut self.channels.log,
+            dropped: &mut self.counters.dropped_records,
+            cycle: self.cycle,
+            t_ns: input.robot_time_ns,
+        };
+        count_allocations(|| self.edge.step(&input, &mut self.output, &mut sink));
+        let step_ns = started.elapsed().as_nanos() as u64;
+        self.allocations_in_step += allocations() - before;
+        self.step_time.record(step_ns);
+
+        self.answer(&message, &input, from, arrived);
+        self.log_cycle(input, step_ns);
+        self.counters.cycles += 1;
+        self.publish_status(input.robot_time_ns);
+        self.cycle += 1;
+    }
+
+    fn count_missed(&mut self, sequence: u32) {
+        if let Some(last) = self.last_monitoring_sequence {
+            let gap = sequence.wrapping_sub(last).wrapping_sub(1);
+            // A counter that went backwards (a restarted controller) is no gap.
+            if gap < u32::MAX / 2 {
+                self.counters.missed_cycles += u64::from(gap);
+            }
+        }
+        self.last_monitoring_sequence = Some(sequence);
+    }
+
+    /// Applies queued targets and commands with this cycle's robot time, and logs
+    /// them with the cycle they precede so a replay applies them at the same step.
+    fn apply_inbound(&mut self, t_ns: u64) {
+        while let Ok(item) = self.channels.inbound.pop() {
+            let logged = match item {
+                Inbound::Targets(targets) => {
+                    let rejected = self.edge.set_targets(&targets, t_ns).err();
+                    LogItem::Targets {
+                        cycle: self.cycle,
+                        t_ns,
+                        targets,
+                        rejected,
+                    }
+                }
+                Inbound::Command(command) => {
+                    self.edge.command(command, t_ns);
+                    LogItem::Command {
+                        cycle: self.cycle,
+                        t_ns,
+                        command,
+                    }
+                }
+            };
+            if self.channels.log.push(logged).is_err() {
+                self.counters.dropped_records += 1;
+            }
+        }
+    }
+
+    fn answer(
+        &mut self,
+        message: &MonitoringMessage,
+        input: &CycleInput,
+        to: SocketAddr,
+        arrived: Instant,
+    ) {
+        if !commands_allowed(input.session) {
+            return;
+        }
+        let multiplier = message.receive_multiplier().unwrap_or(1).max(1);
+        self.since_answer += 1;
+        if self.since_answer < multiplier {
+            return;
+        }
+        self.since_answer = 0;
+        let torque: [f64; 7] = if self.output.commanding {
+            self.output.tau_command.into()
+        } else {
+            [0.0; 7]
+        };
+        self.sequence_counter = self.sequence_counter.wrapping_add(1);
+        let command = ClientCommand::torque(
+            self.sequence_counter,
+            message.header.sequence_counter,
+            input.q.into(),
+            torque,
+        );
+        let command = match IoValue::analog(
+            HAND_COMMAND_IO,
+            IoDirection::Output,
+            self.output.hand_command,
+        )
+        .and_then(|io| command.write_io(io))
+        {
+            Ok(with_hand) => with_hand,
+            Err(_) => command,
+        };
+        let sent = match command.encode(&mut self.send) {
+            Ok(len) => self.socket.send_to(&self.send[..len], to).is_ok(),
+            Err(_) => false,
+        };
+        if !sent {
+            return;
+        }
+        self.counters.answers += 1;
+        let latency = arrived.elapsed();
+        self.answer_latency.record(latency.as_nanos() as u64);
+        let period = message
+            .send_period_ms()
+            .map_or(DEFAULT_PERIOD, |ms| Duration::from_millis(u64::from(ms)));
+        if latency > period {
+            self.counters.late_answers += 1;
+        }
+    }
+
+    fn log_cycle(&mut self, input: CycleInput, step_ns: u64) {
+        let item = LogItem::Cycle(CycleLog {
+            cycle: self.cycle,
+            input,
+            record: self.output.record,
+            step_time_ns: step_ns.min(u64::from(u32::MAX)) as u32,
+        });
+        if self.channels.log.push(item).is_err() {
+            self.counters.dropped_records += 1;
+        }
+    }
+
+    fn publish_status(&mut self, t_ns: u64) {
+        let mut status = self.channels.status.load();
+        status.cycle = self.cycle;
+        status.t_ns = t_ns;
+        status.port = self.port;
+        status.fsm_state = self.edge.state().name();
+        status.outcome = self.edge.outcome().map(|o| o.name());
+        status.commanding = self.output.commanding;
+        status.counters = self.counters;
+        if self.cycle % STATS_EVERY == 0 {
+            status.step_p50_ns = self.step_time.percentile(0.5);
+            status.step_p99_ns = self.step_time.percentile(0.99);
+            status.step_p999_ns = self.step_time.percentile(0.999);
+            status.answer_p99_ns = self.answer_latency.percentile(0.99);
+            if self.cycle > 0 && self.channels.log.push(LogItem::Stats(status)).is_err() {
+                self.counters.dropped_records += 1;
+            }
+        }
+        self.channels.status.store(status);
+    }
+}

@@ -1,0 +1,686 @@
+//! The task state machine of the paper's Fig. 3: each state is a motion primitive
+//! producing X_d (quintic segments), the hand command, I_m and the stiffness
+//! resets; failure arrows lead to Homing (the safe state), then Idle with the
+//! outcome.
+//!
+//! Forces read here are the conditioned F_ext of the self-tuner, in its sign
+//! convention: the wrench the environment exerts on the robot, so a payload's
+//! weight reads negative z and an obstacle met while advancing along `dir` reads
+//! negative along `dir`.
+
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3, Vector6};
+
+use common::geometry::InteractionField;
+
+use crate::config::{FsmConfig, MotionConfig};
+use crate::controller::trajectory::{PoseSample, PoseSegment};
+use crate::cycle::{Event, EventSink};
+use crate::safety::TripCause;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum FsmState {
+    /// No task: holding the pose.
+    Idle,
+    Homing,
+    Reach,
+    Adjust,
+    Grasp,
+    Pick,
+    /// The perturbation window after Pick.
+    Hold,
+    MoveAway,
+    PlaceDown,
+    Ungrasp,
+}
+
+impl FsmState {
+    pub fn name(self) -> &'static str {
+        match self {
+            FsmState::Idle => "Idle",
+            FsmState::Homing => "Homing",
+            FsmState::Reach => "Reach",
+            FsmState::Adjust => "Adjust",
+            FsmState::Grasp => "Grasp",
+            FsmState::Pick => "Pick",
+            FsmState::Hold => "Hold",
+            FsmState::MoveAway => "MoveAway",
+            FsmState::PlaceDown => "PlaceDown",
+            FsmState::Ungrasp => "Ungrasp",
+        }
+    }
+
+    /// I_m: an interaction is expected in Pick and Place Down.
+    pub fn expects_interaction(self) -> bool {
+        matches!(self, FsmState::Pick | FsmState::PlaceDown)
+    }
+}
+
+/// How a task ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    Done,
+    Aborted,
+    /// Start without a usable target.
+    NoTarget,
+    ReachTimeout,
+    HomingTimeout,
+    /// Adjust travelled its maximum without contact.
+    NoContact,
+    HandNotClosed,
+    GraspNotConfirmed,
+    ObjectLost,
+    HandNotOpened,
+    SafetyStop(TripCause),
+    /// FRI stopped commanding mid-task and the arm moved away from X_d meanwhile.
+    CommandingLost,
+}
+
+impl Outcome {
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Done => "done",
+            Outcome::Aborted => "aborted",
+            Outcome::NoTarget => "no_target",
+            Outcome::ReachTimeout => "reach_timeout",
+            Outcome::HomingTimeout => "homing_timeout",
+            Outcome::NoContact => "no_contact",
+            Outcome::HandNotClosed => "hand_not_closed",
+            Outcome::GraspNotConfirmed => "grasp_not_confirmed",
+            Outcome::ObjectLost => "object_lost",
+            Outcome::HandNotOpened => "hand_not_opened",
+            Outcome::SafetyStop(_) => "safety_stop",
+            Outcome::CommandingLost => "commanding_lost",
+        }
+    }
+}
+
+/// What the task needs from a target, copied so the step owns it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskTarget {
+    /// base_from_grasp
+    pub grasp: Isometry3<f64>,
+    pub field: InteractionField,
+    /// 1-σ position uncertainty, m.
+    pub uncertainty_m: f64,
+}
+
+/// What happens to the interaction field this cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FieldOp {
+    Keep,
+    /// The hand closed on the stick: the field follows the hand.
+    Attach,
+    /// The hand let go: the field stays where it is.
+    Release,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct FsmInput<'a> {
+    /// Task clock (frozen while paused), ns.
+    pub task_ns: u64,
+    /// Robot clock, for events, ns.
+    pub robot_ns: u64,
+    pub x_a: &'a Isometry3<f64>,
+    /// Conditioned F_ext.
+    pub force: &'a Vector6<f64>,
+    /// Hand reading, 0 open .. 1 closed.
+    pub hand: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct FsmOutput {
+    pub desired: PoseSample,
+    /// I_m
+    pub interaction: bool,
+    pub hand_command: f64,
+    /// Set K_c to this (state entry); `None` leaves it to the law.
+    pub stiffness: Option<Vector6<f64>>,
+    pub field: FieldOp,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Stage {
+    Idle,
+    Homing,
+    ReachPreGrasp,
+    ReachApproach,
+    Adjust { axis: usize, baseline: Vector6<f64> },
+    Grasp,
+    Pick { confirmed: bool, light_since: Option<u64> },
+    Hold,
+    MoveAway { light_since: Option<u64> },
+    PlaceTilt,
+    PlaceLower { baseline_z: f64 },
+    PlaceSettle { since: u64 },
+    UngraspOpen,
+    UngraspRetreat,
+}
+
+impl Stage {
+    fn state(self) -> FsmState {
+        match self {
+            Stage::Idle => FsmState::Idle,
+            Stage::Homing => FsmState::Homing,
+            Stage::ReachPreGrasp | Stage::ReachApproach => FsmState::Reach,
+            Stage::Adjust { .. } => FsmState::Adjust,
+            Stage::Grasp => FsmState::Grasp,
+            Stage::Pick { .. } => FsmState::Pick,
+            Stage::Hold => FsmState::Hold,
+            Stage::MoveAway { .. } => FsmState::MoveAway,
+            Stage::PlaceTilt | Stage::PlaceLower { .. } | Stage::PlaceSettle { .. } => {
+                FsmState::PlaceDown
+            }
+            Stage::UngraspOpen | Stage::UngraspRetreat => FsmState::Ungrasp,
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Fsm {
+    cfg: FsmConfig,
+    adjust_axes: [Vector3<f64>; 3],
+    adjust_axis_count: usize,
+    grasp_from_tcp: UnitQuaternion<f64>,
+    k_default: Vector6<f64>,
+    k_adjust: Vector6<f64>,
+    home: Isometry3<f64>,
+    stage: Stage,
+    segment: PoseSegment,
+    entered_ns: u64,
+    target: Option<TaskTarget>,
+    /// The outcome the task ends with once Homing has arrived.
+    ending: Option<Outcome>,
+    outcome: Option<Outcome>,
+    hand_command: f64,
+    /// Free-space F_ext at the start of Reach.
+    f_free: Vector6<f64>,
+    /// F_ext when the hand began to close.
+    f_grasp: Vector6<f64>,
+    pending_stiffness: Option<Vector6<f64>>,
+    pending_field: FieldOp,
+}
+
+impl Fsm {
+    /// `home` is the TCP pose of the homing posture; `k_default` the default K_c
+    /// diagonal.
+    pub fn new(cfg: &FsmConfig, home: Isometry3<f64>, k_default: Vector6<f64>, x_now: Isometry3<f64>) -> Self {
+        let mut adjust_axes = [Vector3::zeros(); 3];
+        let count = cfg.adjust.axes.len().min(3);
+        for (slot, axis) in adjust_axes.iter_mut().zip(&cfg.adjust.axes) {
+            *slot = Vector3::from(*axis).normalize();
+        }
+        let mut k_adjust = k_default;
+        for i in 0..3 {
+            k_adjust[i] = cfg.adjust.stiffness;
+        }
+        let [r, p, y] = cfg.reach.grasp_from_tcp_rpy;
+        Fsm {
+            cfg: cfg.clone(),
+            adjust_axes,
+            adjust_axis_count: count,
+            grasp_from_tcp: UnitQuaternion::from_euler_angles(r, p, y),
+            k_default,
+            k_adjust,
+            home,
+            stage: Stage::Idle,
+            segment: PoseSegment::hold(x_now, 0),
+            entered_ns: 0,
+            target: None,
+            ending: None,
+            outcome: None,
+            hand_command: 0.0,
+            f_free: Vector6::zeros(),
+            f_grasp: Vector6::zeros(),
+            pending_stiffness: None,
+            pending_field: FieldOp::Keep,
+        }
+    }
+
+    pub fn state(&self) -> FsmState {
+        self.stage.state()
+    }
+
+    pub fn outcome(&self) -> Option<Outcome> {
+        self.outcome
+    }
+
+    pub fn target(&self) -> Option<&TaskTarget> {
+        self.target.as_ref()
+    }
+
+    pub fn hand_command(&self) -> f64 {
+        self.hand_command
+    }
+
+    pub fn is_running(&self) -> bool {
+        self.stage != Stage::Idle
+    }
+
+    /// X_d now.
+    pub fn desired(&self, task_ns: u64) -> PoseSample {
+        self.segment.sample(task_ns)
+    }
+
+    /// Idle only: X_d follows `pose` (nothing commands the arm, or it was moved).
+    pub fn track(&mut self, pose: Isometry3<f64>, task_ns: u64) {
+        if self.stage == Stage::Idle {
+            self.segment = PoseSegment::hold(pose, task_ns);
+        }
+    }
+
+    /// Start a task on `target`: Homing first, then Reach.
+    pub fn start(&mut self, target: Option<TaskTarget>, task_ns: u64, robot_ns: u64, events: &mut impl EventSink) {
+        if self.stage != Stage::Idle {
+            return;
+        }
+        self.outcome = None;
+        let Some(target) = target else {
+            self.outcome = Some(Outcome::NoTarget);
+            events.push(Event::TaskEnded {
+                t_ns: robot_ns,
+                outcome: Outcome::NoTarget,
+            });
+            return;
+        };
+        self.target = Some(target);
+        self.ending = None;
+        self.enter_homing(task_ns, robot_ns, events);
+    }
+
+    /// Stop where X_d is now and end the task with `outcome`.
+    pub fn stop(&mut self, outcome: Outcome, hold_at: Isometry3<f64>, task_ns: u64, robot_ns: u64, events: &mut impl EventSink) {
+        if self.stage == Stage::Idle {
+            return;
+        }
+        self.segment = PoseSegment::hold(hold_at, task_ns);
+        self.finish(outcome, task_ns, robot_ns, events);
+    }
+
+    pub fn step(&mut self, inp: &FsmInput, events: &mut impl EventSink) -> FsmOutput {
+        self.advance(inp, events);
+        let state = self.state();
+        FsmOutput {
+            desired: self.segment.sample(inp.task_ns),
+            interaction: state.expects_interaction(),
+            hand_command: self.hand_command,
+            stiffness: self.pending_stiffness.take(),
+            field: std::mem::replace(&mut self.pending_field, FieldOp::Keep),
+        }
+    }
+
+    fn advance(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
+        let t = inp.task_ns;
+        let since = |from: u64| t.saturating_sub(from) as f64 * 1e-9;
+        let m = self.cfg.motion;
+        match self.stage {
+            Stage::Idle => {}
+            Stage::Homing => {
+                if self.arrived(inp) {
+                    let outcome = self.ending.unwrap_or(Outcome::Done);
+                    match (self.ending, self.target) {
+                        (None, Some(target)) => self.enter_reach(&target, inp, events),
+                        _ => self.finish(outcome, t, inp.robot_ns, events),
+                    }
+                } else if self.overdue(t, self.cfg.homing.settle_timeout_s) {
+                    let outcome = self.ending.unwrap_or(Outcome::HomingTimeout);
+                    self.finish(outcome, t, inp.robot_ns, events);
+                }
+            }
+            Stage::ReachPreGrasp => {
+                if self.arrived(inp) {
+                    let end = self.grasp_pose();
+                    self.segment = PoseSegment::timed(*self.segment.end(), end, t, &m);
+                    self.stage = Stage::ReachApproach;
+                } else if self.overdue(t, self.cfg.reach.settle_timeout_s) {
+                    self.fail(Outcome::ReachTimeout, inp, events);
+                }
+            }
+            Stage::ReachApproach => {
+                let approach = self.grasp_pose().rotation * Vector3::z();
+                let pushed = self.opposing(inp.force, &self.f_free, &approach);
+                if self.arrived(inp) || pushed > self.cfg.adjust.contact_force {
+                    self.enter_adjust(0, inp, events);
+                } else if self.overdue(t, self.cfg.reach.settle_timeout_s) {
+                    self.fail(Outcome::ReachTimeout, inp, events);
+                }
+            }
+            Stage::Adjust { axis, baseline } => {
+                let dir = self.adjust_direction(axis);
+                if self.opposing(inp.force, &baseline, &dir) > self.cfg.adjust.contact_force {
+                    let here = self.segment.sample(t).pose;
+                    self.segment = PoseSegment::hold(here, t);
+                    self.enter_adjust(axis + 1, inp, events);
+                } else if self.segment.finished(t) {
+                    events.push(Event::ReperceiveRequested { t_ns: inp.robot_ns });
+                    self.fail(Outcome::NoContact, inp, events);
+                }
+            }
+            Stage::Grasp => {
+                if inp.hand >= self.cfg.grasp.closed_threshold {
+                    self.enter_pick(inp, events);
+                } else if since(self.entered_ns) > self.cfg.grasp.timeout_s {
+                    self.fail_holding(Outcome::HandNotClosed, inp, events);
+                }
+            }
+            Stage::Pick { confirmed, light_since } => {
+                let weight = self.f_grasp[2] - inp.force[2];
+                let risen = self.segment.sample(t).pose.translation.z - self.segment.start().translation.z;
+                if !confirmed && risen >= self.cfg.pick.confirm_lift {
+                    if weight >= self.cfg.pick.payload_min_force {
+                        events.push(Event::GraspConfirmed {
+                            t_ns: inp.robot_ns,
+                            weight_n: weight,
+                        });
+                        self.stage = Stage::Pick {
+                            confirmed: true,
+                            light_since: None,
+                        };
+                    } else {
+                        self.fail_holding(Outcome::GraspNotConfirmed, inp, events);
+                    }
+                    return;
+                }
+                if confirmed {
+                    let Some(light) = self.watch_weight(weight, light_since, t) else {
+                        self.lose_object(inp, events);
+                        return;
+                    };
+                    self.stage = Stage::Pick {
+                        confirmed,
+                        light_since: light,
+                    };
+                    if self.segment.finished(t)
+                        && since(self.entered_ns) >= self.segment.duration_s() + self.cfg.pick.settle_s
+                    {
+                        if self.cfg.hold.duration_s > 0.0 {
+                            self.enter(Stage::Hold, t, inp.robot_ns, events);
+                            let here = *self.segment.end();
+                            self.segment = PoseSegment::hold(here, t);
+                        } else {
+                            self.enter_move_away(inp, events);
+                        }
+                    }
+                }
+            }
+            Stage::Hold => {
+                if since(self.entered_ns) >= self.cfg.hold.duration_s {
+                    self.enter_move_away(inp, events);
+                }
+            }
+            Stage::MoveAway { light_since } => {
+                let weight = self.f_grasp[2] - inp.force[2];
+                let Some(light) = self.watch_weight(weight, light_since, t) else {
+                    self.lose_object(inp, events);
+                    return;
+                };
+                self.stage = Stage::MoveAway { light_since: light };
+                if self.segment.finished(t) {
+                    let start = *self.segment.end();
+                    let end = tilted_away(&start, self.cfg.place_down.tilt);
+                    self.enter(Stage::PlaceTilt, t, inp.robot_ns, events);
+                    self.segment = PoseSegment::timed(start, end, t, &m);
+                }
+            }
+            Stage::PlaceTilt => {
+                if self.segment.finished(t) {
+                    let start = *self.segment.end();
+                    let d = &self.cfg.place_down;
+                    let end = Isometry3::translation(0.0, 0.0, -d.max_lower) * start;
+                    self.segment = PoseSegment::new(start, end, t, d.max_lower / d.lower_speed);
+                    self.stage = Stage::PlaceLower {
+                        baseline_z: inp.force[2],
+                    };
+                }
+            }
+            Stage::PlaceLower { baseline_z } => {
+                let contact = inp.force[2] - baseline_z > self.cfg.place_down.contact_force;
+                if contact || self.segment.finished(t) {
+                    events.push(Event::GroundContact {
+                        t_ns: inp.robot_ns,
+                        found: contact,
+                    });
+                    let here = self.segment.sample(t).pose;
+                    self.segment = PoseSegment::hold(here, t);
+                    self.stage = Stage::PlaceSettle { since: t };
+                }
+            }
+            Stage::PlaceSettle { since: from } => {
+                if since(from) >= self.cfg.place_down.settle_s {
+                    self.ending = None;
+                    self.enter_ungrasp(inp, events);
+                }
+            }
+            Stage::UngraspOpen => {
+                let open = inp.hand <= self.cfg.ungrasp.open_threshold;
+                let late = since(self.entered_ns) > self.cfg.ungrasp.timeout_s;
+                if open || late {
+                    if !open && self.ending.is_none() {
+                        self.ending = Some(Outcome::HandNotOpened);
+                    }
+                    let start = self.segment.sample(t).pose;
+                    let end = start * Translation3::new(0.0, 0.0, -self.cfg.ungrasp.retreat);
+                    self.segment = PoseSegment::timed(start, end, t, &m);
+                    self.stage = Stage::UngraspRetreat;
+                }
+            }
+            Stage::UngraspRetreat => {
+                if self.segment.finished(t) {
+                    if self.ending.is_none() {
+                        self.ending = Some(Outcome::Done);
+                    }
+                    self.enter_homing(t, inp.robot_ns, events);
+                }
+            }
+        }
+    }
+
+    fn enter(&mut self, stage: Stage, task_ns: u64, robot_ns: u64, events: &mut impl EventSink) {
+        let from = self.state();
+        self.stage = stage;
+        self.entered_ns = task_ns;
+        let to = self.state();
+        if from != to {
+            events.push(Event::StateChanged {
+                t_ns: robot_ns,
+                from,
+                to,
+            });
+        }
+    }
+
+    fn enter_homing(&mut self, t: u64, robot_ns: u64, events: &mut impl EventSink) {
+        let start = self.segment.sample(t).pose;
+        self.enter(Stage::Homing, t, robot_ns, events);
+        self.segment = PoseSegment::timed(start, self.home, t, &self.cfg.motion);
+        self.hand_command = 0.0;
+        self.pending_stiffness = Some(self.k_default);
+    }
+
+    fn enter_reach(&mut self, target: &TaskTarget, inp: &FsmInput, events: &mut impl EventSink) {
+        let t = inp.task_ns;
+        let start = self.segment.sample(t).pose;
+        let grasp = self.grasp_pose_of(target);
+        let back = grasp.rotation * Vector3::z() * -self.cfg.reach.pre_grasp_distance;
+        let pre = Isometry3::from_parts(Translation3::from(grasp.translation.vector + back), grasp.rotation);
+        self.f_free = *inp.force;
+        self.enter(Stage::ReachPreGrasp, t, inp.robot_ns, events);
+        self.segment = PoseSegment::timed(start, pre, t, &self.cfg.motion);
+    }
+
+    fn enter_adjust(&mut self, axis: usize, inp: &FsmInput, events: &mut impl EventSink) {
+        let t = inp.task_ns;
+        let mut axis = axis;
+        // Axes already in contact (since free space) need no advance.
+        while axis < self.adjust_axis_count
+            && self.opposing(inp.force, &self.f_free, &self.adjust_direction(axis))
+                > self.cfg.adjust.contact_force
+        {
+            axis += 1;
+        }
+        if axis >= self.adjust_axis_count {
+            self.enter_grasp(inp, events);
+            return;
+        }
+        let a = &self.cfg.adjust;
+        let sigma = self.target.map_or(0.0, |target| target.uncertainty_m);
+        let travel = (a.sigmas * sigma + a.margin).clamp(a.min_travel, a.max_travel);
+        let duration = travel / a.speed;
+        let start = self.segment.sample(t).pose;
+        let step = self.adjust_direction(axis) * travel;
+        let end = Isometry3::translation(step.x, step.y, step.z) * start;
+        self.enter(
+            Stage::Adjust {
+                axis,
+                baseline: *inp.force,
+            },
+            t,
+            inp.robot_ns,
+            events,
+        );
+        self.segment = PoseSegment::new(start, end, t, duration);
+        self.pending_stiffness = Some(self.k_adjust);
+    }
+
+    fn enter_grasp(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
+        let t = inp.task_ns;
+        let here = self.segment.sample(t).pose;
+        self.segment = PoseSegment::hold(here, t);
+        self.f_grasp = *inp.force;
+        self.hand_command = 1.0;
+        self.pending_stiffness = Some(self.k_default);
+        self.enter(Stage::Grasp, t, inp.robot_ns, events);
+    }
+
+    fn enter_pick(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
+        let t = inp.task_ns;
+        let start = self.segment.sample(t).pose;
+        let p = &self.cfg.pick;
+        let approach = start.rotation * Vector3::z();
+        let horizontal = Vector3::new(approach.x, approach.y, 0.0);
+        let back = if horizontal.norm() > 1e-6 {
+            -horizontal.normalize() * p.pull_back
+        } else {
+            Vector3::zeros()
+        };
+        let end = Isometry3::translation(back.x, back.y, back.z + p.lift) * start;
+        self.enter(
+            Stage::Pick {
+                confirmed: false,
+                light_since: None,
+            },
+            t,
+            inp.robot_ns,
+            events,
+        );
+        self.segment = PoseSegment::timed(start, end, t, &self.cfg.motion);
+        self.pending_field = FieldOp::Attach;
+    }
+
+    fn enter_move_away(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
+        let t = inp.task_ns;
+        let start = self.segment.sample(t).pose;
+        let [x, y, z] = self.cfg.move_away.offset;
+        let end = Isometry3::translation(x, y, z) * start;
+        self.enter(Stage::MoveAway { light_since: None }, t, inp.robot_ns, events);
+        self.segment = PoseSegment::timed(start, end, t, &self.cfg.motion);
+    }
+
+    fn enter_ungrasp(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
+        let t = inp.task_ns;
+        let here = self.segment.sample(t).pose;
+        self.segment = PoseSegment::hold(here, t);
+        self.hand_command = 0.0;
+        self.pending_field = FieldOp::Release;
+        self.enter(Stage::UngraspOpen, t, inp.robot_ns, events);
+    }
+
+    /// A failure with the hand empty: straight to Homing.
+    fn fail(&mut self, outcome: Outcome, inp: &FsmInput, events: &mut impl EventSink) {
+        self.ending = Some(outcome);
+        self.enter_homing(inp.task_ns, inp.robot_ns, events);
+    }
+
+    /// A failure with the hand closed: open it first.
+    fn fail_holding(&mut self, outcome: Outcome, inp: &FsmInput, events: &mut impl EventSink) {
+        self.ending = Some(outcome);
+        self.enter_ungrasp(inp, events);
+    }
+
+    fn lose_object(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
+        events.push(Event::ObjectLost { t_ns: inp.robot_ns });
+        self.pending_field = FieldOp::Release;
+        self.fail(Outcome::ObjectLost, inp, events);
+    }
+
+    fn finish(&mut self, outcome: Outcome, task_ns: u64, robot_ns: u64, events: &mut impl EventSink) {
+        self.enter(Stage::Idle, task_ns, robot_ns, events);
+        let here = self.segment.sample(task_ns).pose;
+        self.segment = PoseSegment::hold(here, task_ns);
+        self.target = None;
+        self.ending = None;
+        self.outcome = Some(outcome);
+        events.push(Event::TaskEnded {
+            t_ns: robot_ns,
+            outcome,
+        });
+    }
+
+    /// `Some(new light_since)` while the weight is still there; `None` once it has
+    /// been below `lost_force` for `lost_time_s`.
+    fn watch_weight(&self, weight: f64, light_since: Option<u64>, t: u64) -> Option<Option<u64>> {
+        if weight >= self.cfg.pick.lost_force {
+            return Some(None);
+        }
+        let from = light_since.unwrap_or(t);
+        if t.saturating_sub(from) as f64 * 1e-9 >= self.cfg.pick.lost_time_s {
+            None
+        } else {
+            Some(Some(from))
+        }
+    }
+
+    fn arrived(&self, inp: &FsmInput) -> bool {
+        let m: &MotionConfig = &self.cfg.motion;
+        let end = self.segment.end();
+        self.segment.finished(inp.task_ns)
+            && (end.translation.vector - inp.x_a.translation.vector).norm() < m.position_tolerance
+            && end.rotation.angle_to(&inp.x_a.rotation) < m.orientation_tolerance
+    }
+
+    fn overdue(&self, t: u64, settle_s: f64) -> bool {
+        self.segment.elapsed_s(t) > self.segment.duration_s() + settle_s
+    }
+
+    /// Force opposing an advance along `dir`, grown since `baseline`.
+    fn opposing(&self, force: &Vector6<f64>, baseline: &Vector6<f64>, dir: &Vector3<f64>) -> f64 {
+        -(force.fixed_rows::<3>(0) - baseline.fixed_rows::<3>(0)).dot(dir)
+    }
+
+    fn adjust_direction(&self, axis: usize) -> Vector3<f64> {
+        let rotation = self.target.map_or(UnitQuaternion::identity(), |t| t.grasp.rotation);
+        rotation * self.adjust_axes[axis.min(2)]
+    }
+
+    fn grasp_pose(&self) -> Isometry3<f64> {
+        self.target
+            .map_or(*self.segment.end(), |target| self.grasp_pose_of(&target))
+    }
+
+    fn grasp_pose_of(&self, target: &TaskTarget) -> Isometry3<f64> {
+        Isometry3::from_parts(target.grasp.translation, target.grasp.rotation * self.grasp_from_tcp)
+    }
+}
+
+/// `pose` turned about its own origin so that the base's up direction, carried
+/// by the hand, tips away from the robot (horizontally outward from the base) by
+/// `angle`: the stick's upper end points away from the robot.
+pub fn tilted_away(pose: &Isometry3<f64>, angle: f64) -> Isometry3<f64> {
+    let p = pose.translation.vector;
+    let outward = Vector3::new(p.x, p.y, 0.0);
+    if outward.norm() < 1e-6 {
+        return *pose;
+    }
+    let axis = Unit::new_normalize(Vector3::z().cross(&outward));
+    let turn = UnitQuaternion::from_axis_angle(&axis, angle);
+    Isometry3::from_parts(pose.translation, turn * pose.rotation)
+}

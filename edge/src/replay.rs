@@ -1,0 +1,161 @@
+//! Offline replay of a flight log: a fresh [`Edge`] built from the recorded
+//! configuration gets the recorded inputs, targets and commands at the cycles
+//! they were applied at, and its torques are compared with the recorded ones.
+//! The step is deterministic, so the difference must be exactly zero.
+
+use std::path::Path;
+
+use common::config::ConfigError;
+use common::geometry::{GeometryError, TargetSet};
+use common::model::{Inertia, ModelError, RobotModel};
+use common::robot::RobotConfig;
+use prost::Message;
+use serde::Serialize;
+
+use crate::config::EdgeConfig;
+use crate::cycle::{CycleOutput, Edge, EdgeError, Event, EventSink};
+use crate::recorder::{self, Topic, proto};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("not a readable MCAP file: {0}")]
+    Mcap(#[from] mcap::McapError),
+    #[error("the log has no /edge/config message, so it cannot be replayed")]
+    NoConfig,
+    #[error("a {topic} message does not decode: {source}")]
+    Decode {
+        topic: &'static str,
+        source: prost::DecodeError,
+    },
+    #[error("recorded configuration: {0}")]
+    Config(#[from] ConfigError),
+    #[error("recorded robot model: {0}")]
+    Model(#[from] ModelError),
+    #[error("recorded targets: {0}")]
+    Targets(#[from] GeometryError),
+    #[error("recorded configuration: {0}")]
+    Edge(#[from] EdgeError),
+    #[error("recorded input: {0}")]
+    Input(String),
+    #[error("unknown task command {0:?} in the log")]
+    Command(String),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReplayReport {
+    pub cycles: u64,
+    pub targets: u64,
+    pub commands: u64,
+    /// Largest |τ_replayed − τ_recorded| over every joint and cycle, Nm.
+    pub max_torque_difference: f64,
+    /// Cycles whose replayed FSM state differs from the recorded one.
+    pub state_mismatches: u64,
+    /// The log ended without its summary (the edge was killed).
+    pub truncated: bool,
+}
+
+/// Events of the replayed run are not needed: the torques are compared.
+struct Discard;
+
+impl EventSink for Discard {
+    fn push(&mut self, _: Event) {}
+}
+
+fn decode<M: Message + Default>(topic: Topic, data: &[u8]) -> Result<M, ReplayError> {
+    M::decode(data).map_err(|source| ReplayError::Decode {
+        topic: topic.name(),
+        source,
+    })
+}
+
+/// The robot model exactly as the recording edge built it, from the recorded
+/// robot configuration and URDF text.
+fn recorded_model(robot_toml: &str, urdf: &str) -> Result<RobotModel, ReplayError> {
+    let cfg: RobotConfig = common::config::parse(robot_toml, Path::new("recorded robot config"))?;
+    let mut model = RobotModel::from_urdf_str(urdf, &cfg.flange_link, cfg.gravity())?;
+    model.attach(&Inertia {
+        mass: cfg.tool.mass,
+        com: cfg.tool.center_of_mass(),
+        inertia_at_com: cfg.tool.inertia_matrix(),
+    });
+    model.set_tcp(cfg.tool.flange_from_tcp());
+    Ok(model)
+}
+
+pub fn replay_file(path: &Path) -> Result<ReplayReport, ReplayError> {
+    let bytes = std::fs::read(path).map_err(|source| ReplayError::Read {
+        path: path.display().to_string(),
+        source,
+    })?;
+    replay(&bytes)
+}
+
+pub fn replay(mcap: &[u8]) -> Result<ReplayReport, ReplayError> {
+    let log = recorder::read_messages(mcap)?;
+    let config = log
+        .messages
+        .iter()
+        .find(|m| m.topic == Topic::Config)
+        .ok_or(ReplayError::NoConfig)?;
+    let config: proto::Config = decode(Topic::Config, &config.data)?;
+    let edge_config = EdgeConfig::parse(&config.edge_toml, Path::new("recorded edge config"))?;
+    let model = recorded_model(&config.robot_toml, &config.urdf)?;
+    let mut edge = Edge::new(&edge_config, model)?;
+    let mut output = CycleOutput::default();
+    let mut stepped: Option<u64> = None;
+    let mut report = ReplayReport {
+        cycles: 0,
+        targets: 0,
+        commands: 0,
+        max_torque_difference: 0.0,
+        state_mismatches: 0,
+        truncated: log.truncated.is_some(),
+    };
+    for message in &log.messages {
+        match message.topic {
+            Topic::Targets => {
+                let m: proto::Targets = decode(message.topic, &message.data)?;
+                // Refused sets are refused again: the result is part of the replay.
+                let _ = edge.set_targets(&TargetSet::from_json(&m.json)?, m.t_ns);
+                report.targets += 1;
+            }
+            Topic::Command => {
+                let m: proto::Command = decode(message.topic, &message.data)?;
+                let command = recorder::parse_command(&m.command)
+                    .ok_or_else(|| ReplayError::Command(m.command.clone()))?;
+                edge.command(command, m.t_ns);
+                report.commands += 1;
+            }
+            Topic::Input => {
+                let m: proto::CycleInput = decode(message.topic, &message.data)?;
+                let input = recorder::cycle_input(&m).map_err(ReplayError::Input)?;
+                edge.step(&input, &mut output, &mut Discard);
+                stepped = Some(m.cycle);
+                report.cycles += 1;
+            }
+            Topic::Cycle => {
+                let m: proto::Cycle = decode(message.topic, &message.data)?;
+                if stepped != Some(m.cycle) {
+                    continue;
+                }
+                for (replayed, recorded) in output.tau_command.iter().zip(&m.tau_cmd) {
+                    let d = (replayed - recorded).abs();
+                    // NaN must count as a difference, so no `f64::max`.
+                    if !(d <= report.max_torque_difference) {
+                        report.max_torque_difference = d;
+                    }
+                }
+                if edge.state().name() != m.state {
+                    report.state_mismatches += 1;
+                }
+            }
+            Topic::Event | Topic::Config | Topic::Stats => {}
+        }
+    }
+    Ok(report)
+}

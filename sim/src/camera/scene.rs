@@ -1,0 +1,421 @@
+//! What the camera can see: planes, finite cylinders, capsules and boxes in the
+//! base frame, and their ray intersections.
+
+use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
+
+use crate::truth::{Stick, StickShape};
+
+/// A plane n·p + offset = 0, base frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plane {
+    pub normal: Vector3<f64>,
+    pub offset: f64,
+}
+
+impl Plane {
+    /// The wall x = `x`, its normal toward the robot (−x).
+    pub fn wall(x: f64) -> Self {
+        Plane {
+            normal: -Vector3::x(),
+            offset: x,
+        }
+    }
+
+    /// The floor z = 0, normal up.
+    pub fn floor() -> Self {
+        Plane {
+            normal: Vector3::z(),
+            offset: 0.0,
+        }
+    }
+}
+
+/// One visible primitive, base frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Shape {
+    /// Infinite and seen from both sides.
+    Plane(Plane),
+    /// Flat caps at `p0` and `p1`.
+    Cylinder {
+        p0: Point3<f64>,
+        p1: Point3<f64>,
+        radius: f64,
+    },
+    /// Hemispherical caps centred on `p0` and `p1`.
+    Capsule {
+        p0: Point3<f64>,
+        p1: Point3<f64>,
+        radius: f64,
+    },
+    Cuboid {
+        base_from_box: Isometry3<f64>,
+        half_extents: Vector3<f64>,
+    },
+}
+
+/// Everything in view, rebuilt by the world each frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Scene {
+    pub shapes: Vec<Shape>,
+}
+
+impl Scene {
+    pub fn push(&mut self, shape: Shape) -> &mut Self {
+        self.shapes.push(shape);
+        self
+    }
+
+    pub fn push_stick(&mut self, stick: &Stick) -> &mut Self {
+        let shape = match stick.shape {
+            StickShape::Cylinder => Shape::Cylinder {
+                p0: stick.bottom,
+                p1: stick.top,
+                radius: stick.radius,
+            },
+            StickShape::Capsule => {
+                // The stick's ends are the capsule's tips; the segment is shorter.
+                let inset = (stick.top - stick.bottom)
+                    .try_normalize(1e-12)
+                    .unwrap_or_else(Vector3::zeros)
+                    * stick.radius;
+                Shape::Capsule {
+                    p0: stick.bottom + inset,
+                    p1: stick.top - inset,
+                    radius: stick.radius,
+                }
+            }
+        };
+        self.push(shape)
+    }
+
+    /// Floor, the wall x = `wall_x` and the sticks: the paper's scene without the arm.
+    pub fn debris_on_wall(wall_x: f64, sticks: &[Stick]) -> Scene {
+        let mut scene = Scene::default();
+        scene
+            .push(Shape::Plane(Plane::floor()))
+            .push(Shape::Plane(Plane::wall(wall_x)));
+        for stick in sticks {
+            scene.push_stick(stick);
+        }
+        scene
+    }
+}
+
+/// A hit: distance along a unit ray and the unit surface normal (either side).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Hit {
+    pub t: f64,
+    pub normal: Vector3<f64>,
+}
+
+/// A shape in the camera frame with everything that does not depend on the ray
+/// precomputed; every ray starts at the camera origin.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum Prepared {
+    Plane {
+        n: Vector3<f64>,
+        d: f64,
+    },
+    Cylinder {
+        /// Origin relative to p0, i.e. −p0.
+        oa: Vector3<f64>,
+        ba: Vector3<f64>,
+        baba: f64,
+        baoa: f64,
+        k0: f64,
+        radius: f64,
+    },
+    Capsule {
+        oa: Vector3<f64>,
+        ob: Vector3<f64>,
+        ba: Vector3<f64>,
+        baba: f64,
+        baoa: f64,
+        c: f64,
+        cap_a: f64,
+        cap_b: f64,
+        radius: f64,
+    },
+    Cuboid {
+        box_from_camera: Matrix3<f64>,
+        origin: Vector3<f64>,
+        half: Vector3<f64>,
+    },
+}
+
+impl Prepared {
+    /// `camera_from_base` maps base-frame geometry into the camera frame.
+    pub fn new(shape: &Shape, camera_from_base: &Isometry3<f64>) -> Self {
+        match *shape {
+            Shape::Plane(Plane { normal, offset }) => {
+                // n·p + d = 0 with p = base_from_camera q gives (Rᵀn)·q + n·t + d = 0.
+                let base_from_camera = camera_from_base.inverse();
+                let n_cam = base_from_camera.rotation.inverse() * normal;
+                let d = normal.dot(&base_from_camera.translation.vector) + offset;
+                let scale = n_cam.norm();
+                Prepared::Plane {
+                    n: n_cam / scale,
+                    d: d / scale,
+                }
+            }
+            Shape::Cylinder { p0, p1, radius } => {
+                let a = (camera_from_base * p0).coords;
+                let b = (camera_from_base * p1).coords;
+                let (oa, ba) = (-a, b - a);
+                let (baba, baoa) = (ba.dot(&ba), ba.dot(&oa));
+                Prepared::Cylinder {
+                    oa,
+                    ba,
+                    baba,
+                    baoa,
+                    k0: baba * oa.dot(&oa) - baoa * baoa - radius * radius * baba,
+                    radius,
+                }
+            }
+            Shape::Capsule { p0, p1, radius } => {
+                let a = (camera_from_base * p0).coords;
+                let b = (camera_from_base * p1).coords;
+                let (oa, ob, ba) = (-a, -b, b - a);
+                let (baba, baoa) = (ba.dot(&ba), ba.dot(&oa));
+                let r2 = radius * radius;
+                Prepared::Capsule {
+                    oa,
+                    ob,
+                    ba,
+                    baba,
+                    baoa,
+                    c: baba * oa.dot(&oa) - baoa * baoa - r2 * baba,
+                    cap_a: oa.dot(&oa) - r2,
+                    cap_b: ob.dot(&ob) - r2,
+                    radius,
+                }
+            }
+            Shape::Cuboid {
+                base_from_box,
+                half_extents,
+            } => {
+                let box_from_camera = (camera_from_base * base_from_box).inverse();
+                Prepared::Cuboid {
+                    box_from_camera: *box_from_camera.rotation.to_rotation_matrix().matrix(),
+                    origin: box_from_camera.translation.vector,
+                    half: half_extents,
+                }
+            }
+        }
+    }
+
+    /// Centre and radius of a sphere around the shape; `None` for unbounded shapes.
+    pub fn bounding_sphere(&self) -> Option<(Vector3<f64>, f64)> {
+        match *self {
+            Prepared::Plane { .. } => None,
+            Prepared::Cylinder {
+                oa, ba, radius, ..
+            } => Some((-oa + ba * 0.5, (ba.norm() * 0.5).hypot(radius))),
+            Prepared::Capsule {
+                oa, ba, radius, ..
+            } => Some((-oa + ba * 0.5, ba.norm() * 0.5 + radius)),
+            Prepared::Cuboid {
+                box_from_camera,
+                origin,
+                half,
+            } => Some((-(box_from_camera.transpose() * origin), half.norm())),
+        }
+    }
+
+    /// First intersection in front of the camera along the unit ray `rd`.
+    #[inline]
+    pub fn intersect(&self, rd: &Vector3<f64>) -> Option<Hit> {
+        match *self {
+            Prepared::Plane { n, d } => {
+                let t = -d / n.dot(rd);
+                (t > 0.0 && t.is_finite()).then_some(Hit { t, normal: n })
+            }
+            Prepared::Cylinder {
+                oa,
+                ba,
+                baba,
+                baoa,
+                k0,
+                radius,
+            } => {
+                let bard = ba.dot(rd);
+                let k2 = baba - bard * bard;
+                let k1 = baba * oa.dot(rd) - baoa * bard;
+                let h = k1 * k1 - k2 * k0;
+                if h < 0.0 {
+                    return None;
+                }
+                let h = h.sqrt();
+                let t = (-k1 - h) / k2;
+                let y = baoa + t * bard;
+                if y > 0.0 && y < baba {
+                    let normal = (oa + rd * t - ba * (y / baba)) / radius;
+                    return (t > 0.0).then_some(Hit { t, normal });
+                }
+                let cap = if y < 0.0 { 0.0 } else { baba };
+                let t = (cap - baoa) / bard;
+                if (k1 + k2 * t).abs() < h && t > 0.0 {
+                    let normal = ba * (y.signum() / baba.sqrt());
+                    return Some(Hit { t, normal });
+                }
+                None
+            }
+            Prepared::Capsule {
+                oa,
+                ob,
+                ba,
+                baba,
+                baoa,
+                c,
+                cap_a,
+                cap_b,
+                radius,
+            } => {
+                let bard = ba.dot(rd);
+                let rdoa = rd.dot(&oa);
+                let a = baba - bard * bard;
+                let b = baba * rdoa - baoa * bard;
+                let h = b * b - a * c;
+                if h < 0.0 {
+                    return None;
+                }
+                let t = (-b - h.sqrt()) / a;
+                let y = baoa + t * bard;
+                if y > 0.0 && y < baba {
+                    let normal = (oa + rd * t - ba * (y / baba)) / radius;
+                    return (t > 0.0).then_some(Hit { t, normal });
+                }
+                let (oc, cc) = if y <= 0.0 { (oa, cap_a) } else { (ob, cap_b) };
+                let b = rd.dot(&oc);
+                let h = b * b - cc;
+                if h > 0.0 {
+                    let t = -b - h.sqrt();
+                    let normal = (oc + rd * t) / radius;
+                    return (t > 0.0).then_some(Hit { t, normal });
+                }
+                None
+            }
+            Prepared::Cuboid {
+                box_from_camera,
+                origin,
+                half,
+            } => {
+                let d = box_from_camera * rd;
+                let mut near = f64::NEG_INFINITY;
+                let mut far = f64::INFINITY;
+                let mut axis = 0;
+                for i in 0..3 {
+                    let inv = 1.0 / d[i];
+                    let t1 = (-half[i] - origin[i]) * inv;
+                    let t2 = (half[i] - origin[i]) * inv;
+                    let (lo, hi) = if t1 < t2 { (t1, t2) } else { (t2, t1) };
+                    if lo > near {
+                        near = lo;
+                        axis = i;
+                    }
+                    far = far.min(hi);
+                }
+                if near > far || near <= 0.0 || !near.is_finite() {
+                    return None;
+                }
+                let mut n_box = Vector3::zeros();
+                n_box[axis] = -d[axis].signum();
+                Some(Hit {
+                    t: near,
+                    normal: box_from_camera.transpose() * n_box,
+                })
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    fn hit(shape: Shape, rd: Vector3<f64>) -> Option<Hit> {
+        Prepared::new(&shape, &Isometry3::identity()).intersect(&rd.normalize())
+    }
+
+    #[test]
+    fn planes_are_hit_from_either_side_but_not_behind() {
+        let wall = Shape::Plane(Plane {
+            normal: Vector3::new(0.0, 0.0, -2.0),
+            offset: 3.0,
+        });
+        let h = hit(wall, Vector3::z()).unwrap();
+        assert!((h.t - 1.5).abs() < 1e-12);
+        let h = hit(wall, Vector3::new(1.0, 0.0, 1.0)).unwrap();
+        assert!((h.t - 1.5 * 2f64.sqrt()).abs() < 1e-12);
+        assert_eq!(hit(wall, -Vector3::z()), None);
+    }
+
+    #[test]
+    fn cylinder_body_and_cap() {
+        // Axis along y at z = 2, radius 0.1, from y = -0.5 to 0.5.
+        let cyl = Shape::Cylinder {
+            p0: Point3::new(0.0, -0.5, 2.0),
+            p1: Point3::new(0.0, 0.5, 2.0),
+            radius: 0.1,
+        };
+        let h = hit(cyl, Vector3::z()).unwrap();
+        assert!((h.t - 1.9).abs() < 1e-12);
+        assert!((h.normal - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
+        // A ray that passes beyond the end misses; the cap faces +y.
+        assert_eq!(hit(cyl, Vector3::new(0.0, 0.6, 2.0)), None);
+        let end_on = Shape::Cylinder {
+            p0: Point3::new(0.0, 0.0, 3.0),
+            p1: Point3::new(0.0, 0.0, 2.0),
+            radius: 0.1,
+        };
+        let h = hit(end_on, Vector3::new(0.01, 0.0, 1.0)).unwrap();
+        assert!((h.t - 1.0001f64.sqrt() * 2.0).abs() < 1e-12);
+        assert!((h.normal + Vector3::z()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn capsule_body_and_tip() {
+        let cap = Shape::Capsule {
+            p0: Point3::new(0.0, 0.0, 2.0),
+            p1: Point3::new(0.0, 0.0, 3.0),
+            radius: 0.2,
+        };
+        let h = hit(cap, Vector3::z()).unwrap();
+        assert!((h.t - 1.8).abs() < 1e-12);
+        let side = Shape::Capsule {
+            p0: Point3::new(-1.0, 0.0, 2.0),
+            p1: Point3::new(1.0, 0.0, 2.0),
+            radius: 0.2,
+        };
+        let h = hit(side, Vector3::z()).unwrap();
+        assert!((h.t - 1.8).abs() < 1e-12);
+        assert!((h.normal + Vector3::z()).norm() < 1e-12);
+        assert_eq!(hit(side, Vector3::new(0.0, 0.2, 1.0)), None);
+    }
+
+    #[test]
+    fn rotated_box_front_face() {
+        let cuboid = Shape::Cuboid {
+            base_from_box: Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, 2.0),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, 0.7),
+            ),
+            half_extents: Vector3::new(0.1, 0.2, 0.3),
+        };
+        let h = hit(cuboid, Vector3::z()).unwrap();
+        assert!((h.t - 1.7).abs() < 1e-12);
+        assert!((h.normal + Vector3::z()).norm() < 1e-12);
+        assert_eq!(hit(cuboid, Vector3::new(0.0, 0.5, 2.0)), None);
+    }
+
+    #[test]
+    fn a_camera_inside_a_shape_does_not_see_it() {
+        let around = Shape::Capsule {
+            p0: Point3::new(0.0, 0.0, -0.1),
+            p1: Point3::new(0.0, 0.0, 0.1),
+            radius: 0.3,
+        };
+        assert_eq!(hit(around, Vector3::z()), None);
+    }
+}

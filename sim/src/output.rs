@@ -1,0 +1,310 @@
+//! What a run leaves behind and shows: the JSON-lines run log, the final state,
+//! camera frames handed to a sink, and the once-a-second status line.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context;
+use common::cloud::DepthFrame;
+use serde_json::{Value, json};
+
+use crate::server::{Observer, Stop};
+use crate::simulation::{SimEvent, Simulation};
+
+/// Where rendered depth frames go (a file summary now, Zenoh later).
+pub trait FrameSink {
+    fn frame(&mut self, frame: &DepthFrame) -> anyhow::Result<()>;
+}
+
+/// Renders a frame whenever robot time passes the next camera instant.
+pub struct CameraDriver {
+    sink: Box<dyn FrameSink>,
+    next_ns: u64,
+    period_ns: u64,
+    index: u64,
+}
+
+impl CameraDriver {
+    pub fn new(period_ns: u64, sink: Box<dyn FrameSink>) -> Self {
+        CameraDriver {
+            sink,
+            next_ns: 0,
+            period_ns,
+            index: 0,
+        }
+    }
+
+    pub fn frames(&self) -> u64 {
+        self.index
+    }
+
+    fn after_cycle(&mut self, sim: &Simulation) -> anyhow::Result<()> {
+        if sim.time_ns() < self.next_ns {
+            return Ok(());
+        }
+        let frame = sim.render_frame(self.index);
+        self.sink.frame(&frame)?;
+        self.index += 1;
+        self.next_ns += self.period_ns;
+        Ok(())
+    }
+}
+
+/// Writes a line per frame to the run log's folder and the first frame as a
+/// 16-bit PGM of millimetres (0 where there was no return).
+pub struct FrameFiles {
+    dir: PathBuf,
+    lines: BufWriter<File>,
+    written_image: bool,
+}
+
+impl FrameFiles {
+    pub fn create(dir: &Path) -> anyhow::Result<Self> {
+        let path = dir.join("frames.jsonl");
+        let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        Ok(FrameFiles {
+            dir: dir.to_owned(),
+            lines: BufWriter::new(file),
+            written_image: false,
+        })
+    }
+}
+
+impl FrameSink for FrameFiles {
+    fn frame(&mut self, frame: &DepthFrame) -> anyhow::Result<()> {
+        let valid = frame.depth_m.iter().filter(|d| d.is_finite()).count();
+        let line = json!({
+            "stamp_ns": frame.stamp_ns,
+            "width": frame.intrinsics.width,
+            "height": frame.intrinsics.height,
+            "valid_fraction": valid as f64 / frame.depth_m.len().max(1) as f64,
+        });
+        writeln!(self.lines, "{line}")?;
+        if !self.written_image {
+            self.written_image = true;
+            let path = self.dir.join("depth-first.pgm");
+            std::fs::write(&path, pgm_millimetres(frame)).with_context(|| format!("writing {}", path.display()))?;
+        }
+        Ok(())
+    }
+}
+
+fn pgm_millimetres(frame: &DepthFrame) -> Vec<u8> {
+    let k = &frame.intrinsics;
+    let mut out = format!("P5\n{} {}\n65535\n", k.width, k.height).into_bytes();
+    for d in &frame.depth_m {
+        let mm = if d.is_finite() { (d * 1000.0).round().clamp(0.0, 65535.0) as u16 } else { 0 };
+        out.extend_from_slice(&mm.to_be_bytes());
+    }
+    out
+}
+
+/// `run.jsonl`: object poses at the configured rate, and every event.
+pub struct RunLog {
+    out: BufWriter<File>,
+    next_ns: u64,
+    period_ns: u64,
+}
+
+impl RunLog {
+    pub fn create(dir: &Path, rate_hz: f64, sim: &Simulation) -> anyhow::Result<Self> {
+        let path = dir.join("run.jsonl");
+        let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        let mut log = RunLog {
+            out: BufWriter::new(file),
+            next_ns: 0,
+            period_ns: (1e9 / rate_hz) as u64,
+        };
+        let start = json!({
+            "t": 0.0,
+            "kind": "start",
+            "scenario": sim.scenario().name,
+            "seed": sim.seed(),
+            "send_period_ms": sim.period_ms(),
+            "substeps": sim.substeps(),
+        });
+        writeln!(log.out, "{start}")?;
+        log.objects(sim)?;
+        Ok(log)
+    }
+
+    fn objects(&mut self, sim: &Simulation) -> anyhow::Result<()> {
+        let tcp = sim.world.tcp_pose();
+        let line = json!({
+            "t": sim.time(),
+            "kind": "state",
+            "session": format!("{:?}", sim.session().state()),
+            "quality": format!("{:?}", sim.session().quality()),
+            "q": sim.world.arm.q.as_slice(),
+            "tcp": tcp.translation.vector.as_slice(),
+            "hand_closure": sim.world.hand.closure(),
+            "push": sim.push_wrench(),
+            "objects": objects_json(sim),
+        });
+        writeln!(self.out, "{line}")?;
+        Ok(())
+    }
+
+    fn after_cycle(&mut self, sim: &mut Simulation) -> anyhow::Result<()> {
+        let events: Vec<(f64, SimEvent)> = sim.drain_events().collect();
+        for (t, e) in events {
+            writeln!(self.out, "{}", event_json(t, &e))?;
+        }
+        if sim.time_ns() >= self.next_ns {
+            self.objects(sim)?;
+            self.next_ns += self.period_ns;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> anyhow::Result<()> {
+        self.out.flush()?;
+        Ok(())
+    }
+}
+
+pub fn objects_json(sim: &Simulation) -> Value {
+    let held = sim.world.grasped();
+    let objects: Vec<Value> = sim
+        .world
+        .sticks
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let pose = sim.world.stick_pose(i);
+            let q = pose.rotation.coords;
+            let (a, b) = s.axis_points();
+            json!({
+                "name": s.name,
+                "position": pose.translation.vector.as_slice(),
+                "quaternion_xyzw": [q.x, q.y, q.z, q.w],
+                "axis_low": a.coords.as_slice(),
+                "axis_high": b.coords.as_slice(),
+                "mass": s.mass,
+                "grasped": held == Some(i),
+                "speed": if held == Some(i) { 0.0 } else { s.velocity.norm() },
+            })
+        })
+        .collect();
+    Value::Array(objects)
+}
+
+fn event_json(t: f64, e: &SimEvent) -> Value {
+    match e {
+        SimEvent::Session(tr) => json!({
+            "t": t, "kind": "session",
+            "from": format!("{:?}", tr.from), "to": format!("{:?}", tr.to),
+            "quality": format!("{:?}", tr.quality),
+        }),
+        SimEvent::Grasped { object } => json!({"t": t, "kind": "hand", "event": "grasped", "object": object}),
+        SimEvent::ClosedEmpty => json!({"t": t, "kind": "hand", "event": "closed_empty"}),
+        SimEvent::Released { object } => json!({"t": t, "kind": "hand", "event": "released", "object": object}),
+        SimEvent::MassChanged { object, mass } => {
+            json!({"t": t, "kind": "mass_change", "object": object, "mass": mass})
+        }
+        SimEvent::PushStarted => json!({"t": t, "kind": "push", "event": "started"}),
+        SimEvent::PushEnded => json!({"t": t, "kind": "push", "event": "ended"}),
+    }
+}
+
+/// The run's end state, `final.json`.
+pub fn final_json(sim: &Simulation, stop: Stop, wall_seconds: f64, frames: u64) -> Value {
+    let s = sim.session();
+    json!({
+        "scenario": sim.scenario().name,
+        "seed": sim.seed(),
+        "stop": match stop { Stop::Finished => "finished", Stop::Interrupted => "interrupted" },
+        "end_time": sim.time(),
+        "wall_seconds": wall_seconds,
+        "session": {
+            "state": format!("{:?}", s.state()),
+            "quality": format!("{:?}", s.quality()),
+            "answered": s.answered,
+            "late": s.late_total,
+            "missed": s.missed_total,
+        },
+        "counters": sim.counters,
+        "camera_frames": frames,
+        "max_penetration_m": sim.world.max_depth,
+        "q": sim.world.arm.q.as_slice(),
+        "objects": objects_json(sim),
+    })
+}
+
+/// One status line per wall second on a terminal.
+pub struct Status {
+    last: Instant,
+    last_time: f64,
+}
+
+impl Status {
+    pub fn new() -> Self {
+        Status {
+            last: Instant::now(),
+            last_time: 0.0,
+        }
+    }
+
+    fn after_cycle(&mut self, sim: &Simulation) {
+        let elapsed = self.last.elapsed().as_secs_f64();
+        if elapsed < 1.0 {
+            return;
+        }
+        let speed = (sim.time() - self.last_time) / elapsed;
+        let held = sim.world.grasped().map_or("-", |i| sim.world.sticks[i].name.as_str());
+        eprintln!(
+            "t {:6.1}/{:.0} s  x{speed:5.2}  {:?} {:?}  cmds {} bad {}  hand {:.2} holding {held}",
+            sim.time(),
+            sim.scenario().duration,
+            sim.session().state(),
+            sim.session().quality(),
+            sim.counters.commands,
+            sim.counters.bad_datagrams,
+            sim.world.hand.closure(),
+        );
+        self.last = Instant::now();
+        self.last_time = sim.time();
+    }
+}
+
+impl Default for Status {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Everything that watches a run; each part optional.
+#[derive(Default)]
+pub struct Outputs {
+    pub log: Option<RunLog>,
+    pub camera: Option<CameraDriver>,
+    pub status: Option<Status>,
+}
+
+impl Outputs {
+    pub fn finish(&mut self) -> anyhow::Result<()> {
+        if let Some(log) = &mut self.log {
+            log.flush()?;
+        }
+        Ok(())
+    }
+}
+
+impl Observer for Outputs {
+    fn after_cycle(&mut self, sim: &mut Simulation) -> anyhow::Result<()> {
+        match &mut self.log {
+            Some(log) => log.after_cycle(sim)?,
+            // Nobody reads the events: do not let them pile up.
+            None => sim.drain_events().for_each(drop),
+        }
+        if let Some(camera) = &mut self.camera {
+            camera.after_cycle(sim)?;
+        }
+        if let Some(status) = &mut self.status {
+            status.after_cycle(sim);
+        }
+        Ok(())
+    }
+}

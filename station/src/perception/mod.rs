@@ -1,0 +1,578 @@
+//! The paper's Method B (object localisation and grasp pose extraction) as a
+//! sans-IO pipeline: one depth cloud and the camera pose in, the wall plane, the
+//! targets in removal order and the rejected clusters out.
+//!
+//! Stages: transform to the base frame → wall plane (RANSAC + least squares) →
+//! floor removal → Euclidean clusters of what stands in front of the wall → per
+//! cluster a line, a cylinder and the stick test → grasp frames, fields, ordering.
+//!
+//! The floor is a plane too, often as large as the visible wall. The wall is taken
+//! as the plane with the most inliers among those whose normal is within
+//! `wall.max_tilt_deg` of horizontal; the floor is then removed from the points in
+//! front of the wall (a near-horizontal plane that is large and spread out), so it
+//! neither becomes a cluster nor joins the sticks standing on it into one.
+
+pub mod cluster;
+pub mod config;
+pub mod fit;
+mod moments;
+pub mod plane;
+pub mod rng;
+pub mod stick;
+#[cfg(test)]
+pub(crate) mod synthetic;
+
+use std::time::Instant;
+
+use common::geometry::Target;
+use nalgebra::{Isometry3, Vector3};
+use serde::Serialize;
+
+pub use config::{Hand, PerceptionConfig};
+use moments::Moments;
+use plane::{Plane, PlaneSearch, distance_f32};
+use rng::SplitMix64;
+use stick::{Pixels, Scene};
+
+/// Fewer valid returns than this cannot hold a wall and a stick.
+const MIN_VALID_POINTS: usize = 100;
+
+/// A depth cloud in the camera's optical frame (z forward, x right, y down), NaN
+/// for missing returns; `grid` is the image size when the cloud is organised.
+#[derive(Debug, Clone, Copy)]
+pub struct Cloud<'a> {
+    pub points: &'a [[f32; 3]],
+    pub grid: Option<Grid>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Grid {
+    pub width: usize,
+    pub height: usize,
+}
+
+/// Where the stage timings come from; a frozen clock makes outputs bit-identical.
+pub trait Clock {
+    fn now_ms(&mut self) -> f64;
+}
+
+/// Wall-clock time since creation.
+pub struct MonotonicClock(Instant);
+
+impl MonotonicClock {
+    pub fn new() -> Self {
+        MonotonicClock(Instant::now())
+    }
+}
+
+impl Default for MonotonicClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Clock for MonotonicClock {
+    fn now_ms(&mut self) -> f64 {
+        self.0.elapsed().as_secs_f64() * 1e3
+    }
+}
+
+/// Always zero.
+pub struct FrozenClock;
+
+impl Clock for FrozenClock {
+    fn now_ms(&mut self) -> f64 {
+        0.0
+    }
+}
+
+/// What the pipeline is asked, besides the cloud.
+#[derive(Debug, Clone, Copy)]
+pub struct Request<'a> {
+    pub base_from_camera: Isometry3<f64>,
+    pub hand: Hand,
+    /// Base-frame z of the grasp, m.
+    pub grasp_height: f64,
+    pub config: &'a PerceptionConfig,
+}
+
+/// The result for one frame, in the base frame; serialises as `station perceive --json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Perception {
+    pub plane: WallPlane,
+    pub targets: Vec<Target>,
+    pub rejected: Vec<Rejected>,
+    pub timing_ms: Timing,
+}
+
+/// n·p + offset = 0 with n toward the camera.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct WallPlane {
+    pub normal: [f64; 3],
+    pub offset: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Rejected {
+    pub points: u32,
+    pub reason: String,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Timing {
+    pub total: f64,
+    pub transform: f64,
+    pub wall: f64,
+    pub floor: f64,
+    pub cluster: f64,
+    pub fit: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PerceptionError {
+    #[error("the cloud claims a {width}×{height} grid ({} pixels) but holds {points} points", width * height)]
+    GridMismatch {
+        width: usize,
+        height: usize,
+        points: usize,
+    },
+    #[error(
+        "only {valid} of {points} points are finite returns between {min_range} and {max_range} m from the camera; need at least {needed}"
+    )]
+    TooFewPoints {
+        valid: usize,
+        points: usize,
+        min_range: f64,
+        max_range: f64,
+        needed: usize,
+    },
+    #[error(
+        "no wall: the best plane with a normal within {max_tilt_deg}° of horizontal explains {inliers} of {points} points, need {needed}"
+    )]
+    NoPlane {
+        inliers: usize,
+        points: usize,
+        needed: usize,
+        max_tilt_deg: f64,
+    },
+    #[error("the camera pose is not a finite rigid transform")]
+    BadPose,
+    #[error("the grasp height {0} m is not finite")]
+    BadGraspHeight(f64),
+}
+
+/// Runs the whole pipeline on one frame.
+pub fn perceive(cloud: Cloud<'_>, req: &Request<'_>, clock: &mut impl Clock) -> Result<Perception, PerceptionError> {
+    let cfg = req.config;
+    let start = clock.now_ms();
+    let mut timing = Timing::default();
+    let mut since = start;
+    check_request(&cloud, req)?;
+    let camera = req.base_from_camera.translation.vector;
+
+    let base = to_base(&cloud, req);
+    lap(clock, &mut timing.transform, &mut since);
+
+    let valid = base.points.len();
+    if valid < MIN_VALID_POINTS {
+        return Err(PerceptionError::TooFewPoints {
+            valid,
+            points: cloud.points.len(),
+            min_range: cfg.min_range,
+            max_range: cfg.max_range,
+            needed: MIN_VALID_POINTS,
+        });
+    }
+    let wall = find_wall(&base.points, &camera, cfg)?;
+    let (inliers, mut front) = split_by_wall(&base, &wall, cfg);
+    let needed = (cfg.wall.min_inlier_fraction * valid as f64).ceil() as usize;
+    if inliers < needed {
+        return Err(PerceptionError::NoPlane {
+            inliers,
+            points: valid,
+            needed,
+            max_tilt_deg: cfg.wall.max_tilt_deg,
+        });
+    }
+    lap(clock, &mut timing.wall, &mut since);
+
+    remove_floor(&mut front, cfg);
+    lap(clock, &mut timing.floor, &mut since);
+
+    let neighbourhood = match cloud.grid {
+        Some(grid) => cluster::Neighbourhood::Grid {
+            width: grid.width,
+            height: grid.height,
+            pixels: &front.pixels,
+            radius: cfg.cluster.grid_radius as usize,
+        },
+        None => cluster::Neighbourhood::KdTree,
+    };
+    let clusters = cluster::euclidean_clusters(
+        &front.points,
+        neighbourhood,
+        cfg.cluster.tolerance,
+        cfg.cluster.min_points as usize,
+    );
+    lap(clock, &mut timing.cluster, &mut since);
+
+    let scene = Scene {
+        wall,
+        camera,
+        hand: req.hand,
+        grasp_height: req.grasp_height,
+        stick: &cfg.stick,
+        confidence: &cfg.confidence,
+    };
+    let (targets, rejected) = fit_clusters(&front, &clusters, cloud.grid, &scene, cfg.seed);
+    lap(clock, &mut timing.fit, &mut since);
+    timing.total = clock.now_ms() - start;
+
+    Ok(Perception {
+        plane: WallPlane {
+            normal: wall.normal.into(),
+            offset: wall.offset,
+        },
+        targets,
+        rejected,
+        timing_ms: timing,
+    })
+}
+
+/// Stores the time since `since` in `slot` and restarts from now.
+fn lap(clock: &mut impl Clock, slot: &mut f64, since: &mut f64) {
+    let now = clock.now_ms();
+    *slot = now - *since;
+    *since = now;
+}
+
+fn check_request(cloud: &Cloud<'_>, req: &Request<'_>) -> Result<(), PerceptionError> {
+    if let Some(g) = cloud.grid
+        && g.width * g.height != cloud.points.len()
+    {
+        return Err(PerceptionError::GridMismatch {
+            width: g.width,
+            height: g.height,
+            points: cloud.points.len(),
+        });
+    }
+    let pose = &req.base_from_camera;
+    let finite = pose.translation.vector.iter().all(|v| v.is_finite())
+        && pose.rotation.coords.iter().all(|v| v.is_finite());
+    if !finite {
+        return Err(PerceptionError::BadPose);
+    }
+    if !req.grasp_height.is_finite() {
+        return Err(PerceptionError::BadGraspHeight(req.grasp_height));
+    }
+    Ok(())
+}
+
+/// Points in the base frame with the pixel each came from.
+struct BasePoints {
+    points: Vec<[f32; 3]>,
+    pixels: Vec<u32>,
+}
+
+fn to_base(cloud: &Cloud<'_>, req: &Request<'_>) -> BasePoints {
+    let r = req.base_from_camera.rotation.to_rotation_matrix();
+    let m = r.matrix().map(|v| v as f32);
+    let t = req.base_from_camera.translation.vector.map(|v| v as f32);
+    let (lo2, hi2) = (
+        (req.config.min_range * req.config.min_range) as f32,
+        (req.config.max_range * req.config.max_range) as f32,
+    );
+    let mut out = BasePoints {
+        points: Vec::with_capacity(cloud.points.len()),
+        pixels: Vec::with_capacity(cloud.points.len()),
+    };
+    for (i, q) in cloud.points.iter().enumerate() {
+        let r2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2];
+        // NaN fails both comparisons, so missing returns drop out here too.
+        if !(r2 >= lo2 && r2 <= hi2) {
+            continue;
+        }
+        out.points.push([
+            m[(0, 0)] * q[0] + m[(0, 1)] * q[1] + m[(0, 2)] * q[2] + t.x,
+            m[(1, 0)] * q[0] + m[(1, 1)] * q[1] + m[(1, 2)] * q[2] + t.y,
+            m[(2, 0)] * q[0] + m[(2, 1)] * q[1] + m[(2, 2)] * q[2] + t.z,
+        ]);
+        out.pixels.push(i as u32);
+    }
+    out
+}
+
+fn find_wall(points: &[[f32; 3]], camera: &Vector3<f64>, cfg: &PerceptionConfig) -> Result<Plane, PerceptionError> {
+    let no_plane = |inliers| PerceptionError::NoPlane {
+        inliers,
+        points: points.len(),
+        needed: (cfg.wall.min_inlier_fraction * points.len() as f64).ceil() as usize,
+        max_tilt_deg: cfg.wall.max_tilt_deg,
+    };
+    let search = PlaneSearch {
+        iterations: cfg.wall.iterations,
+        score_samples: cfg.wall.score_samples as usize,
+        threshold: cfg.wall.threshold,
+        abs_normal_z: (0.0, cfg.wall.max_tilt_deg.to_radians().sin()),
+    };
+    let mut rng = SplitMix64::new(cfg.seed);
+    let hyp = plane::ransac(points, &search, &mut rng).ok_or_else(|| no_plane(0))?;
+    let refit = plane::refit(points, &hyp.plane, cfg.wall.threshold).ok_or_else(|| no_plane(0))?;
+    Ok(refit.facing(camera))
+}
+
+/// Counts the wall's inliers and keeps the points in front of it.
+fn split_by_wall(base: &BasePoints, wall: &Plane, cfg: &PerceptionConfig) -> (usize, BasePoints) {
+    let c = wall.coefficients();
+    let (thr, margin, max_front) = (
+        cfg.wall.threshold as f32,
+        cfg.wall.margin as f32,
+        cfg.wall.max_front as f32,
+    );
+    let mut inliers = 0;
+    let mut front = BasePoints {
+        points: Vec::new(),
+        pixels: Vec::new(),
+    };
+    for (p, &px) in base.points.iter().zip(&base.pixels) {
+        let d = distance_f32(&c, p);
+        if d.abs() < thr {
+            inliers += 1;
+        }
+        if d > margin && d < max_front {
+            front.points.push(*p);
+            front.pixels.push(px);
+        }
+    }
+    (inliers, front)
+}
+
+fn remove_floor(front: &mut BasePoints, cfg: &PerceptionConfig) {
+    let f = &cfg.floor;
+    if f.iterations == 0 || front.points.len() < f.min_points as usize {
+        return;
+    }
+    let search = PlaneSearch {
+        iterations: f.iterations,
+        score_samples: cfg.wall.score_samples as usize,
+        threshold: f.threshold,
+        abs_normal_z: (f.max_tilt_deg.to_radians().cos(), 1.0),
+    };
+    let mut rng = SplitMix64::new(cfg.seed.wrapping_add(1));
+    let Some(floor) = plane::ransac(&front.points, &search, &mut rng)
+        .and_then(|h| plane::refit(&front.points, &h.plane, f.threshold))
+    else {
+        return;
+    };
+    let c = floor.coefficients();
+    let thr = f.threshold as f32;
+    let on_floor = |p: &[f32; 3]| distance_f32(&c, p).abs() < thr;
+    let mut m = Moments::new(-floor.normal * floor.offset);
+    front.points.iter().filter(|p| on_floor(p)).for_each(|p| m.add(p));
+    let (_, spread) = m.principal_axes();
+    if m.count() < f.min_points as usize || spread[1].max(0.0).sqrt() < f.min_spread {
+        return;
+    }
+    let keep: Vec<bool> = front.points.iter().map(|p| !on_floor(p)).collect();
+    let mut k = keep.iter();
+    front.points.retain(|_| *k.next().unwrap_or(&true));
+    let mut k = keep.iter();
+    front.pixels.retain(|_| *k.next().unwrap_or(&true));
+}
+
+/// Line per cluster, collinear pieces merged, then the stick test; targets in
+/// removal order (right to left for a right hand).
+fn fit_clusters(
+    front: &BasePoints,
+    clusters: &[Vec<u32>],
+    grid: Option<Grid>,
+    scene: &Scene<'_>,
+    seed: u64,
+) -> (Vec<Target>, Vec<Rejected>) {
+    let gather = |idx: &[u32]| -> (Vec<[f32; 3]>, Vec<u32>) {
+        idx.iter()
+            .map(|&i| (front.points[i as usize], front.pixels[i as usize]))
+            .unzip()
+    };
+    let rng_for = |k: usize| SplitMix64::new(seed ^ (k as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03));
+    let lines: Vec<Option<fit::Line>> = clusters
+        .iter()
+        .enumerate()
+        .map(|(k, idx)| stick::cluster_line(&gather(idx).0, scene, &mut rng_for(k)))
+        .collect();
+
+    // Group collinear clusters; each group keeps the position of its first cluster.
+    let mut group: Vec<usize> = (0..clusters.len()).collect();
+    for i in 0..clusters.len() {
+        for j in i + 1..clusters.len() {
+            if let (Some(a), Some(b)) = (&lines[i], &lines[j])
+                && group[j] == j
+                && stick::collinear(a, b, scene.stick)
+            {
+                group[j] = group[i];
+            }
+        }
+    }
+
+    let side = match scene.hand.handedness {
+        common::robot::Handedness::Right => 1.0,
+        common::robot::Handedness::Left => -1.0,
+    };
+    let right = scene.right();
+    let mut targets = Vec::new();
+    let mut rejected = Vec::new();
+    for g in 0..clusters.len() {
+        let members: Vec<usize> = (0..clusters.len()).filter(|&k| group[k] == g).collect();
+        if members.is_empty() {
+            continue;
+        }
+        let mut idx: Vec<u32> = members.iter().flat_map(|&k| clusters[k].iter().copied()).collect();
+        idx.sort_unstable();
+        let (points, pixels) = gather(&idx);
+        let line = if members.len() == 1 {
+            lines[g]
+        } else {
+            stick::cluster_line(&points, scene, &mut rng_for(g))
+        };
+        let outcome = match line {
+            Some(line) => {
+                let px = grid.map(|gr| Pixels {
+                    indices: &pixels,
+                    width: gr.width,
+                });
+                stick::analyse(&points, px, &line, scene)
+            }
+            None => Err(stick::Reject::NoLine),
+        };
+        match outcome {
+            Ok(t) => targets.push(t),
+            Err(reason) => rejected.push(Rejected {
+                points: points.len() as u32,
+                reason: reason.to_string(),
+            }),
+        }
+    }
+    let key = |t: &Target| side * Vector3::from(t.grasp.position).dot(&right);
+    targets.sort_by(|a, b| key(b).total_cmp(&key(a)));
+    (targets, rejected)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::synthetic::{ToyScene, toy_camera_pose};
+    use super::*;
+    use common::robot::Handedness;
+
+    const W: usize = 320;
+    const H: usize = 240;
+    const F: f64 = 262.5;
+
+    fn hand(handedness: Handedness) -> Hand {
+        Hand {
+            palm_width: 0.085,
+            finger_length: 0.1,
+            handedness,
+        }
+    }
+
+    fn stick_at(y: f64, radius: f64) -> (Vector3<f64>, Vector3<f64>, f64, (f64, f64)) {
+        let dir = Vector3::new(-0.25, 0.0, 0.97).normalize();
+        (Vector3::new(0.55, y, 0.0), dir, radius, (0.0, 1.0))
+    }
+
+    fn run(scene: &ToyScene, handedness: Handedness, organised: bool) -> Result<Perception, PerceptionError> {
+        let pts = scene.render(W, H, F);
+        let cfg = PerceptionConfig::default();
+        let req = Request {
+            base_from_camera: toy_camera_pose(),
+            hand: hand(handedness),
+            grasp_height: 0.55,
+            config: &cfg,
+        };
+        let grid = organised.then_some(Grid { width: W, height: H });
+        perceive(Cloud { points: &pts, grid }, &req, &mut FrozenClock)
+    }
+
+    #[test]
+    fn wall_floor_and_three_sticks_organised_and_not() {
+        let scene = ToyScene {
+            wall: true,
+            floor: true,
+            sticks: vec![stick_at(0.25, 0.02), stick_at(-0.2, 0.015), stick_at(0.02, 0.03)],
+        };
+        for organised in [true, false] {
+            let out = run(&scene, Handedness::Right, organised).unwrap();
+            let n = Vector3::from(out.plane.normal);
+            assert!((n + Vector3::x()).norm() < 1e-3 && (out.plane.offset - 0.8).abs() < 1e-3, "{:?}", out.plane);
+            assert_eq!(out.targets.len(), 3, "organised {organised}: {:?}", out.rejected);
+            let ys: Vec<f64> = out.targets.iter().map(|t| t.grasp.position[1]).collect();
+            // Right to left: y rising; each on its stick's right (−y) edge.
+            for (y, (y0, r)) in ys.iter().zip([(-0.2, 0.015), (0.02, 0.03), (0.25, 0.02)]) {
+                assert!((y - (y0 - r)).abs() < 0.005, "{ys:?}");
+            }
+            for t in &out.targets {
+                assert!((t.grasp.position[2] - 0.55).abs() < 1e-9);
+                let x = Vector3::from(t.grasp.x_axis);
+                assert!(x.angle(&Vector3::new(-0.25, 0.0, 0.97)) < 1f64.to_radians(), "{x:?}");
+                t.check().unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn a_left_hand_grasps_left_edges_left_to_right() {
+        let scene = ToyScene {
+            wall: true,
+            floor: false,
+            sticks: vec![stick_at(0.15, 0.02), stick_at(-0.15, 0.02)],
+        };
+        let out = run(&scene, Handedness::Left, true).unwrap();
+        let ys: Vec<f64> = out.targets.iter().map(|t| t.grasp.position[1]).collect();
+        assert_eq!(ys.len(), 2);
+        assert!((ys[0] - 0.17).abs() < 0.005 && (ys[1] + 0.13).abs() < 0.005, "{ys:?}");
+    }
+
+    #[test]
+    fn floor_alone_is_no_wall_and_an_empty_wall_has_no_targets() {
+        let floor_only = ToyScene {
+            wall: false,
+            floor: true,
+            sticks: vec![],
+        };
+        assert!(matches!(run(&floor_only, Handedness::Right, true), Err(PerceptionError::NoPlane { .. })));
+        let empty = ToyScene {
+            wall: true,
+            floor: true,
+            sticks: vec![],
+        };
+        let out = run(&empty, Handedness::Right, true).unwrap();
+        assert!(out.targets.is_empty() && out.rejected.is_empty(), "{:?}", out.rejected);
+    }
+
+    #[test]
+    fn same_seed_same_output() {
+        let scene = ToyScene {
+            wall: true,
+            floor: true,
+            sticks: vec![stick_at(0.1, 0.02)],
+        };
+        assert_eq!(run(&scene, Handedness::Right, true), run(&scene, Handedness::Right, true));
+    }
+
+    #[test]
+    fn bad_inputs_are_named() {
+        let cfg = PerceptionConfig::default();
+        let req = Request {
+            base_from_camera: toy_camera_pose(),
+            hand: hand(Handedness::Right),
+            grasp_height: 0.55,
+            config: &cfg,
+        };
+        let pts = vec![[f32::NAN; 3]; 12];
+        let grid = Some(Grid { width: 4, height: 4 });
+        let err = perceive(Cloud { points: &pts, grid }, &req, &mut FrozenClock).unwrap_err();
+        assert!(err.to_string().contains("4×4 grid (16 pixels) but holds 12"), "{err}");
+        let err = perceive(Cloud { points: &pts, grid: None }, &req, &mut FrozenClock).unwrap_err();
+        assert!(matches!(err, PerceptionError::TooFewPoints { valid: 0, points: 12, .. }), "{err}");
+    }
+}

@@ -1,0 +1,428 @@
+//! From one cluster to a target (or a reason it is not one): the stick test against
+//! the palm, the grasp frame and position at the grasp height, the interaction
+//! field, the confidence and the position uncertainty.
+
+use std::fmt;
+
+use common::geometry::{GraspFrame, InteractionField, Target};
+use common::robot::Handedness;
+use nalgebra::Vector3;
+
+use super::config::{ConfidenceConfig, Hand, StickConfig};
+use super::fit::{Line, LineSearch, fit_cylinder, fit_line};
+use super::moments::to_f64;
+use super::plane::Plane;
+use super::rng::SplitMix64;
+
+/// Bin length along a stick for the visible-fraction estimate, m.
+const COVERAGE_BIN: f64 = 0.02;
+
+/// What the stick test sees of the world: the wall (normal toward the camera), the
+/// camera position, the hand and the grasp height, all in the base frame.
+#[derive(Debug, Clone, Copy)]
+pub struct Scene<'a> {
+    pub wall: Plane,
+    pub camera: Vector3<f64>,
+    pub hand: Hand,
+    pub grasp_height: f64,
+    pub stick: &'a StickConfig,
+    pub confidence: &'a ConfidenceConfig,
+}
+
+impl Scene<'_> {
+    /// (−n_w) × ẑ: the robot's right when it faces the wall.
+    pub fn right(&self) -> Vector3<f64> {
+        let r = (-self.wall.normal).cross(&Vector3::z());
+        r.try_normalize(1e-9).unwrap_or_else(Vector3::y)
+    }
+
+    /// Which way along `right` the grasp edge lies.
+    fn side(&self) -> f64 {
+        match self.hand.handedness {
+            Handedness::Right => 1.0,
+            Handedness::Left => -1.0,
+        }
+    }
+
+    fn line_search(&self) -> LineSearch {
+        LineSearch {
+            iterations: self.stick.iterations,
+            score_samples: self.stick.score_samples as usize,
+            threshold: self.hand.palm_width / 2.0,
+            min_separation: self.hand.palm_width / 2.0,
+        }
+    }
+}
+
+/// Why a cluster is not a graspable stick.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Reject {
+    NoLine,
+    NotLineLike { fraction: f64, needed: f64, band: f64 },
+    TooShort { length: f64, palm: f64 },
+    TooWide { width: f64, palm: f64 },
+    AcrossWall { angle_deg: f64, max_deg: f64 },
+    MissesGraspHeight { low: f64, high: f64, height: f64 },
+    NoCylinder,
+}
+
+impl fmt::Display for Reject {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Reject::NoLine => write!(f, "no line fits: points too close together"),
+            Reject::NotLineLike {
+                fraction,
+                needed,
+                band,
+            } => write!(
+                f,
+                "not stick-like: {:.0}% of the points lie within {band:.3} m of a line, need {:.0}%",
+                fraction * 100.0,
+                needed * 100.0
+            ),
+            Reject::TooShort { length, palm } => {
+                write!(f, "too short: {length:.3} m, not longer than the palm ({palm:.3} m)")
+            }
+            Reject::TooWide { width, palm } => {
+                write!(f, "too wide: {width:.3} m, not narrower than the palm ({palm:.3} m)")
+            }
+            Reject::AcrossWall { angle_deg, max_deg } => write!(
+                f,
+                "points away from the wall: {angle_deg:.0}° out of the wall plane, at most {max_deg:.0}°"
+            ),
+            Reject::MissesGraspHeight { low, high, height } => write!(
+                f,
+                "does not reach the grasp height {height:.3} m: seen from z = {low:.3} to {high:.3} m"
+            ),
+            Reject::NoCylinder => write!(f, "no cylinder fits the points"),
+        }
+    }
+}
+
+/// The line of a cluster, pointing up.
+pub fn cluster_line(points: &[[f32; 3]], scene: &Scene<'_>, rng: &mut SplitMix64) -> Option<Line> {
+    fit_line(points, &scene.line_search(), rng).map(|mut line| {
+        if line.direction.z < 0.0 {
+            line.direction = -line.direction;
+        }
+        line
+    })
+}
+
+/// Whether two cluster lines are one stick seen in pieces.
+pub fn collinear(a: &Line, b: &Line, cfg: &StickConfig) -> bool {
+    let cos = a.direction.dot(&b.direction).abs();
+    cos >= cfg.merge_angle_deg.to_radians().cos()
+        && a.distance2(&b.point).sqrt() <= cfg.merge_distance
+        && b.distance2(&a.point).sqrt() <= cfg.merge_distance
+}
+
+/// Pixel layout of an organised cluster: pixel indices and the image width.
+#[derive(Debug, Clone, Copy)]
+pub struct Pixels<'a> {
+    pub indices: &'a [u32],
+    pub width: usize,
+}
+
+/// The stick test and, for a stick, its target.
+pub fn analyse(
+    points: &[[f32; 3]],
+    pixels: Option<Pixels<'_>>,
+    line: &Line,
+    scene: &Scene<'_>,
+) -> Result<Target, Reject> {
+    let palm = scene.hand.palm_width;
+    let band2 = (palm / 2.0).powi(2);
+    let inliers: Vec<Vector3<f64>> = points
+        .iter()
+        .map(to_f64)
+        .filter(|p| line.distance2(p) < band2)
+        .collect();
+    let fraction = inliers.len() as f64 / points.len().max(1) as f64;
+    if fraction < scene.stick.min_inlier_fraction {
+        return Err(Reject::NotLineLike {
+            fraction,
+            needed: scene.stick.min_inlier_fraction,
+            band: palm / 2.0,
+        });
+    }
+    let fit = fit_cylinder(&inliers, line, scene.stick.fit_points as usize).ok_or(Reject::NoCylinder)?;
+    let mut axis = fit.cylinder.axis;
+    if axis.direction.z < 0.0 {
+        axis.direction = -axis.direction;
+    }
+    let radius = fit.cylinder.radius;
+
+    let (t_min, t_max) = inliers
+        .iter()
+        .map(|p| axis.param(p))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| (lo.min(t), hi.max(t)));
+    let length = t_max - t_min;
+    if length <= palm {
+        return Err(Reject::TooShort { length, palm });
+    }
+    let width = apparent_width(&inliers, &axis, &scene.camera);
+    if width >= palm {
+        return Err(Reject::TooWide { width, palm });
+    }
+    let angle_deg = axis.direction.dot(&scene.wall.normal).abs().asin().to_degrees();
+    if angle_deg > scene.stick.max_wall_angle_deg {
+        return Err(Reject::AcrossWall {
+            angle_deg,
+            max_deg: scene.stick.max_wall_angle_deg,
+        });
+    }
+    let (z_low, z_high) = (axis.at(t_min).z, axis.at(t_max).z);
+    let reach = scene.stick.grasp_reach;
+    let misses = Reject::MissesGraspHeight {
+        low: z_low,
+        high: z_high,
+        height: scene.grasp_height,
+    };
+    if axis.direction.z < 1e-3 {
+        return Err(misses);
+    }
+    let t_grasp = (scene.grasp_height - axis.point.z) / axis.direction.z;
+    if t_grasp < t_min - reach || t_grasp > t_max + reach {
+        return Err(misses);
+    }
+
+    let right = scene.right();
+    let position = axis.at(t_grasp) + edge_offset(&axis.direction, &right, radius, scene.side());
+    let x = axis.direction;
+    let y = scene.wall.normal.cross(&x).normalize();
+    let z = x.cross(&y);
+    let grasp = GraspFrame {
+        position: position.into(),
+        x_axis: x.into(),
+        y_axis: y.into(),
+        z_axis: z.into(),
+    };
+    let field = InteractionField {
+        p0: axis.at(t_min).into(),
+        p1: axis.at(t_max).into(),
+        radius: scene.hand.finger_length,
+    };
+
+    let support = inliers
+        .iter()
+        .filter(|p| (p.z - scene.grasp_height).abs() <= scene.stick.grasp_slab)
+        .count();
+    let visible = coverage(&inliers, &axis, t_min, t_max) * pixels.map_or(1.0, row_fill);
+    let c = scene.confidence;
+    let on_surface = fit.kept_fraction * fraction;
+    let confidence = ramp_down(fit.rms, c.residual)
+        * ramp_up(points.len() as f64, c.points)
+        * ramp_up(visible, c.visible)
+        * ramp_up(on_surface, c.on_surface)
+        * ramp_up(support as f64, c.grasp_support);
+    let beyond = (t_min - t_grasp).max(t_grasp - t_max).max(0.0);
+    let radius_disagreement = (width / 2.0 - radius).abs();
+    // Noise averaged over the supporting points, the gap between the silhouette and
+    // the fitted radius, and extrapolation past the seen ends with a ~3° axis error.
+    let uncertainty_m = (c.uncertainty_floor.powi(2)
+        + 9.0 * fit.rms.powi(2) / support.max(1) as f64
+        + radius_disagreement.powi(2)
+        + (0.05 * beyond).powi(2))
+    .sqrt()
+        / visible.max(0.1).sqrt();
+
+    Ok(Target {
+        grasp,
+        field,
+        length,
+        confidence: confidence.clamp(0.0, 1.0),
+        uncertainty_m,
+        points: points.len() as u32,
+    })
+}
+
+/// From the axis to the right-most (`side` = 1) or left-most (−1) point of the
+/// stick's horizontal cross-section, an ellipse when the stick is tilted.
+///
+/// With h₁ = `right`, h₂ = ẑ × h₁ and b = (a·h₁, a·h₂), the section is
+/// uᵀ(I − bbᵀ)u = r², (I − bbᵀ)⁻¹ = I + bbᵀ/a_z², and the extreme along h₁ is
+/// u = r M⁻¹h₁ / √(h₁ᵀM⁻¹h₁).
+pub fn edge_offset(axis: &Vector3<f64>, right: &Vector3<f64>, radius: f64, side: f64) -> Vector3<f64> {
+    let h2 = Vector3::z().cross(right);
+    let (b1, b2) = (axis.dot(right), axis.dot(&h2));
+    let az2 = axis.z.powi(2).max(1e-6);
+    let (m1, m2) = (1.0 + b1 * b1 / az2, b1 * b2 / az2);
+    (right * m1 + h2 * m2) * (side * radius / m1.sqrt())
+}
+
+/// Spread of the points across the axis as seen from the camera (2nd to 98th
+/// percentile): the silhouette width, ≈ the diameter.
+fn apparent_width(points: &[Vector3<f64>], axis: &Line, camera: &Vector3<f64>) -> f64 {
+    let across = axis.direction.cross(&(camera - axis.point));
+    let Some(across) = across.try_normalize(1e-9) else {
+        return 0.0;
+    };
+    let mut s: Vec<f64> = points.iter().map(|p| (p - axis.point).dot(&across)).collect();
+    let n = s.len();
+    let lo = *s.select_nth_unstable_by(n / 50, f64::total_cmp).1;
+    let hi = *s.select_nth_unstable_by(n - 1 - n / 50, f64::total_cmp).1;
+    hi - lo
+}
+
+/// Share of the stick's seen length (in 2 cm bins) that has points.
+fn coverage(points: &[Vector3<f64>], axis: &Line, t_min: f64, t_max: f64) -> f64 {
+    let bins = (((t_max - t_min) / COVERAGE_BIN).ceil() as usize).max(1);
+    let mut hit = vec![false; bins];
+    for p in points {
+        let k = ((axis.param(p) - t_min) / COVERAGE_BIN) as usize;
+        hit[k.min(bins - 1)] = true;
+    }
+    hit.iter().filter(|&&h| h).count() as f64 / bins as f64
+}
+
+/// Returns over the pixels the cluster spans row by row: holes left by smoke or
+/// dropouts inside the silhouette lower it.
+fn row_fill(pixels: Pixels<'_>) -> f64 {
+    let rows = pixels.indices.iter().map(|&p| p as usize / pixels.width);
+    let (Some(first), Some(last)) = (rows.clone().min(), rows.max()) else {
+        return 0.0;
+    };
+    let mut span = vec![(usize::MAX, 0usize); last - first + 1];
+    for &p in pixels.indices {
+        let (row, col) = (p as usize / pixels.width, p as usize % pixels.width);
+        let s = &mut span[row - first];
+        *s = (s.0.min(col), s.1.max(col));
+    }
+    let covered: usize = span
+        .iter()
+        .filter(|s| s.0 != usize::MAX)
+        .map(|s| s.1 - s.0 + 1)
+        .sum();
+    pixels.indices.len() as f64 / covered.max(1) as f64
+}
+
+/// 0 at or below `r[0]`, 1 at or above `r[1]`.
+fn ramp_up(x: f64, r: [f64; 2]) -> f64 {
+    ((x - r[0]) / (r[1] - r[0])).clamp(0.0, 1.0)
+}
+
+/// 1 at or below `r[0]`, 0 at or above `r[1]`.
+fn ramp_down(x: f64, r: [f64; 2]) -> f64 {
+    1.0 - ramp_up(x, r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perception::config::PerceptionConfig;
+    use crate::perception::synthetic::half_cylinder;
+
+    fn scene(cfg: &PerceptionConfig, handedness: Handedness) -> Scene<'_> {
+        Scene {
+            wall: Plane::through(Vector3::new(0.8, 0.0, 0.0), -Vector3::x()),
+            camera: Vector3::new(0.05, 0.0, 0.3),
+            hand: Hand {
+                palm_width: 0.085,
+                finger_length: 0.1,
+                handedness,
+            },
+            grasp_height: 0.55,
+            stick: &cfg.stick,
+            confidence: &cfg.confidence,
+        }
+    }
+
+    fn stick(radius: f64, y: f64) -> (Vec<[f32; 3]>, Vector3<f64>, Vector3<f64>) {
+        // Lower end 0.25 m from the wall, upper end on it at z ≈ 0.97.
+        let base = Vector3::new(0.55 - radius, y, 0.0);
+        let dir = Vector3::new(0.25, 0.0, 0.97).normalize();
+        let pts = half_cylinder(base + dir * 0.2, dir, radius, 0.6, Vector3::new(0.05, 0.0, 0.3), 0.0015);
+        (pts, base, dir)
+    }
+
+    #[test]
+    fn right_of_a_wall_facing_the_robot_is_minus_y() {
+        let cfg = PerceptionConfig::default();
+        assert!((scene(&cfg, Handedness::Right).right() + Vector3::y()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn edge_offset_of_an_upright_and_a_rolled_stick() {
+        let right = -Vector3::y();
+        let up = edge_offset(&Vector3::z(), &right, 0.02, 1.0);
+        assert!((up - right * 0.02).norm() < 1e-12);
+        // Rolled 30° sideways: the horizontal section is an ellipse 2r/cos30° wide.
+        let rolled = Vector3::new(0.0, -(30f64).to_radians().sin(), (30f64).to_radians().cos());
+        let left = edge_offset(&rolled, &right, 0.02, -1.0);
+        assert!((left.dot(&right) + 0.02 / (30f64).to_radians().cos()).abs() < 1e-9, "{left:?}");
+        assert!(left.z.abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_stick_gives_a_grasp_on_its_right_edge_at_grasp_height() {
+        let cfg = PerceptionConfig::default();
+        for (hand, sign) in [(Handedness::Right, 1.0), (Handedness::Left, -1.0)] {
+            let s = scene(&cfg, hand);
+            let (pts, base, dir) = stick(0.02, -0.1);
+            let line = cluster_line(&pts, &s, &mut SplitMix64::new(1)).unwrap();
+            let t = analyse(&pts, None, &line, &s).unwrap();
+            let axis_at = base + dir * ((0.55 - base.z) / dir.z);
+            let expected = axis_at + s.right() * 0.02 * sign;
+            let pos = Vector3::from(t.grasp.position);
+            assert!((pos - expected).norm() < 0.004, "{hand:?}: {pos:?} vs {expected:?}");
+            assert!(Vector3::from(t.grasp.x_axis).dot(&dir) > (1f64).to_radians().cos());
+            t.check().unwrap();
+            assert!(t.confidence > 0.8, "{}", t.confidence);
+            assert!((t.length - 0.6).abs() < 0.02 && t.field.radius == 0.1);
+            assert!(t.uncertainty_m < 0.01);
+        }
+    }
+
+    #[test]
+    fn rejects_name_their_reason() {
+        let cfg = PerceptionConfig::default();
+        let s = scene(&cfg, Handedness::Right);
+        let (pts, _, _) = stick(0.06, 0.0);
+        let line = cluster_line(&pts, &s, &mut SplitMix64::new(1)).unwrap();
+        let err = analyse(&pts, None, &line, &s).unwrap_err();
+        assert!(matches!(err, Reject::TooWide { width, .. } if width > 0.1), "{err}");
+        assert!(err.to_string().starts_with("too wide"));
+
+        let (thin, _, _) = stick(0.01, 0.0);
+        let thin_short: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] > 0.5 && p[2] < 0.56).copied().collect();
+        let line = cluster_line(&thin_short, &s, &mut SplitMix64::new(1)).unwrap();
+        assert!(matches!(analyse(&thin_short, None, &line, &s), Err(Reject::TooShort { .. })));
+
+        let low: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] < 0.4).copied().collect();
+        let line = cluster_line(&low, &s, &mut SplitMix64::new(1)).unwrap();
+        let err = analyse(&low, None, &line, &s).unwrap_err();
+        assert!(matches!(err, Reject::MissesGraspHeight { high, .. } if high < 0.41), "{err}");
+    }
+
+    #[test]
+    fn a_blob_is_not_line_like() {
+        let cfg = PerceptionConfig::default();
+        let s = scene(&cfg, Handedness::Right);
+        let pts: Vec<[f32; 3]> = (0..2000)
+            .map(|i| [0.6, -0.15 + (i % 40) as f32 * 0.0075, 0.4 + (i / 40) as f32 * 0.006])
+            .collect();
+        let line = cluster_line(&pts, &s, &mut SplitMix64::new(1)).unwrap();
+        assert!(matches!(analyse(&pts, None, &line, &s), Err(Reject::NotLineLike { .. })));
+    }
+
+    #[test]
+    fn row_fill_counts_holes() {
+        let full: Vec<u32> = (0..10).flat_map(|r| (5..15).map(move |c| r * 100 + c)).collect();
+        assert!((row_fill(Pixels { indices: &full, width: 100 }) - 1.0).abs() < 1e-12);
+        let holed: Vec<u32> = full.iter().copied().filter(|p| p % 2 == 0 || p % 100 == 5 || p % 100 == 14).collect();
+        let f = row_fill(Pixels { indices: &holed, width: 100 });
+        assert!((f - 0.6).abs() < 1e-9, "{f}");
+    }
+
+    #[test]
+    fn collinear_pieces_merge_and_parallel_sticks_do_not() {
+        let cfg = PerceptionConfig::default();
+        let dir = Vector3::new(0.25, 0.0, 0.97).normalize();
+        let a = Line { point: Vector3::new(0.6, 0.0, 0.2), direction: dir };
+        let b = Line { point: a.at(0.4) + Vector3::new(0.0, 0.005, 0.0), direction: dir };
+        let c = Line { point: a.point + Vector3::new(0.0, 0.1, 0.0), direction: dir };
+        assert!(collinear(&a, &b, &cfg.stick));
+        assert!(!collinear(&a, &c, &cfg.stick));
+    }
+}
