@@ -21,14 +21,18 @@ fn configurations(model: &RobotModel) -> Vec<(JointVector, JointVector)> {
             let q = JointVector::from_fn(|i, _| {
                 limits.lower[i] + fraction(n, i) * (limits.upper[i] - limits.lower[i])
             });
-            let qd = JointVector::from_fn(|i, _| (2.0 * fraction(n + 7, i) - 1.0) * limits.velocity[i]);
+            let qd =
+                JointVector::from_fn(|i, _| (2.0 * fraction(n + 7, i) - 1.0) * limits.velocity[i]);
             (q, qd)
         })
         .collect()
 }
 
 fn compute_all(c: &mut Criterion) {
-    let urdf = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/robot/iiwa14.urdf"));
+    let urdf = include_str!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/robot/iiwa14.urdf"
+    ));
     let mut model = RobotModel::from_urdf_str(urdf, "lbr_link_ee", Vector3::new(0.0, 0.0, -9.81))
         .expect("the shipped URDF loads");
     model.set_tcp(nalgebra::Isometry3::translation(0.0, 0.0, 0.1));

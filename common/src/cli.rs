@@ -31,7 +31,9 @@ impl CommonArgs {
     /// The configuration file to read: the one given, else `default` (relative to the
     /// workspace's `config/` folder as found from the current directory).
     pub fn config_path(&self, default: &str) -> PathBuf {
-        self.config.clone().unwrap_or_else(|| default_config_dir().join(default))
+        self.config
+            .clone()
+            .unwrap_or_else(|| default_config_dir().join(default))
     }
 }
 

@@ -209,8 +209,8 @@ mod tests {
 
     #[test]
     fn out_of_range_names_file_field_and_range() {
-        let err = parse::<Sample>("gain = 1.0\n[inner]\nmass = 7.5\n", Path::new("x.toml"))
-            .unwrap_err();
+        let err =
+            parse::<Sample>("gain = 1.0\n[inner]\nmass = 7.5\n", Path::new("x.toml")).unwrap_err();
         let text = err.to_string();
         assert!(text.contains("x.toml"), "{text}");
         assert!(text.contains("inner.mass"), "{text}");
@@ -219,15 +219,22 @@ mod tests {
 
     #[test]
     fn unknown_key_is_an_error_with_its_line() {
-        let err = parse::<Sample>("gain = 1.0\nbogus = 2\n[inner]\nmass = 1\n", Path::new("y.toml"))
-            .unwrap_err();
+        let err = parse::<Sample>(
+            "gain = 1.0\nbogus = 2\n[inner]\nmass = 1\n",
+            Path::new("y.toml"),
+        )
+        .unwrap_err();
         let text = err.to_string();
-        assert!(text.contains("y.toml") && text.contains("bogus") && text.contains("line 2"), "{text}");
+        assert!(
+            text.contains("y.toml") && text.contains("bogus") && text.contains("line 2"),
+            "{text}"
+        );
     }
 
     #[test]
     fn nan_is_rejected() {
-        let err = parse::<Sample>("gain = nan\n[inner]\nmass = 1\n", Path::new("z.toml")).unwrap_err();
+        let err =
+            parse::<Sample>("gain = nan\n[inner]\nmass = 1\n", Path::new("z.toml")).unwrap_err();
         assert_eq!(err.field_errors()[0].field, "gain");
     }
 }

@@ -78,7 +78,13 @@ impl Validate for ToolConfig {
         v.range_each("center_of_mass", &self.center_of_mass, -0.5, 0.5, "m");
         v.range_each("inertia", &self.inertia[..3], 0.0, 1.0, "kg m^2");
         v.range_each("inertia", &self.inertia[3..], -1.0, 1.0, "kg m^2");
-        v.range_each("flange_from_palm.xyz", &self.flange_from_palm.xyz, -0.5, 0.5, "m");
+        v.range_each(
+            "flange_from_palm.xyz",
+            &self.flange_from_palm.xyz,
+            -0.5,
+            0.5,
+            "m",
+        );
         v.range_each(
             "flange_from_palm.rpy",
             &self.flange_from_palm.rpy,

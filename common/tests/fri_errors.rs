@@ -86,7 +86,10 @@ fn bad_crc() {
     datagram[20] ^= 1;
     assert!(matches!(
         CommandMessage::decode(&datagram),
-        Err(FriError::BadCrc { received: 0xf6c6_244c, .. })
+        Err(FriError::BadCrc {
+            received: 0xf6c6_244c,
+            ..
+        })
     ));
 }
 
@@ -134,7 +137,9 @@ fn invalid_protobuf() {
     ));
     // an 11-byte varint
     assert!(matches!(
-        CommandMessage::decode(&frame(&[0xa0, 0x01, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01])),
+        CommandMessage::decode(&frame(&[
+            0xa0, 0x01, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x01
+        ])),
         Err(FriError::InvalidProtobuf { .. })
     ));
     // a group closed with another field number
@@ -262,7 +267,10 @@ fn string_too_long() {
         CommandMessage::decode(&datagram),
         Err(FriError::StringTooLong { len: 65 })
     );
-    assert_eq!(Name::new(&"x".repeat(65)), Err(FriError::StringTooLong { len: 65 }));
+    assert_eq!(
+        Name::new(&"x".repeat(65)),
+        Err(FriError::StringTooLong { len: 65 })
+    );
     assert_eq!(Name::new(&"x".repeat(64)).map(|n| n.as_str().len()), Ok(64));
 }
 
@@ -280,7 +288,8 @@ fn too_many_io_values() {
     );
     let mut command = ClientCommand::torque(1, 2, [0.0; 7], [0.0; 7]);
     for i in 0..MAX_IO_VALUES {
-        let value = IoValue::boolean(&format!("io{i}"), IoDirection::Output, true).expect("name fits");
+        let value =
+            IoValue::boolean(&format!("io{i}"), IoDirection::Output, true).expect("name fits");
         command = command.write_io(value).expect("within capacity");
     }
     let extra = IoValue::boolean("extra", IoDirection::Output, true).expect("name fits");
@@ -312,7 +321,10 @@ fn unknown_enum_value() {
             value: 9
         })
     );
-    assert_eq!(SessionState::try_from(4), Ok(SessionState::CommandingActive));
+    assert_eq!(
+        SessionState::try_from(4),
+        Ok(SessionState::CommandingActive)
+    );
     assert_eq!(ConnectionQuality::try_from(2), Ok(ConnectionQuality::Good));
 }
 
@@ -377,7 +389,10 @@ fn packed_joint_values_are_accepted() {
     payload.extend_from_slice(&[0x12, data.len() as u8]);
     payload.extend_from_slice(&data);
     let decoded = CommandMessage::decode(&frame(&payload)).expect("packed decodes");
-    assert_eq!(decoded, CommandMessage::decode(CMD_27).expect("cmd_27 decodes"));
+    assert_eq!(
+        decoded,
+        CommandMessage::decode(CMD_27).expect("cmd_27 decodes")
+    );
 }
 
 #[test]
@@ -387,7 +402,8 @@ fn unknown_fields_are_skipped() {
         0xad, 0x01, 1, 2, 3, 4, // field 21, fixed32
         0xb1, 0x01, 1, 2, 3, 4, 5, 6, 7, 8, // field 22, fixed64
         0xb2, 0x01, 2, 0xaa, 0xbb, // field 22, 2 bytes
-        0xbb, 0x01, 0x08, 0x01, 0xc3, 0x01, 0xc4, 0x01, 0xbc, 0x01, // group 23 holding group 24
+        0xbb, 0x01, 0x08, 0x01, 0xc3, 0x01, 0xc4, 0x01, 0xbc,
+        0x01, // group 23 holding group 24
     ];
     let mut header_with_unknown = vec![0x0a, 0x08 + unknown.len() as u8];
     header_with_unknown.extend_from_slice(&unknown);
@@ -420,8 +436,14 @@ fn convenience_accessors() {
     let len = monitoring.encode(&mut out).expect("encodes");
     let decoded = MonitoringMessage::decode(&out[..len]).expect("decodes");
     assert_eq!(decoded.timestamp_ns(), Some(12_000_000_345));
-    assert_eq!(decoded.read_io("hand_closed").and_then(IoValue::as_bool), Some(true));
-    assert_eq!(decoded.read_io("grip").and_then(|io| io.analog_value), Some(0.25));
+    assert_eq!(
+        decoded.read_io("hand_closed").and_then(IoValue::as_bool),
+        Some(true)
+    );
+    assert_eq!(
+        decoded.read_io("grip").and_then(|io| io.analog_value),
+        Some(0.25)
+    );
     assert_eq!(decoded.read_io("grip").and_then(IoValue::as_bool), None);
     assert_eq!(decoded.read_io("missing"), None);
 
@@ -431,6 +453,9 @@ fn convenience_accessors() {
     let len = command.encode(&mut out).expect("encodes");
     let decoded = CommandMessage::decode(&out[..len]).expect("decodes");
     assert_eq!(&decoded, command.message());
-    assert_eq!(decoded.write_io("mode").and_then(|io| io.digital_value), Some(3));
+    assert_eq!(
+        decoded.write_io("mode").and_then(|io| io.digital_value),
+        Some(3)
+    );
     assert_eq!(decoded.joint_torque(), Some(&[2.0; 7]));
 }

@@ -19,7 +19,9 @@ fn to_proto_joints(values: &Option<[f64; 7]>) -> Option<proto::JointValues> {
 }
 
 fn to_proto_cartesian(values: &Option<[f64; 6]>) -> Option<proto::CartesianVector> {
-    values.map(|v| proto::CartesianVector { element: v.to_vec() })
+    values.map(|v| proto::CartesianVector {
+        element: v.to_vec(),
+    })
 }
 
 fn to_proto_timestamp(t: &TimeStamp) -> proto::TimeStamp {
@@ -76,7 +78,10 @@ fn to_proto_monitoring(m: &MonitoringMessage) -> proto::FriMonitoringMessage {
             external_torque: to_proto_joints(&d.external_torque),
             external_force: to_proto_cartesian(&d.external_force),
             read_io_request: d.read_io_request.iter().map(to_proto_io).collect(),
-            measured_cartesian_pose: d.measured_cartesian_pose.as_ref().map(to_proto_transformation),
+            measured_cartesian_pose: d
+                .measured_cartesian_pose
+                .as_ref()
+                .map(to_proto_transformation),
             measured_redundancy_information: d
                 .measured_redundancy_information
                 .as_ref()
@@ -156,13 +161,16 @@ fn timestamp() -> impl Strategy<Value = TimeStamp> {
 }
 
 fn transformation() -> impl Strategy<Value = Transformation> {
-    (name(), prop::array::uniform7(finite()), prop::option::of(timestamp())).prop_map(
-        |(name, element, timestamp)| Transformation {
+    (
+        name(),
+        prop::array::uniform7(finite()),
+        prop::option::of(timestamp()),
+    )
+        .prop_map(|(name, element, timestamp)| Transformation {
             name,
             element,
             timestamp,
-        },
-    )
+        })
 }
 
 fn transformations() -> impl Strategy<Value = Transformations> {
@@ -203,11 +211,9 @@ fn redundancy() -> impl Strategy<Value = RedundancyInformation> {
 }
 
 fn header() -> impl Strategy<Value = Header> {
-    (any::<u32>(), any::<u32>()).prop_map(|(sequence_counter, reflected_sequence_counter)| {
-        Header {
-            sequence_counter,
-            reflected_sequence_counter,
-        }
+    (any::<u32>(), any::<u32>()).prop_map(|(sequence_counter, reflected_sequence_counter)| Header {
+        sequence_counter,
+        reflected_sequence_counter,
     })
 }
 
@@ -412,11 +418,9 @@ fn command_data() -> impl Strategy<Value = CommandData> {
 }
 
 fn command() -> impl Strategy<Value = CommandMessage> {
-    (header(), prop::option::of(command_data())).prop_map(|(header, command_data)| {
-        CommandMessage {
-            header,
-            command_data,
-        }
+    (header(), prop::option::of(command_data())).prop_map(|(header, command_data)| CommandMessage {
+        header,
+        command_data,
     })
 }
 

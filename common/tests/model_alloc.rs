@@ -4,7 +4,9 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use common::model::{Frame, JointVector, RobotModel, Terms, cartesian_inertia, jacobian_transpose_pinv};
+use common::model::{
+    Frame, JointVector, RobotModel, Terms, cartesian_inertia, jacobian_transpose_pinv,
+};
 use nalgebra::{Point3, Vector3};
 
 struct Counting;
@@ -41,8 +43,12 @@ fn allocations_during(f: impl FnOnce()) -> usize {
 
 #[test]
 fn evaluating_the_model_allocates_nothing() {
-    let urdf = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/robot/iiwa14.urdf"));
-    let model = RobotModel::from_urdf_str(urdf, "lbr_link_ee", Vector3::new(0.0, 0.0, -9.81)).expect("URDF loads");
+    let urdf = include_str!(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/robot/iiwa14.urdf"
+    ));
+    let model = RobotModel::from_urdf_str(urdf, "lbr_link_ee", Vector3::new(0.0, 0.0, -9.81))
+        .expect("URDF loads");
     let q = JointVector::from_column_slice(&[0.2, 0.6, -0.3, -1.1, 0.4, 0.9, -0.5]);
     let qd = JointVector::from_column_slice(&[0.5, -0.2, 0.3, 0.7, -0.4, 0.1, 0.9]);
     let mut terms = Terms::default();
@@ -53,9 +59,12 @@ fn evaluating_the_model_allocates_nothing() {
         let pinv = jacobian_transpose_pinv(&terms.jacobian, 0.01);
         checksum += lambda.sum() + pinv.sum();
         checksum += model.mass_matrix(&q).sum() + model.gravity_torque(&q).sum();
-        checksum += model.coriolis_torque(&q, &qd).sum() + model.inverse_dynamics(&q, &qd, &qd).sum();
+        checksum +=
+            model.coriolis_torque(&q, &qd).sum() + model.inverse_dynamics(&q, &qd, &qd).sum();
         checksum += model.jacobian(&q, Frame::Flange).sum();
-        checksum += model.point_jacobian(&q, 4, &Point3::new(0.0, 0.05, 0.1)).sum();
+        checksum += model
+            .point_jacobian(&q, 4, &Point3::new(0.0, 0.05, 0.1))
+            .sum();
         checksum += model.tcp_pose(&q).translation.x + model.flange_pose(&q).translation.y;
         checksum += model.link_poses(&q)[7].translation.z;
     });

@@ -61,7 +61,13 @@ fn pose_matrix(p: &Isometry3<f64>) -> DMatrix<f64> {
 }
 
 fn golden_pose(p: &Pose) -> DMatrix<f64> {
-    DMatrix::from_fn(3, 4, |r, c| if c < 3 { p.rotation[r][c] } else { p.translation[r] })
+    DMatrix::from_fn(3, 4, |r, c| {
+        if c < 3 {
+            p.rotation[r][c]
+        } else {
+            p.translation[r]
+        }
+    })
 }
 
 /// Worst violation of the tolerance, as a multiple of it (≤ 1 passes).
@@ -76,10 +82,15 @@ fn worst(ours: &DMatrix<f64>, theirs: &DMatrix<f64>) -> f64 {
 #[test]
 fn model_agrees_with_pinocchio() {
     let golden = golden();
-    assert!(golden.samples.len() >= 200, "golden file has {} samples", golden.samples.len());
+    assert!(
+        golden.samples.len() >= 200,
+        "golden file has {} samples",
+        golden.samples.len()
+    );
     let urdf = std::fs::read_to_string(workspace().join(&golden.urdf)).expect("URDF readable");
-    let mut model = RobotModel::from_urdf_str(&urdf, &golden.flange_link, Vector3::from(golden.gravity))
-        .expect("URDF loads");
+    let mut model =
+        RobotModel::from_urdf_str(&urdf, &golden.flange_link, Vector3::from(golden.gravity))
+            .expect("URDF loads");
     model.set_tcp(golden.flange_from_tcp.isometry());
 
     let mut terms = Terms::default();
@@ -89,12 +100,32 @@ fn model_agrees_with_pinocchio() {
         let qd = JointVector::from(s.qd);
         model.compute_all(&q, &qd, Frame::Tcp, &mut terms);
         let checks = [
-            ("flange pose", pose_matrix(&terms.flange), golden_pose(&s.flange)),
+            (
+                "flange pose",
+                pose_matrix(&terms.flange),
+                golden_pose(&s.flange),
+            ),
             ("tcp pose", pose_matrix(&terms.tcp), golden_pose(&s.tcp)),
-            ("jacobian", DMatrix::from_column_slice(6, DOF, terms.jacobian.as_slice()), rows(&s.jacobian_tcp)),
-            ("mass matrix", DMatrix::from_column_slice(DOF, DOF, terms.mass_matrix.as_slice()), rows(&s.mass_matrix)),
-            ("gravity", DMatrix::from_column_slice(DOF, 1, terms.gravity.as_slice()), DMatrix::from_column_slice(DOF, 1, &s.gravity)),
-            ("coriolis", DMatrix::from_column_slice(DOF, 1, terms.coriolis.as_slice()), DMatrix::from_column_slice(DOF, 1, &s.coriolis)),
+            (
+                "jacobian",
+                DMatrix::from_column_slice(6, DOF, terms.jacobian.as_slice()),
+                rows(&s.jacobian_tcp),
+            ),
+            (
+                "mass matrix",
+                DMatrix::from_column_slice(DOF, DOF, terms.mass_matrix.as_slice()),
+                rows(&s.mass_matrix),
+            ),
+            (
+                "gravity",
+                DMatrix::from_column_slice(DOF, 1, terms.gravity.as_slice()),
+                DMatrix::from_column_slice(DOF, 1, &s.gravity),
+            ),
+            (
+                "coriolis",
+                DMatrix::from_column_slice(DOF, 1, terms.coriolis.as_slice()),
+                DMatrix::from_column_slice(DOF, 1, &s.coriolis),
+            ),
         ];
         for (what, ours, theirs) in checks {
             let w = worst(&ours, &theirs);
@@ -103,14 +134,20 @@ fn model_agrees_with_pinocchio() {
             }
         }
     }
-    assert!(failures.is_empty(), "{} disagreements:\n{}", failures.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} disagreements:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
 }
 
 #[test]
 fn golden_tcp_is_the_configured_palm_frame() {
     let golden = golden();
-    let cfg = common::robot::RobotConfig::load(&workspace().join("config/robot/iiwa14-softhand.toml"))
-        .expect("sample config loads");
+    let cfg =
+        common::robot::RobotConfig::load(&workspace().join("config/robot/iiwa14-softhand.toml"))
+            .expect("sample config loads");
     assert_eq!(golden.flange_from_tcp, cfg.tool.flange_from_palm);
     assert_eq!(golden.flange_link, cfg.flange_link);
     assert_eq!(golden.gravity, cfg.gravity);

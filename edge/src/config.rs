@@ -163,7 +163,8 @@ pub struct HomingConfig {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ReachConfig {
-    /// Pre-grasp point: this far back from the grasp point along −z_g, m.
+    /// Pre-grasp point: this far back from the grasp point against the palm
+    /// normal (TCP z at the grasp pose), m.
     pub pre_grasp_distance: f64,
     /// Arrival at the grasp point must happen this long after the segment ended, s.
     pub settle_timeout_s: f64,
@@ -174,7 +175,8 @@ pub struct ReachConfig {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AdjustConfig {
-    /// Directions to advance along, grasp frame, unit vectors (at most 3).
+    /// Directions to advance along, in the TCP frame at the grasp pose, unit
+    /// vectors (at most 3).
     pub axes: Vec<[f64; 3]>,
     /// Advance speed, m/s.
     pub speed: f64,
@@ -207,7 +209,7 @@ pub struct GraspConfig {
 pub struct PickConfig {
     /// Lift along base +z, m.
     pub lift: f64,
-    /// Pull back from the wall along −z_g (horizontal part), m.
+    /// Pull back from the wall against the palm normal (horizontal part), m.
     pub pull_back: f64,
     /// Extra time in Pick after the segment ends, so K can settle, s.
     pub settle_s: f64,
@@ -315,7 +317,11 @@ impl Validate for EdgeConfig {
         v.nested("targets", &self.targets);
         let c = &self.controller;
         for (name, law, k) in [
-            ("translation", &self.selftune.translation, c.stiffness_translational),
+            (
+                "translation",
+                &self.selftune.translation,
+                c.stiffness_translational,
+            ),
             ("rotation", &self.selftune.rotation, c.stiffness_rotational),
         ] {
             if !(law.k_min <= k && k <= law.k_max) {
@@ -359,10 +365,28 @@ impl Validate for EdgeConfig {
 
 impl Validate for ControllerConfig {
     fn validate(&self, v: &mut Validator) {
-        v.range("stiffness_translational", self.stiffness_translational, 0.0, 5000.0, "N/m");
-        v.range("stiffness_rotational", self.stiffness_rotational, 0.0, 500.0, "Nm/rad");
+        v.range(
+            "stiffness_translational",
+            self.stiffness_translational,
+            0.0,
+            5000.0,
+            "N/m",
+        );
+        v.range(
+            "stiffness_rotational",
+            self.stiffness_rotational,
+            0.0,
+            500.0,
+            "Nm/rad",
+        );
         v.range("damping_ratio", self.damping_ratio, 0.0, 2.0, "");
-        v.range("velocity_filter_hz", self.velocity_filter_hz, 1.0, 500.0, "Hz");
+        v.range(
+            "velocity_filter_hz",
+            self.velocity_filter_hz,
+            1.0,
+            500.0,
+            "Hz",
+        );
         v.range("fext_pinv_damping", self.fext_pinv_damping, 0.0, 1.0, "");
         v.range("max_cycle_gap_s", self.max_cycle_gap_s, 0.001, 1.0, "s");
         v.nested("nullspace", &self.nullspace);
@@ -395,7 +419,10 @@ impl Validate for AxisLaw {
         v.range("f_max", self.f_max, 0.0, 1000.0, "");
         v.range("dx_max", self.dx_max, 0.0, 1.0, "");
         if self.k_min > self.k_max {
-            v.error("k_min", format!("{} exceeds k_max ({})", self.k_min, self.k_max));
+            v.error(
+                "k_min",
+                format!("{} exceeds k_max ({})", self.k_min, self.k_max),
+            );
         }
     }
 }
@@ -406,14 +433,50 @@ impl Validate for FsmConfig {
         v.range("motion.linear_speed", m.linear_speed, 0.01, 1.0, "m/s");
         v.range("motion.angular_speed", m.angular_speed, 0.01, 2.0, "rad/s");
         v.range("motion.min_duration_s", m.min_duration_s, 0.1, 60.0, "s");
-        v.range("motion.position_tolerance", m.position_tolerance, 0.001, 0.2, "m");
-        v.range("motion.orientation_tolerance", m.orientation_tolerance, 0.001, 1.0, "rad");
-        v.range("motion.resume_tolerance", m.resume_tolerance, 0.001, 0.5, "m");
+        v.range(
+            "motion.position_tolerance",
+            m.position_tolerance,
+            0.001,
+            0.2,
+            "m",
+        );
+        v.range(
+            "motion.orientation_tolerance",
+            m.orientation_tolerance,
+            0.001,
+            1.0,
+            "rad",
+        );
+        v.range(
+            "motion.resume_tolerance",
+            m.resume_tolerance,
+            0.001,
+            0.5,
+            "m",
+        );
         let h = &self.homing;
-        v.range("homing.settle_timeout_s", h.settle_timeout_s, 0.0, 120.0, "s");
+        v.range(
+            "homing.settle_timeout_s",
+            h.settle_timeout_s,
+            0.0,
+            120.0,
+            "s",
+        );
         let r = &self.reach;
-        v.range("reach.pre_grasp_distance", r.pre_grasp_distance, 0.0, 0.5, "m");
-        v.range("reach.settle_timeout_s", r.settle_timeout_s, 0.0, 120.0, "s");
+        v.range(
+            "reach.pre_grasp_distance",
+            r.pre_grasp_distance,
+            0.0,
+            0.5,
+            "m",
+        );
+        v.range(
+            "reach.settle_timeout_s",
+            r.settle_timeout_s,
+            0.0,
+            120.0,
+            "s",
+        );
         v.range_each(
             "reach.grasp_from_tcp_rpy",
             &r.grasp_from_tcp_rpy,
@@ -441,7 +504,13 @@ impl Validate for FsmConfig {
         if a.min_travel > a.max_travel {
             v.error("adjust.min_travel", "exceeds adjust.max_travel");
         }
-        v.range("grasp.closed_threshold", self.grasp.closed_threshold, 0.05, 1.0, "");
+        v.range(
+            "grasp.closed_threshold",
+            self.grasp.closed_threshold,
+            0.05,
+            1.0,
+            "",
+        );
         v.range("grasp.timeout_s", self.grasp.timeout_s, 0.1, 60.0, "s");
         let p = &self.pick;
         v.range("pick.lift", p.lift, 0.0, 0.8, "m");
@@ -451,7 +520,13 @@ impl Validate for FsmConfig {
         if p.confirm_lift > p.lift {
             v.error("pick.confirm_lift", "exceeds pick.lift");
         }
-        v.range("pick.payload_min_force", p.payload_min_force, 0.1, 200.0, "N");
+        v.range(
+            "pick.payload_min_force",
+            p.payload_min_force,
+            0.1,
+            200.0,
+            "N",
+        );
         v.range("pick.lost_force", p.lost_force, 0.0, 200.0, "N");
         if p.lost_force >= p.payload_min_force {
             v.error("pick.lost_force", "must be below pick.payload_min_force");
@@ -468,7 +543,10 @@ impl Validate for FsmConfig {
         let u = &self.ungrasp;
         v.range("ungrasp.open_threshold", u.open_threshold, 0.0, 0.95, "");
         if u.open_threshold >= self.grasp.closed_threshold {
-            v.error("ungrasp.open_threshold", "must be below grasp.closed_threshold");
+            v.error(
+                "ungrasp.open_threshold",
+                "must be below grasp.closed_threshold",
+            );
         }
         v.range("ungrasp.timeout_s", u.timeout_s, 0.1, 60.0, "s");
         v.range("ungrasp.retreat", u.retreat, 0.0, 0.5, "m");
@@ -500,14 +578,56 @@ impl Validate for SafetyConfig {
                 "rad/s",
             );
         }
-        v.range("torque_rate_limit", self.torque_rate_limit, 1.0, 1e6, "Nm/s");
+        v.range(
+            "torque_rate_limit",
+            self.torque_rate_limit,
+            1.0,
+            1e6,
+            "Nm/s",
+        );
         v.range("position_margin", self.position_margin, 0.0, 0.5, "rad");
-        v.range("position_stiffness", self.position_stiffness, 0.0, 1000.0, "Nm/rad");
-        v.range("velocity_soft_fraction", self.velocity_soft_fraction, 0.1, 1.0, "");
-        v.range("velocity_damping", self.velocity_damping, 0.0, 100.0, "Nm s/rad");
-        v.range("cartesian_speed_limit", self.cartesian_speed_limit, 0.01, 3.0, "m/s");
-        v.range("external_force_limit", self.external_force_limit, 1.0, 1000.0, "N");
-        v.range("external_torque_limit", self.external_torque_limit, 0.1, 300.0, "Nm");
+        v.range(
+            "position_stiffness",
+            self.position_stiffness,
+            0.0,
+            1000.0,
+            "Nm/rad",
+        );
+        v.range(
+            "velocity_soft_fraction",
+            self.velocity_soft_fraction,
+            0.1,
+            1.0,
+            "",
+        );
+        v.range(
+            "velocity_damping",
+            self.velocity_damping,
+            0.0,
+            100.0,
+            "Nm s/rad",
+        );
+        v.range(
+            "cartesian_speed_limit",
+            self.cartesian_speed_limit,
+            0.01,
+            3.0,
+            "m/s",
+        );
+        v.range(
+            "external_force_limit",
+            self.external_force_limit,
+            1.0,
+            1000.0,
+            "N",
+        );
+        v.range(
+            "external_torque_limit",
+            self.external_torque_limit,
+            0.1,
+            300.0,
+            "Nm",
+        );
         v.range("hold_stiffness", self.hold_stiffness, 0.0, 500.0, "Nm/rad");
         v.range("hold_damping", self.hold_damping, 0.0, 100.0, "Nm s/rad");
     }
@@ -545,7 +665,10 @@ pub(crate) mod tests {
         let text = SAMPLE.replace("k_min = 100.0", "k_min = 150.0");
         let err = EdgeConfig::parse(&text, Path::new("edge.toml")).unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("edge.toml") && msg.contains("selftune.translation"), "{msg}");
+        assert!(
+            msg.contains("edge.toml") && msg.contains("selftune.translation"),
+            "{msg}"
+        );
     }
 
     #[test]

@@ -17,8 +17,8 @@ use crate::config::EdgeConfig;
 use crate::controller::selftune::SelfTuner;
 use crate::controller::{self, Gains, Operational};
 use crate::expectancy::{FieldTracker, interaction_expectancy};
-use crate::fsm::{FieldOp, Fsm, FsmInput, Outcome, TaskTarget};
 pub use crate::fsm::FsmState;
+use crate::fsm::{FieldOp, Fsm, FsmInput, Outcome, TaskTarget};
 use crate::safety::{FaultSource, LimitCause, Safety, SafetyInput, TripCause};
 
 /// Targets kept from one set; later ones are dropped.
@@ -91,22 +91,57 @@ impl Default for FsmState {
 /// Something the edge reports; `Copy` and heap-free so the RT thread can queue it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Event {
-    StateChanged { t_ns: u64, from: FsmState, to: FsmState },
-    SafetyTrip { t_ns: u64, cause: TripCause },
+    StateChanged {
+        t_ns: u64,
+        from: FsmState,
+        to: FsmState,
+    },
+    SafetyTrip {
+        t_ns: u64,
+        cause: TripCause,
+    },
     /// A safety limit started shaping the torque (reported when it starts).
-    SafetyLimit { t_ns: u64, cause: LimitCause },
-    Fault { t_ns: u64, what: FaultSource },
-    TaskEnded { t_ns: u64, outcome: Outcome },
+    SafetyLimit {
+        t_ns: u64,
+        cause: LimitCause,
+    },
+    Fault {
+        t_ns: u64,
+        what: FaultSource,
+    },
+    TaskEnded {
+        t_ns: u64,
+        outcome: Outcome,
+    },
     /// Adjust found nothing where vision put the target.
-    ReperceiveRequested { t_ns: u64 },
+    ReperceiveRequested {
+        t_ns: u64,
+    },
     /// The payload's weight confirmed the grasp, N.
-    GraspConfirmed { t_ns: u64, weight_n: f64 },
-    ObjectLost { t_ns: u64 },
+    GraspConfirmed {
+        t_ns: u64,
+        weight_n: f64,
+    },
+    ObjectLost {
+        t_ns: u64,
+    },
     /// Place Down stopped lowering: with ground contact, or at its lowest point.
-    GroundContact { t_ns: u64, found: bool },
-    CommandingChanged { t_ns: u64, commanding: bool },
-    CommandIgnored { t_ns: u64, command: TaskCommand },
-    TargetsAccepted { t_ns: u64, count: u8 },
+    GroundContact {
+        t_ns: u64,
+        found: bool,
+    },
+    CommandingChanged {
+        t_ns: u64,
+        commanding: bool,
+    },
+    CommandIgnored {
+        t_ns: u64,
+        command: TaskCommand,
+    },
+    TargetsAccepted {
+        t_ns: u64,
+        count: u8,
+    },
 }
 
 pub trait EventSink {
@@ -278,14 +313,22 @@ impl Edge {
             SessionState::CommandingWait | SessionState::CommandingActive
         ) && input.quality as i32 >= ConnectionQuality::Good as i32;
         if commanding != self.commanding {
-            events.push(Event::CommandingChanged { t_ns: t, commanding });
+            events.push(Event::CommandingChanged {
+                t_ns: t,
+                commanding,
+            });
         }
 
         let measured_ok = input.q.iter().chain(self.qd.iter()).all(|v| v.is_finite());
         let op = if measured_ok {
             self.model
                 .compute_all(&input.q, &self.qd, Frame::Tcp, &mut self.terms);
-            Operational::new(&self.terms, &self.qd, &input.tau_external, self.cfg.controller.fext_pinv_damping)
+            Operational::new(
+                &self.terms,
+                &self.qd,
+                &input.tau_external,
+                self.cfg.controller.fext_pinv_damping,
+            )
         } else {
             None
         };
@@ -432,12 +475,22 @@ impl Edge {
         if self.t_prev.is_none_or(|prev| t > prev) {
             self.t_prev = Some(t);
         }
-        if dt <= self.cfg.controller.max_cycle_gap_s { dt } else { 0.0 }
+        if dt <= self.cfg.controller.max_cycle_gap_s {
+            dt
+        } else {
+            0.0
+        }
     }
 
     /// Pauses a running task while FRI does not command; on return it resumes if
     /// the arm is still at X_d, and ends the task otherwise.
-    fn supervise_commanding(&mut self, commanding: bool, x_a: &Isometry3<f64>, t: u64, events: &mut impl EventSink) {
+    fn supervise_commanding(
+        &mut self,
+        commanding: bool,
+        x_a: &Isometry3<f64>,
+        t: u64,
+        events: &mut impl EventSink,
+    ) {
         let was = self.commanding;
         self.commanding = commanding;
         if was && !commanding && self.fsm.is_running() && !self.paused {
@@ -481,22 +534,34 @@ impl Edge {
                     self.fsm.start(target, self.task_ns, t, events);
                 }
                 TaskCommand::Pause if running && !self.paused => self.paused = true,
-                TaskCommand::Resume if running && self.paused && !self.suspended => self.paused = false,
+                TaskCommand::Resume if running && self.paused && !self.suspended => {
+                    self.paused = false
+                }
                 TaskCommand::Abort if running => {
                     self.paused = false;
                     self.suspended = false;
                     let here = self.fsm.desired(self.task_ns).pose;
                     let hold = if self.commanding { here } else { *x_a };
-                    self.fsm.stop(Outcome::Aborted, hold, self.task_ns, t, events);
+                    self.fsm
+                        .stop(Outcome::Aborted, hold, self.task_ns, t, events);
                 }
-                _ => events.push(Event::CommandIgnored { t_ns: t, command: cmd }),
+                _ => events.push(Event::CommandIgnored {
+                    t_ns: t,
+                    command: cmd,
+                }),
             }
         }
     }
 
     /// The measured state is not usable: zero overlay, the hold latched, the task
     /// stopped.
-    fn fault(&mut self, input: &CycleInput, out: &mut CycleOutput, commanding: bool, events: &mut impl EventSink) {
+    fn fault(
+        &mut self,
+        input: &CycleInput,
+        out: &mut CycleOutput,
+        commanding: bool,
+        events: &mut impl EventSink,
+    ) {
         let t = input.robot_time_ns;
         if !self.faulted {
             events.push(Event::Fault {
@@ -551,5 +616,301 @@ fn describe(e: &GeometryError) -> &'static str {
         GeometryError::DegenerateField => "degenerate interaction field",
         GeometryError::OutOfRange(what) => what,
         GeometryError::Json(_) => "malformed",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::tests::sample;
+    use crate::controller::trajectory::PoseSample;
+    use common::robot::RobotConfig;
+    use std::path::Path;
+
+    fn model() -> RobotModel {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot/iiwa14-softhand.toml");
+        RobotModel::from_config(&RobotConfig::load(&path).expect("robot config")).expect("model")
+    }
+
+    #[derive(Default)]
+    struct Log(Vec<Event>);
+    impl EventSink for Log {
+        fn push(&mut self, e: Event) {
+            self.0.push(e);
+        }
+    }
+
+    /// M q̈ = τ_cmd + τ_payload − c q̇ (gravity of arm and tool compensated, as the
+    /// KUKA controller does); the payload is a force at the TCP, which is also
+    /// what the external-torque estimate reports.
+    struct Plant {
+        model: RobotModel,
+        terms: Terms,
+        q: JointVector,
+        qd: JointVector,
+    }
+
+    impl Plant {
+        fn payload_torque(&mut self, wrench: &Vector6<f64>) -> JointVector {
+            self.model
+                .compute_all(&self.q, &self.qd, Frame::Tcp, &mut self.terms);
+            self.terms.jacobian.transpose() * wrench
+        }
+
+        fn advance(&mut self, tau: &JointVector, tau_ext: &JointVector, dt: f64) {
+            self.model
+                .compute_all(&self.q, &self.qd, Frame::Tcp, &mut self.terms);
+            let rhs = tau + tau_ext - self.qd * 0.5 - self.terms.coriolis;
+            let qdd = self.terms.mass_matrix.cholesky().expect("M").solve(&rhs);
+            self.qd += qdd * dt;
+            self.q += self.qd * dt;
+        }
+    }
+
+    /// Holds X_d at the start pose under a 2 kg payload loaded over 0.5 s;
+    /// returns K_z after 4 s and the final sag.
+    fn hold_under_load(expected: bool, mass: f64) -> (f64, f64) {
+        let cfg = sample();
+        let model = model();
+        let q0 = JointVector::from(cfg.fsm.homing.q);
+        let mut plant = Plant {
+            terms: Terms::default(),
+            q: q0,
+            qd: JointVector::zeros(),
+            model: model.clone(),
+        };
+        let x_d = model.tcp_pose(&q0);
+        let desired = PoseSample {
+            pose: x_d,
+            twist: Vector6::zeros(),
+        };
+        let c = &cfg.controller;
+        let k0 = Vector6::new(100.0, 100.0, 100.0, 20.0, 20.0, 20.0);
+        let mut tuner = SelfTuner::new(&cfg.selftune, k0);
+        let mut terms = Terms::default();
+        let dt = 0.001;
+        let mut qd_est = JointVector::zeros();
+        let mut q_prev = q0;
+        for i in 0..4000 {
+            let t = i as f64 * dt;
+            let load = (t / 0.5).min(1.0) * mass * 9.81;
+            let tau_ext = plant.payload_torque(&Vector6::new(0.0, 0.0, -load, 0.0, 0.0, 0.0));
+            let raw = (plant.q - q_prev) / dt;
+            q_prev = plant.q;
+            qd_est += (raw - qd_est) * 0.3;
+            model.compute_all(&plant.q, &qd_est, Frame::Tcp, &mut terms);
+            let op = Operational::new(&terms, &qd_est, &tau_ext, c.fext_pinv_damping).expect("op");
+            tuner.observe(&op.f_ext, dt);
+            let error = controller::impedance::pose_error(&x_d, &terms.tcp);
+            tuner.adapt(&error, dt, expected);
+            let k = *tuner.stiffness();
+            let cmd = controller::torque(
+                &terms.jacobian,
+                &op,
+                &plant.q,
+                &qd_est,
+                &terms.tcp,
+                &desired,
+                &Gains {
+                    stiffness: &k,
+                    damping_ratio: c.damping_ratio,
+                    nullspace_stiffness: c.nullspace.stiffness,
+                    nullspace_damping: c.nullspace.damping,
+                    preferred: &q0,
+                },
+            );
+            plant.advance(&cmd.tau, &tau_ext, dt);
+        }
+        let sag = x_d.translation.z - model.tcp_pose(&plant.q).translation.z;
+        (tuner.stiffness()[2], sag)
+    }
+
+    #[test]
+    fn payload_raises_k_z_only_when_interaction_is_expected() {
+        let (k_on, sag_on) = hold_under_load(true, 2.0);
+        let (k_off, sag_off) = hold_under_load(false, 2.0);
+        assert_eq!(k_off, 100.0, "K unchanged with I_e false");
+        assert!(
+            sag_off > 0.15,
+            "compliant: 19.6 N on 100 N/m sags ~0.2 m, got {sag_off}"
+        );
+        assert!(k_on > 500.0, "K_z rose to {k_on}");
+        assert!(
+            sag_on < 0.5 * sag_off,
+            "stiffer holds better: {sag_on} vs {sag_off}"
+        );
+        let (k_light, _) = hold_under_load(true, 0.7);
+        eprintln!(
+            "K_z 2 kg {k_on:.0} N/m (sag {sag_on:.4} m, fixed {sag_off:.4} m), 0.7 kg {k_light:.0} N/m"
+        );
+        assert!(
+            k_light < k_on && k_light > 100.0,
+            "0.7 kg: {k_light}, 2 kg: {k_on}"
+        );
+    }
+
+    #[test]
+    fn nullspace_torque_does_not_accelerate_the_tcp() {
+        let model = model();
+        let q = JointVector::from([0.2, -0.3, 0.4, -1.6, 0.3, -0.4, 1.2]);
+        let qd = JointVector::from([0.1, -0.2, 0.05, 0.3, -0.1, 0.2, 0.0]);
+        let mut terms = Terms::default();
+        model.compute_all(&q, &qd, Frame::Tcp, &mut terms);
+        let op = Operational::new(&terms, &qd, &JointVector::zeros(), 0.0).expect("op");
+        let preferred = JointVector::from(sample().fsm.homing.q);
+        let tau = controller::nullspace::posture_torque(
+            &q,
+            &qd,
+            &preferred,
+            10.0,
+            1.0,
+            &terms.jacobian,
+            &op.inertia,
+            &op.mass_cholesky,
+        );
+        assert!(tau.norm() > 1.0, "the posture task does act: {tau}");
+        let tcp_accel = terms.jacobian * op.mass_cholesky.solve(&tau);
+        assert!(
+            tcp_accel.norm() < 1e-9 * tau.norm().max(1.0) * 1e3,
+            "{tcp_accel}"
+        );
+    }
+
+    fn input(t_ns: u64, q: JointVector, tau_ext: JointVector) -> CycleInput {
+        CycleInput {
+            robot_time_ns: t_ns,
+            q,
+            tau_measured: JointVector::zeros(),
+            tau_external: tau_ext,
+            session: SessionState::CommandingActive,
+            quality: ConnectionQuality::Excellent,
+            hand_measured: 0.0,
+        }
+    }
+
+    /// One second of Edge in closed loop with the plant, pushed sideways at 0.3 s.
+    fn edge_run(session_after: SessionState) -> (Vec<[f64; 7]>, Vec<Event>, CycleOutput) {
+        let cfg = sample();
+        let model = model();
+        let q0 = JointVector::from(cfg.fsm.homing.q);
+        let mut edge = Edge::new(&cfg, model.clone()).expect("edge");
+        let mut plant = Plant {
+            terms: Terms::default(),
+            q: q0,
+            qd: JointVector::zeros(),
+            model,
+        };
+        let mut out = CycleOutput::default();
+        let mut log = Log::default();
+        let mut torques = Vec::new();
+        for i in 0..1000u64 {
+            let push = if i > 300 {
+                Vector6::new(0.0, 10.0, 0.0, 0.0, 0.0, 0.0)
+            } else {
+                Vector6::zeros()
+            };
+            let tau_ext = plant.payload_torque(&push);
+            let mut inp = input(i * 1_000_000, plant.q, tau_ext);
+            if i > 800 {
+                inp.session = session_after;
+            }
+            edge.step(&inp, &mut out, &mut log);
+            torques.push(out.tau_command.into());
+            plant.advance(&out.tau_command, &tau_ext, 0.001);
+        }
+        (torques, log.0, out)
+    }
+
+    #[test]
+    fn step_is_deterministic() {
+        let (a, _, _) = edge_run(SessionState::CommandingActive);
+        let (b, _, _) = edge_run(SessionState::CommandingActive);
+        assert!(
+            a.iter()
+                .zip(&b)
+                .all(|(x, y)| x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits()))
+        );
+        assert!(a[500].iter().any(|v| v.abs() > 0.1), "the push is resisted");
+    }
+
+    #[test]
+    fn losing_commanding_sends_zero_torque() {
+        let (t, events, out) = edge_run(SessionState::MonitoringReady);
+        assert!(!out.commanding);
+        assert_eq!(t[900], [0.0; 7]);
+        assert!(events.iter().any(|e| matches!(
+            e,
+            Event::CommandingChanged {
+                commanding: false,
+                ..
+            }
+        )));
+    }
+
+    #[test]
+    fn non_finite_measurement_gives_zero_overlay_and_a_fault() {
+        let cfg = sample();
+        let mut edge = Edge::new(&cfg, model()).expect("edge");
+        let mut out = CycleOutput::default();
+        let mut log = Log::default();
+        let q0 = JointVector::from(cfg.fsm.homing.q);
+        edge.step(&input(0, q0, JointVector::zeros()), &mut out, &mut log);
+        let mut q = q0;
+        q[2] = f64::NAN;
+        edge.step(
+            &input(1_000_000, q, JointVector::zeros()),
+            &mut out,
+            &mut log,
+        );
+        assert_eq!(out.tau_command, JointVector::zeros());
+        assert!(log.0.iter().any(|e| matches!(
+            e,
+            Event::Fault {
+                what: FaultSource::Measurement,
+                ..
+            }
+        )));
+        let mut tau_ext = JointVector::zeros();
+        tau_ext[0] = f64::INFINITY;
+        let mut edge = Edge::new(&cfg, model()).expect("edge");
+        let mut log = Log::default();
+        edge.step(&input(0, q0, tau_ext), &mut out, &mut log);
+        assert_eq!(out.tau_command, JointVector::zeros());
+        assert!(log.0.iter().any(|e| matches!(
+            e,
+            Event::Fault {
+                what: FaultSource::ExternalForce,
+                ..
+            }
+        )));
+    }
+
+    #[test]
+    fn stale_and_invalid_targets_are_rejected() {
+        let cfg = sample();
+        let mut edge = Edge::new(&cfg, model()).expect("edge");
+        let text = r#"{"frame_stamp_ns": 1000000000, "source": "test", "targets": [{
+            "grasp": {"position": [0.75, 0.0, 0.55], "x_axis": [0,0,1], "y_axis": [0,1,0], "z_axis": [-1,0,0]},
+            "field": {"p0": [0.7, 0, 0], "p1": [0.8, 0, 1.0], "radius": 0.1},
+            "length": 1.0, "confidence": 0.9, "uncertainty_m": 0.01}]}"#;
+        let set = TargetSet::from_json(text).expect("json");
+        assert!(edge.set_targets(&set, 2_000_000_000).is_ok());
+        assert!(matches!(
+            edge.set_targets(&set, 7_000_000_000),
+            Err(TargetRejected::Stale { .. })
+        ));
+        let mut bad = set.clone();
+        bad.targets[0].grasp.y_axis = [0.0, 0.5, 0.0];
+        assert!(matches!(
+            edge.set_targets(&bad, 1_000_000_000),
+            Err(TargetRejected::Invalid { index: 0, .. })
+        ));
+        let mut low = set.clone();
+        low.targets[0].confidence = 0.1;
+        assert_eq!(
+            edge.set_targets(&low, 1_000_000_000),
+            Err(TargetRejected::LowConfidence)
+        );
     }
 }

@@ -50,12 +50,17 @@ impl FieldTracker {
             let length = axis.norm();
             let center = f.p0() + axis * 0.5;
             // parry's cylinder runs along its local y axis.
-            let rotation = UnitQuaternion::rotation_between(&Vector3::y(), &axis)
-                .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+            let rotation =
+                UnitQuaternion::rotation_between(&Vector3::y(), &axis).unwrap_or_else(|| {
+                    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+                });
             let shape = Cylinder::new((length * 0.5) as f32, f.radius as f32);
             (
                 shape,
-                Placement::Fixed(Isometry3::from_parts(Translation3::from(center.coords), rotation)),
+                Placement::Fixed(Isometry3::from_parts(
+                    Translation3::from(center.coords),
+                    rotation,
+                )),
             )
         });
     }

@@ -1,6 +1,7 @@
 //! The FRI client loop, run on the RT thread: it owns the UDP socket and the
 //! [`Edge`], steps the controller on every monitoring message with the robot's
-//! time, and answers inside the cycle in TORQUE mode.
+//! time, and answers inside the cycle in TORQUE mode (torque only while the
+//! session is COMMANDING_WAIT or COMMANDING_ACTIVE).
 //!
 //! It blocks only in `recv_from` (with a timeout, so it notices a stop request)
 //! and allocates nothing after [`FriLoop::new`]: the rings, buffers and histograms
@@ -13,8 +14,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use common::fri::{
-    ClientCommand, FriError, IoDirection, IoValue, MAX_DATAGRAM_LEN, MonitoringMessage,
-    SessionState,
+    ClientCommand, CommandMessage, FriError, Header, IoDirection, IoValue, MAX_DATAGRAM_LEN,
+    MonitoringMessage, SessionState,
 };
 use common::model::JointVector;
 
@@ -184,6 +185,9 @@ impl FriLoop {
             Ok(decoded) => decoded,
             Err(_) => {
                 self.counters.malformed += 1;
+                let mut status = self.channels.status.load();
+                status.counters = self.counters;
+                self.channels.status.store(status);
                 return;
             }
         };
@@ -250,6 +254,9 @@ impl FriLoop {
         }
     }
 
+    /// Answers every monitoring message but in IDLE (the controller grades the
+    /// connection on these answers); only COMMANDING_WAIT/ACTIVE answers carry a
+    /// command: the measured position and the torque.
     fn answer(
         &mut self,
         message: &MonitoringMessage,
@@ -257,7 +264,7 @@ impl FriLoop {
         to: SocketAddr,
         arrived: Instant,
     ) {
-        if !commands_allowed(input.session) {
+        if input.session == SessionState::Idle {
             return;
         }
         let multiplier = message.receive_multiplier().unwrap_or(1).max(1);
@@ -266,29 +273,21 @@ impl FriLoop {
             return;
         }
         self.since_answer = 0;
-        let torque: [f64; 7] = if self.output.commanding {
-            self.output.tau_command.into()
-        } else {
-            [0.0; 7]
-        };
         self.sequence_counter = self.sequence_counter.wrapping_add(1);
-        let command = ClientCommand::torque(
-            self.sequence_counter,
-            message.header.sequence_counter,
-            input.q.into(),
-            torque,
-        );
-        let command = match IoValue::analog(
-            HAND_COMMAND_IO,
-            IoDirection::Output,
-            self.output.hand_command,
-        )
-        .and_then(|io| command.write_io(io))
-        {
-            Ok(with_hand) => with_hand,
-            Err(_) => command,
+        let header = Header {
+            sequence_counter: self.sequence_counter,
+            reflected_sequence_counter: message.header.sequence_counter,
         };
-        let sent = match command.encode(&mut self.send) {
+        let encoded = if commands_allowed(input.session) {
+            self.torque_command(header, input).encode(&mut self.send)
+        } else {
+            CommandMessage {
+                header,
+                command_data: None,
+            }
+            .encode(&mut self.send)
+        };
+        let sent = match encoded {
             Ok(len) => self.socket.send_to(&self.send[..len], to).is_ok(),
             Err(_) => false,
         };
@@ -303,6 +302,31 @@ impl FriLoop {
             .map_or(DEFAULT_PERIOD, |ms| Duration::from_millis(u64::from(ms)));
         if latency > period {
             self.counters.late_answers += 1;
+        }
+    }
+
+    fn torque_command(&self, header: Header, input: &CycleInput) -> ClientCommand {
+        let torque: [f64; 7] = if self.output.commanding {
+            self.output.tau_command.into()
+        } else {
+            [0.0; 7]
+        };
+        let command = ClientCommand::torque(
+            header.sequence_counter,
+            header.reflected_sequence_counter,
+            input.q.into(),
+            torque,
+        );
+        // The hand IO is an extra: a command without it still moves the arm.
+        match IoValue::analog(
+            HAND_COMMAND_IO,
+            IoDirection::Output,
+            self.output.hand_command,
+        )
+        .and_then(|io| command.write_io(io))
+        {
+            Ok(with_hand) => with_hand,
+            Err(_) => command,
         }
     }
 
@@ -327,7 +351,7 @@ impl FriLoop {
         status.outcome = self.edge.outcome().map(|o| o.name());
         status.commanding = self.output.commanding;
         status.counters = self.counters;
-        if self.cycle % STATS_EVERY == 0 {
+        if self.cycle.is_multiple_of(STATS_EVERY) {
             status.step_p50_ns = self.step_time.percentile(0.5);
             status.step_p99_ns = self.step_time.percentile(0.99);
             status.step_p999_ns = self.step_time.percentile(0.999);

@@ -144,14 +144,26 @@ enum Stage {
     Homing,
     ReachPreGrasp,
     ReachApproach,
-    Adjust { axis: usize, baseline: Vector6<f64> },
+    Adjust {
+        axis: usize,
+        baseline: Vector6<f64>,
+    },
     Grasp,
-    Pick { confirmed: bool, light_since: Option<u64> },
+    Pick {
+        confirmed: bool,
+        light_since: Option<u64>,
+    },
     Hold,
-    MoveAway { light_since: Option<u64> },
+    MoveAway {
+        light_since: Option<u64>,
+    },
     PlaceTilt,
-    PlaceLower { baseline_z: f64 },
-    PlaceSettle { since: u64 },
+    PlaceLower {
+        baseline_z: f64,
+    },
+    PlaceSettle {
+        since: u64,
+    },
     UngraspOpen,
     UngraspRetreat,
 }
@@ -203,7 +215,12 @@ pub struct Fsm {
 impl Fsm {
     /// `home` is the TCP pose of the homing posture; `k_default` the default K_c
     /// diagonal.
-    pub fn new(cfg: &FsmConfig, home: Isometry3<f64>, k_default: Vector6<f64>, x_now: Isometry3<f64>) -> Self {
+    pub fn new(
+        cfg: &FsmConfig,
+        home: Isometry3<f64>,
+        k_default: Vector6<f64>,
+        x_now: Isometry3<f64>,
+    ) -> Self {
         let mut adjust_axes = [Vector3::zeros(); 3];
         let count = cfg.adjust.axes.len().min(3);
         for (slot, axis) in adjust_axes.iter_mut().zip(&cfg.adjust.axes) {
@@ -269,7 +286,13 @@ impl Fsm {
     }
 
     /// Start a task on `target`: Homing first, then Reach.
-    pub fn start(&mut self, target: Option<TaskTarget>, task_ns: u64, robot_ns: u64, events: &mut impl EventSink) {
+    pub fn start(
+        &mut self,
+        target: Option<TaskTarget>,
+        task_ns: u64,
+        robot_ns: u64,
+        events: &mut impl EventSink,
+    ) {
         if self.stage != Stage::Idle {
             return;
         }
@@ -288,7 +311,14 @@ impl Fsm {
     }
 
     /// Stop where X_d is now and end the task with `outcome`.
-    pub fn stop(&mut self, outcome: Outcome, hold_at: Isometry3<f64>, task_ns: u64, robot_ns: u64, events: &mut impl EventSink) {
+    pub fn stop(
+        &mut self,
+        outcome: Outcome,
+        hold_at: Isometry3<f64>,
+        task_ns: u64,
+        robot_ns: u64,
+        events: &mut impl EventSink,
+    ) {
         if self.stage == Stage::Idle {
             return;
         }
@@ -362,9 +392,13 @@ impl Fsm {
                     self.fail_holding(Outcome::HandNotClosed, inp, events);
                 }
             }
-            Stage::Pick { confirmed, light_since } => {
+            Stage::Pick {
+                confirmed,
+                light_since,
+            } => {
                 let weight = self.f_grasp[2] - inp.force[2];
-                let risen = self.segment.sample(t).pose.translation.z - self.segment.start().translation.z;
+                let risen =
+                    self.segment.sample(t).pose.translation.z - self.segment.start().translation.z;
                 if !confirmed && risen >= self.cfg.pick.confirm_lift {
                     if weight >= self.cfg.pick.payload_min_force {
                         events.push(Event::GraspConfirmed {
@@ -390,7 +424,8 @@ impl Fsm {
                         light_since: light,
                     };
                     if self.segment.finished(t)
-                        && since(self.entered_ns) >= self.segment.duration_s() + self.cfg.pick.settle_s
+                        && since(self.entered_ns)
+                            >= self.segment.duration_s() + self.cfg.pick.settle_s
                     {
                         if self.cfg.hold.duration_s > 0.0 {
                             self.enter(Stage::Hold, t, inp.robot_ns, events);
@@ -501,7 +536,10 @@ impl Fsm {
         let start = self.segment.sample(t).pose;
         let grasp = self.grasp_pose_of(target);
         let back = grasp.rotation * Vector3::z() * -self.cfg.reach.pre_grasp_distance;
-        let pre = Isometry3::from_parts(Translation3::from(grasp.translation.vector + back), grasp.rotation);
+        let pre = Isometry3::from_parts(
+            Translation3::from(grasp.translation.vector + back),
+            grasp.rotation,
+        );
         self.f_free = *inp.force;
         self.enter(Stage::ReachPreGrasp, t, inp.robot_ns, events);
         self.segment = PoseSegment::timed(start, pre, t, &self.cfg.motion);
@@ -581,7 +619,12 @@ impl Fsm {
         let start = self.segment.sample(t).pose;
         let [x, y, z] = self.cfg.move_away.offset;
         let end = Isometry3::translation(x, y, z) * start;
-        self.enter(Stage::MoveAway { light_since: None }, t, inp.robot_ns, events);
+        self.enter(
+            Stage::MoveAway { light_since: None },
+            t,
+            inp.robot_ns,
+            events,
+        );
         self.segment = PoseSegment::timed(start, end, t, &self.cfg.motion);
     }
 
@@ -612,7 +655,13 @@ impl Fsm {
         self.fail(Outcome::ObjectLost, inp, events);
     }
 
-    fn finish(&mut self, outcome: Outcome, task_ns: u64, robot_ns: u64, events: &mut impl EventSink) {
+    fn finish(
+        &mut self,
+        outcome: Outcome,
+        task_ns: u64,
+        robot_ns: u64,
+        events: &mut impl EventSink,
+    ) {
         self.enter(Stage::Idle, task_ns, robot_ns, events);
         let here = self.segment.sample(task_ns).pose;
         self.segment = PoseSegment::hold(here, task_ns);
@@ -657,8 +706,7 @@ impl Fsm {
     }
 
     fn adjust_direction(&self, axis: usize) -> Vector3<f64> {
-        let rotation = self.target.map_or(UnitQuaternion::identity(), |t| t.grasp.rotation);
-        rotation * self.adjust_axes[axis.min(2)]
+        self.grasp_pose().rotation * self.adjust_axes[axis.min(2)]
     }
 
     fn grasp_pose(&self) -> Isometry3<f64> {
@@ -667,7 +715,10 @@ impl Fsm {
     }
 
     fn grasp_pose_of(&self, target: &TaskTarget) -> Isometry3<f64> {
-        Isometry3::from_parts(target.grasp.translation, target.grasp.rotation * self.grasp_from_tcp)
+        Isometry3::from_parts(
+            target.grasp.translation,
+            target.grasp.rotation * self.grasp_from_tcp,
+        )
     }
 }
 
@@ -683,4 +734,306 @@ pub fn tilted_away(pose: &Isometry3<f64>, angle: f64) -> Isometry3<f64> {
     let axis = Unit::new_normalize(Vector3::z().cross(&outward));
     let turn = UnitQuaternion::from_axis_angle(&axis, angle);
     Isometry3::from_parts(pose.translation, turn * pose.rotation)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::tests::sample;
+    use nalgebra::{Matrix3, Rotation3};
+
+    const DT_NS: u64 = 2_000_000;
+
+    #[derive(Default)]
+    struct Log(Vec<Event>);
+    impl EventSink for Log {
+        fn push(&mut self, e: Event) {
+            self.0.push(e);
+        }
+    }
+
+    fn target() -> TaskTarget {
+        let x_g = Vector3::new(0.204, 0.0, 0.979).normalize();
+        let y_g = Vector3::y();
+        let z_g = x_g.cross(&y_g);
+        let r = Rotation3::from_matrix(&Matrix3::from_columns(&[x_g, y_g, z_g]));
+        TaskTarget {
+            grasp: Isometry3::from_parts(
+                Translation3::new(0.72, -0.025, 0.55),
+                UnitQuaternion::from(r),
+            ),
+            field: InteractionField {
+                p0: [0.55, 0.0, 0.025],
+                p1: [0.775, 0.0, 1.07],
+                radius: 0.1,
+            },
+            uncertainty_m: 0.01,
+        }
+    }
+
+    /// The world the FSM sees: the TCP follows X_d unless `stuck`; the wall
+    /// pushes back once the TCP passes `contact_at` along the approach; a hand
+    /// that follows its command after 0.3 s; the payload weighs `weight` N while
+    /// held and lifted less than `ground_drop` below where it was picked.
+    struct World {
+        stuck: bool,
+        contact_depth: Option<f64>,
+        closes: bool,
+        weight: f64,
+        drop_after_s: Option<f64>,
+        ground_drop: f64,
+    }
+
+    impl Default for World {
+        fn default() -> Self {
+            World {
+                stuck: false,
+                contact_depth: Some(0.01),
+                closes: true,
+                weight: 19.6,
+                drop_after_s: None,
+                ground_drop: 0.3,
+            }
+        }
+    }
+
+    struct Run {
+        states: Vec<FsmState>,
+        events: Vec<Event>,
+        outcome: Option<Outcome>,
+        fsm: Fsm,
+    }
+
+    fn run(world: World, max_s: f64) -> Run {
+        let mut cfg = sample().fsm;
+        cfg.hold.duration_s = 1.0;
+        cfg.motion.min_duration_s = 0.5;
+        let home =
+            Isometry3::from_parts(Translation3::new(0.55, 0.0, 0.65), target().grasp.rotation);
+        let k = Vector6::new(100.0, 100.0, 100.0, 20.0, 20.0, 20.0);
+        let mut fsm = Fsm::new(&cfg, home, k, home);
+        let mut log = Log::default();
+        let mut x_a = home;
+        let mut hand = 0.0;
+        let mut hand_target_since = 0u64;
+        let mut last_cmd = 0.0;
+        let mut picked_z: Option<f64> = None;
+        let mut grasped_at: Option<u64> = None;
+        let tgt = target();
+        let grasp_tcp = fsm.grasp_pose_of(&tgt);
+        let approach = grasp_tcp.rotation * Vector3::z();
+        fsm.start(Some(tgt), 0, 0, &mut log);
+        let mut states = vec![fsm.state()];
+        let mut t = 0u64;
+        let mut out = fsm.step(
+            &FsmInput {
+                task_ns: 0,
+                robot_ns: 0,
+                x_a: &x_a,
+                force: &Vector6::zeros(),
+                hand,
+            },
+            &mut log,
+        );
+        while (t as f64) * 1e-9 < max_s && fsm.is_running() {
+            t += DT_NS;
+            if !world.stuck {
+                x_a = out.desired.pose;
+            }
+            if out.hand_command != last_cmd {
+                last_cmd = out.hand_command;
+                hand_target_since = t;
+            }
+            if t - hand_target_since > 300_000_000 && (world.closes || last_cmd == 0.0) {
+                hand = last_cmd;
+            }
+            let mut force = Vector6::zeros();
+            let depth = (x_a.translation.vector - grasp_tcp.translation.vector).dot(&approach);
+            if let Some(at) = world.contact_depth
+                && depth > at
+                && fsm.state() != FsmState::Pick
+                && hand < 0.5
+            {
+                force
+                    .fixed_rows_mut::<3>(0)
+                    .copy_from(&(-approach * 400.0 * (depth - at)));
+            }
+            let held = hand > 0.5 && world.closes;
+            if held && fsm.state() == FsmState::Pick && picked_z.is_none() {
+                picked_z = Some(x_a.translation.z);
+                grasped_at = Some(t);
+            }
+            let dropped = world
+                .drop_after_s
+                .zip(grasped_at)
+                .is_some_and(|(after, at)| (t - at) as f64 * 1e-9 > after);
+            if held
+                && !dropped
+                && let Some(z0) = picked_z
+            {
+                let on_ground = x_a.translation.z < z0 + 0.25 - world.ground_drop;
+                let lifted = (x_a.translation.z - z0).clamp(0.0, 0.02) / 0.02;
+                if !on_ground {
+                    force[2] = -world.weight * lifted;
+                }
+            }
+            out = fsm.step(
+                &FsmInput {
+                    task_ns: t,
+                    robot_ns: t,
+                    x_a: &x_a,
+                    force: &force,
+                    hand,
+                },
+                &mut log,
+            );
+            if *states.last().unwrap() != fsm.state() {
+                states.push(fsm.state());
+            }
+        }
+        Run {
+            states,
+            events: log.0,
+            outcome: fsm.outcome(),
+            fsm,
+        }
+    }
+
+    use FsmState::*;
+
+    #[test]
+    fn the_task_runs_through_every_state_and_ends_done() {
+        let r = run(World::default(), 200.0);
+        assert_eq!(
+            r.states,
+            vec![
+                Homing, Reach, Adjust, Grasp, Pick, Hold, MoveAway, PlaceDown, Ungrasp, Homing,
+                Idle
+            ]
+        );
+        assert_eq!(r.outcome, Some(Outcome::Done));
+        assert!(
+            r.events
+                .iter()
+                .any(|e| matches!(e, Event::GraspConfirmed { weight_n, .. } if *weight_n > 19.0))
+        );
+        assert!(
+            r.events
+                .iter()
+                .any(|e| matches!(e, Event::GroundContact { found: true, .. }))
+        );
+        assert!(r.fsm.target().is_none());
+    }
+
+    #[test]
+    fn interaction_is_expected_in_pick_and_place_down_only() {
+        for s in [Idle, Homing, Reach, Adjust, Grasp, Hold, MoveAway, Ungrasp] {
+            assert!(!s.expects_interaction(), "{s:?}");
+        }
+        assert!(Pick.expects_interaction() && PlaceDown.expects_interaction());
+    }
+
+    #[test]
+    fn reach_timeout_goes_home() {
+        let r = run(
+            World {
+                stuck: true,
+                ..World::default()
+            },
+            200.0,
+        );
+        assert_eq!(r.states, vec![Homing, Reach, Homing, Idle]);
+        assert_eq!(r.outcome, Some(Outcome::ReachTimeout));
+    }
+
+    #[test]
+    fn adjust_without_contact_goes_home_and_asks_to_re_perceive() {
+        let r = run(
+            World {
+                contact_depth: None,
+                ..World::default()
+            },
+            200.0,
+        );
+        assert_eq!(r.states, vec![Homing, Reach, Adjust, Homing, Idle]);
+        assert_eq!(r.outcome, Some(Outcome::NoContact));
+        assert!(
+            r.events
+                .iter()
+                .any(|e| matches!(e, Event::ReperceiveRequested { .. }))
+        );
+    }
+
+    #[test]
+    fn a_hand_that_does_not_close_opens_and_goes_home() {
+        let r = run(
+            World {
+                closes: false,
+                ..World::default()
+            },
+            200.0,
+        );
+        assert_eq!(
+            r.states,
+            vec![Homing, Reach, Adjust, Grasp, Ungrasp, Homing, Idle]
+        );
+        assert_eq!(r.outcome, Some(Outcome::HandNotClosed));
+    }
+
+    #[test]
+    fn a_grasp_without_weight_is_not_confirmed() {
+        let r = run(
+            World {
+                weight: 0.0,
+                ..World::default()
+            },
+            200.0,
+        );
+        assert_eq!(
+            r.states,
+            vec![Homing, Reach, Adjust, Grasp, Pick, Ungrasp, Homing, Idle]
+        );
+        assert_eq!(r.outcome, Some(Outcome::GraspNotConfirmed));
+    }
+
+    #[test]
+    fn an_object_lost_in_pick_goes_home_with_an_event() {
+        let r = run(
+            World {
+                drop_after_s: Some(2.5),
+                ..World::default()
+            },
+            200.0,
+        );
+        assert_eq!(
+            r.states,
+            vec![Homing, Reach, Adjust, Grasp, Pick, Homing, Idle]
+        );
+        assert_eq!(r.outcome, Some(Outcome::ObjectLost));
+        assert!(
+            r.events
+                .iter()
+                .any(|e| matches!(e, Event::ObjectLost { .. }))
+        );
+    }
+
+    #[test]
+    fn start_without_a_target_ends_at_once() {
+        let cfg = sample().fsm;
+        let k = Vector6::repeat(100.0);
+        let mut fsm = Fsm::new(&cfg, Isometry3::identity(), k, Isometry3::identity());
+        let mut log = Log::default();
+        fsm.start(None, 0, 0, &mut log);
+        assert_eq!(fsm.state(), Idle);
+        assert_eq!(fsm.outcome(), Some(Outcome::NoTarget));
+    }
+
+    #[test]
+    fn tilting_turns_the_upper_end_away_from_the_robot() {
+        let pose = Isometry3::translation(0.5, 0.3, 0.6);
+        let up = tilted_away(&pose, 0.5).rotation * Vector3::z();
+        let outward = Vector3::new(0.5, 0.3, 0.0).normalize();
+        assert!((up.dot(&outward) - 0.5f64.sin()).abs() < 1e-12);
+        assert!((up.z - 0.5f64.cos()).abs() < 1e-12);
+    }
 }

@@ -2,12 +2,11 @@
 //! checking a URDF or tool definition and for scripted tests.
 
 use std::fmt;
+use std::io::Write;
 
 use anyhow::Context;
 use common::cli::CommonArgs;
-use common::model::{
-    DOF, Frame, JointLimits, JointVector, RobotModel, Terms, cartesian_inertia,
-};
+use common::model::{DOF, Frame, JointLimits, JointVector, RobotModel, Terms, cartesian_inertia};
 use common::robot::RobotConfig;
 use nalgebra::{Isometry3, SMatrix};
 use serde::Serialize;
@@ -22,13 +21,28 @@ pub enum TcpChoice {
 }
 
 /// Arguments of `edge model`. The model includes the configured tool's inertia.
-#[derive(Debug, Clone, PartialEq, clap::Args)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct ModelArgs {
+    /// The shared options again, so `edge model --config FILE` works where the
+    /// top level does not take options together with a subcommand.
+    #[command(flatten)]
+    pub common: CommonArgs,
     /// Joint positions in rad, seven comma-separated values.
-    #[arg(long, value_name = "Q1,...,Q7", value_delimiter = ',', allow_hyphen_values = true, required = true)]
+    #[arg(
+        long,
+        value_name = "Q1,...,Q7",
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        required = true
+    )]
     pub q: Vec<f64>,
     /// Joint velocities in rad/s, seven comma-separated values (default: zero).
-    #[arg(long, value_name = "QD1,...,QD7", value_delimiter = ',', allow_hyphen_values = true)]
+    #[arg(
+        long,
+        value_name = "QD1,...,QD7",
+        value_delimiter = ',',
+        allow_hyphen_values = true
+    )]
     pub qd: Option<Vec<f64>>,
     /// Frame for the TCP pose, the Jacobian and Λ.
     #[arg(long, value_enum, default_value_t = TcpChoice::Palm)]
@@ -160,7 +174,11 @@ pub fn evaluate(model: &RobotModel, q: &JointVector, qd: &JointVector, tcp: TcpC
     }
 }
 
-fn write_rows<const C: usize>(f: &mut fmt::Formatter<'_>, title: &str, rows: &[[f64; C]]) -> fmt::Result {
+fn write_rows<const C: usize>(
+    f: &mut fmt::Formatter<'_>,
+    title: &str,
+    rows: &[[f64; C]],
+) -> fmt::Result {
     writeln!(f, "{title}")?;
     for row in rows {
         for v in row {
@@ -184,17 +202,31 @@ impl fmt::Display for Report {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write_pose(f, "TCP", &self.tcp_pose)?;
         write_pose(f, "flange", &self.flange_pose)?;
-        write_rows(f, "Jacobian at the TCP (rows vx vy vz wx wy wz):", &self.jacobian)?;
+        write_rows(
+            f,
+            "Jacobian at the TCP (rows vx vy vz wx wy wz):",
+            &self.jacobian,
+        )?;
         write_rows(f, "mass matrix M(q), kg m²:", &self.mass_matrix)?;
         write_rows(f, "gravity torque g(q), N m:", &[self.gravity])?;
-        write_rows(f, "Coriolis and centrifugal C(q, qd) qd, N m:", &[self.coriolis])?;
+        write_rows(
+            f,
+            "Coriolis and centrifugal C(q, qd) qd, N m:",
+            &[self.coriolis],
+        )?;
         write_rows(f, "Cartesian inertia Λ at the TCP:", &self.lambda)
     }
 }
 
-/// `edge model`: load the robot config (the `--config` file if given), evaluate, print.
+/// `edge model`: load the robot config (the `--config` file if given, as an option
+/// of `model` or of `edge`), evaluate, print.
 pub fn run(common: &CommonArgs, args: &ModelArgs) -> anyhow::Result<()> {
     let (q, qd) = args.joints()?;
+    let common = if args.common.config.is_some() {
+        &args.common
+    } else {
+        common
+    };
     let path = common.config_path("robot/iiwa14-softhand.toml");
     let cfg = RobotConfig::load(&path)?;
     let model = RobotModel::from_config(&cfg)
@@ -203,10 +235,12 @@ pub fn run(common: &CommonArgs, args: &ModelArgs) -> anyhow::Result<()> {
         eprintln!("warning: {warning}");
     }
     let report = evaluate(&model, &q, &qd, args.tcp);
+    // Written, not printed, so a closed pipe is an error rather than a panic.
+    let mut out = std::io::stdout().lock();
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(out, "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
-        print!("{report}");
+        write!(out, "{report}")?;
     }
     Ok(())
 }
@@ -239,8 +273,15 @@ mod tests {
 
     #[test]
     fn velocities_frame_and_json_parse() {
-        let args = parse(&["--q=0,0,0,0,0,0,0", "--qd", "-1,2,0,0,0,0,0.5", "--tcp", "flange", "--json"])
-            .expect("parses");
+        let args = parse(&[
+            "--q=0,0,0,0,0,0,0",
+            "--qd",
+            "-1,2,0,0,0,0,0.5",
+            "--tcp",
+            "flange",
+            "--json",
+        ])
+        .expect("parses");
         assert_eq!(args.tcp, TcpChoice::Flange);
         assert!(args.json);
         assert_eq!(args.joints().expect("valid").1[1], 2.0);
@@ -251,10 +292,19 @@ mod tests {
         let short = parse(&["--q", "0,0,0"]).expect("clap accepts any count");
         assert_eq!(
             short.joints(),
-            Err(InspectError::WrongCount { name: "q", found: 3 })
+            Err(InspectError::WrongCount {
+                name: "q",
+                found: 3
+            })
         );
         let long = parse(&["--q", "0,0,0,0,0,0,0", "--qd", "0,0,0,0,0,0,0,0"]).expect("parses");
-        assert_eq!(long.joints(), Err(InspectError::WrongCount { name: "qd", found: 8 }));
+        assert_eq!(
+            long.joints(),
+            Err(InspectError::WrongCount {
+                name: "qd",
+                found: 8
+            })
+        );
     }
 
     #[test]
@@ -262,18 +312,40 @@ mod tests {
         let args = parse(&["--q", "0,0,NaN,0,0,0,0"]).expect("NaN is a float to clap");
         assert!(matches!(
             args.joints(),
-            Err(InspectError::NonFinite { name: "q", index: 3, .. })
+            Err(InspectError::NonFinite {
+                name: "q",
+                index: 3,
+                ..
+            })
         ));
         let args = parse(&["--q", "0,0,0,0,0,0,0", "--qd", "0,inf,0,0,0,0,0"]).expect("parses");
-        assert!(matches!(args.joints(), Err(InspectError::NonFinite { name: "qd", index: 2, .. })));
+        assert!(matches!(
+            args.joints(),
+            Err(InspectError::NonFinite {
+                name: "qd",
+                index: 2,
+                ..
+            })
+        ));
         assert!(parse(&["--q", "0,0,zero,0,0,0,0"]).is_err());
         assert!(parse(&[]).is_err(), "--q is required");
         assert!(parse(&["--q", "0,0,0,0,0,0,0", "--tcp", "wrist"]).is_err());
     }
 
+    #[test]
+    fn a_robot_config_can_be_named_after_the_subcommand() {
+        let args = parse(&["--config", "other.toml", "--q", "0,0,0,0,0,0,0"]).expect("parses");
+        assert_eq!(
+            args.common.config,
+            Some(std::path::PathBuf::from("other.toml"))
+        );
+    }
+
     fn model() -> RobotModel {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot/iiwa14-softhand.toml");
-        RobotModel::from_config(&RobotConfig::load(&path).expect("sample config loads")).expect("model builds")
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../config/robot/iiwa14-softhand.toml");
+        RobotModel::from_config(&RobotConfig::load(&path).expect("sample config loads"))
+            .expect("model builds")
     }
 
     #[test]
@@ -287,7 +359,9 @@ mod tests {
         assert_eq!(warnings.len(), 2);
         assert!(warnings[0].starts_with("q2 = 2.5 rad"));
         assert!(warnings[1].starts_with("qd7 = -10 rad/s"));
-        assert!(limit_warnings(model.limits(), &JointVector::zeros(), &JointVector::zeros()).is_empty());
+        assert!(
+            limit_warnings(model.limits(), &JointVector::zeros(), &JointVector::zeros()).is_empty()
+        );
     }
 
     #[test]
@@ -300,12 +374,23 @@ mod tests {
         keys.sort_unstable();
         assert_eq!(
             keys,
-            ["coriolis", "flange_pose", "gravity", "jacobian", "lambda", "mass_matrix", "tcp_pose"]
+            [
+                "coriolis",
+                "flange_pose",
+                "gravity",
+                "jacobian",
+                "lambda",
+                "mass_matrix",
+                "tcp_pose"
+            ]
         );
         assert_eq!(value["jacobian"].as_array().map(Vec::len), Some(6));
         assert_eq!(value["jacobian"][0].as_array().map(Vec::len), Some(7));
         assert_eq!(value["lambda"][5].as_array().map(Vec::len), Some(6));
-        assert_eq!(value["tcp_pose"]["quaternion"].as_array().map(Vec::len), Some(4));
+        assert_eq!(
+            value["tcp_pose"]["quaternion"].as_array().map(Vec::len),
+            Some(4)
+        );
         // At rest C q̇ vanishes; the palm sits 0.10 m beyond the flange.
         assert!(report.coriolis.iter().all(|c| *c == 0.0));
         let offset: f64 = (0..3)

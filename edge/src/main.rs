@@ -16,7 +16,7 @@ const EXAMPLES: &str = "\
 Examples:
   edge --targets targets.json --once                 run the task once against the controller on port 30200
   edge run --targets targets.json --once --fri-port 0 --summary-json summary.json --record run.mcap
-  edge run --config config/edge.toml                 serve the controller until Ctrl-C
+  edge --config config/edge.toml run                 serve the controller until Ctrl-C
   edge replay run.mcap                               replay a flight log offline; prints the torque difference
   edge model --q 0,0.5,0,-1.2,0,0.8,0 --json
   edge model --q 0,0,0,0,0,0,0 --tcp flange";
@@ -24,7 +24,7 @@ Examples:
 /// The edge computer beside the robot: FRI client, self-tuning impedance, FSM,
 /// flight recorder. Without a subcommand it runs (as `edge run`).
 #[derive(Debug, Parser)]
-#[command(name = "edge", version, after_help = EXAMPLES, args_conflicts_with_subcommands = true)]
+#[command(name = "edge", version, after_help = EXAMPLES)]
 struct Cli {
     #[command(flatten)]
     common: CommonArgs,
@@ -37,12 +37,7 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Run the FRI client and the controller (the default).
-    Run {
-        #[command(flatten)]
-        common: CommonArgs,
-        #[command(flatten)]
-        run: RunArgs,
-    },
+    Run(RunArgs),
     /// Replay a flight log through a fresh controller and compare the torques.
     Replay {
         /// The MCAP file `edge run --record` wrote.
@@ -70,7 +65,13 @@ fn run(common: &CommonArgs, args: &RunArgs) -> anyhow::Result<ExitCode> {
             // Scripts wait for this line to learn an ephemeral port.
             let _ = std::io::stdout().flush();
         },
-        |status| eprintln!("edge: t = {:8.3} s  {}", status.t_ns as f64 * 1e-9, status.fsm_state),
+        |status| {
+            eprintln!(
+                "edge: t = {:8.3} s  {}",
+                status.t_ns as f64 * 1e-9,
+                status.fsm_state
+            )
+        },
     )?;
     if let Some(e) = &report.recorder_error {
         eprintln!("edge: flight log incomplete: {e}");
@@ -88,12 +89,16 @@ fn run(common: &CommonArgs, args: &RunArgs) -> anyhow::Result<ExitCode> {
         s.counters.malformed,
     );
     let ok = !args.once || report.outcome == Some("done");
-    Ok(if ok { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
 }
 
 fn replay(log: &std::path::Path, json: bool) -> anyhow::Result<ExitCode> {
-    let report = edge::replay::replay_file(log)
-        .with_context(|| format!("replaying {}", log.display()))?;
+    let report =
+        edge::replay::replay_file(log).with_context(|| format!("replaying {}", log.display()))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -104,18 +109,29 @@ fn replay(log: &std::path::Path, json: bool) -> anyhow::Result<ExitCode> {
             report.commands,
             report.max_torque_difference,
             report.state_mismatches,
-            if report.truncated { " (log truncated)" } else { "" },
+            if report.truncated {
+                " (log truncated)"
+            } else {
+                ""
+            },
         );
     }
     let exact = report.max_torque_difference == 0.0 && report.state_mismatches == 0;
-    Ok(if exact { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+    Ok(if exact {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
 }
 
 fn main() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
+    if cli.command.is_some() && cli.run.any_given() {
+        anyhow::bail!("run options go after `run`, or without a subcommand");
+    }
     match &cli.command {
         None => run(&cli.common, &cli.run),
-        Some(Command::Run { common, run: args }) => run(common, args),
+        Some(Command::Run(args)) => run(&cli.common, args),
         Some(Command::Replay { log, json }) => replay(log, *json),
         Some(Command::Model(args)) => {
             edge::inspect::run(&cli.common, args)?;

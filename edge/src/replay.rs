@@ -146,7 +146,7 @@ pub fn replay(mcap: &[u8]) -> Result<ReplayReport, ReplayError> {
                 for (replayed, recorded) in output.tau_command.iter().zip(&m.tau_cmd) {
                     let d = (replayed - recorded).abs();
                     // NaN must count as a difference, so no `f64::max`.
-                    if !(d <= report.max_torque_difference) {
+                    if d.is_nan() || d > report.max_torque_difference {
                         report.max_torque_difference = d;
                     }
                 }

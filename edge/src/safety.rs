@@ -17,9 +17,13 @@ use crate::config::SafetyConfig;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TripCause {
     /// A joint exceeded its velocity limit.
-    JointVelocity { joint: u8 },
+    JointVelocity {
+        joint: u8,
+    },
     /// A joint is past its position limit.
-    JointPosition { joint: u8 },
+    JointPosition {
+        joint: u8,
+    },
     CartesianSpeed,
     ExternalForce,
     ExternalTorque,
@@ -106,18 +110,23 @@ impl Safety {
     }
 
     /// The torque to send for `proposed`, and what happened.
-    pub fn apply(&mut self, proposed: &JointVector, s: &SafetyInput) -> (JointVector, SafetyReport) {
+    pub fn apply(
+        &mut self,
+        proposed: &JointVector,
+        s: &SafetyInput,
+    ) -> (JointVector, SafetyReport) {
         let mut report = SafetyReport::default();
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
-        let fault = if !finite(s.q.as_slice()) || !finite(s.qd.as_slice()) || !s.tcp_speed.is_finite() {
-            Some(FaultSource::Measurement)
-        } else if !finite(s.f_ext.as_slice()) {
-            Some(FaultSource::ExternalForce)
-        } else if !finite(proposed.as_slice()) {
-            Some(FaultSource::Command)
-        } else {
-            None
-        };
+        let fault =
+            if !finite(s.q.as_slice()) || !finite(s.qd.as_slice()) || !s.tcp_speed.is_finite() {
+                Some(FaultSource::Measurement)
+            } else if !finite(s.f_ext.as_slice()) {
+                Some(FaultSource::ExternalForce)
+            } else if !finite(proposed.as_slice()) {
+                Some(FaultSource::Command)
+            } else {
+                None
+            };
         if let Some(source) = fault {
             self.latch(TripCause::NonFinite(source), s.q, &mut report);
             self.previous = JointVector::zeros();
@@ -299,7 +308,10 @@ mod tests {
         let moved = JointVector::repeat(0.2);
         let (out, report) = settle(&mut s, &JointVector::repeat(5.0), &input(&moved, &qd, &f));
         assert_eq!(report.trip, None, "latched, reported once");
-        assert!((out[0] - 50.0 * -0.1).abs() < 1e-9, "spring back toward the trip posture");
+        assert!(
+            (out[0] - 50.0 * -0.1).abs() < 1e-9,
+            "spring back toward the trip posture"
+        );
         s.reset();
         assert!(s.tripped().is_none());
     }

@@ -147,11 +147,9 @@ impl SummaryBuilder {
         allocations_in_step: Option<u64>,
         counters: LoopCounters,
     ) -> Summary {
-        let k_change_hold = self.hold_k_range.map(|(lo, hi)| {
-            (0..6)
-                .map(|i| hi[i] - lo[i])
-                .fold(0.0_f64, |a, b| a.max(b))
-        });
+        let k_change_hold = self
+            .hold_k_range
+            .map(|(lo, hi)| (0..6).map(|i| hi[i] - lo[i]).fold(0.0_f64, |a, b| a.max(b)));
         Summary {
             outcome,
             states: self.states,

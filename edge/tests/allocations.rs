@@ -3,23 +3,32 @@
 
 mod support;
 
-use edge::cycle::CycleOutput;
-use edge::runtime::alloc_count::{CountingAllocator, allocations, count_allocations, counter_installed};
+use edge::cycle::{CycleOutput, FsmState};
+use edge::runtime::alloc_count::{
+    CountingAllocator, allocations, count_allocations, counter_installed,
+};
 
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 #[test]
 fn step_allocates_nothing_after_warm_up() {
-    assert!(counter_installed(), "the counting allocator is not the global allocator");
+    assert!(
+        counter_installed(),
+        "the counting allocator is not the global allocator"
+    );
     let mut edge = support::started_edge();
     let mut out = CycleOutput::default();
     let mut events = support::CountEvents::default();
     let mut q = support::HOME_Q;
     let mut t_ns = 1_000_000_000u64;
+    let mut task_cycles = 0u64;
     let mut cycle = |edge: &mut edge::cycle::Edge, q: &mut [f64; 7], t_ns: &mut u64| {
         *t_ns += 1_000_000;
         edge.step(&support::input(*t_ns, q), &mut out, &mut events);
+        if out.record.state != FsmState::Idle {
+            task_cycles += 1;
+        }
         // Let the arm follow a little of the commanded torque, so the task moves on.
         for (qi, tau) in q.iter_mut().zip(out.tau_command.iter()) {
             *qi += 1e-6 * tau;
@@ -35,5 +44,5 @@ fn step_allocates_nothing_after_warm_up() {
         }
     });
     assert_eq!(allocations() - before, 0, "allocations inside 20 000 steps");
-    assert!(events.0 > 0, "the task never moved: the test exercised too little");
+    assert!(task_cycles > 1000, "the task ran only {task_cycles} cycles");
 }

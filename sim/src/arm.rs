@@ -229,8 +229,19 @@ impl Arm {
             .sum()
     }
 
+    /// Energy stored in the end-stop springs, J.
+    pub fn stop_energy(&self) -> f64 {
+        let limits = self.model.limits();
+        (0..DOF)
+            .map(|i| {
+                let over = (self.q[i] - limits.upper[i]).max(0.0) + (limits.lower[i] - self.q[i]).max(0.0);
+                0.5 * self.cfg.stop_stiffness * over * over
+            })
+            .sum()
+    }
+
     pub fn energy(&self) -> f64 {
-        self.kinetic_energy() + self.potential_energy()
+        self.kinetic_energy() + self.potential_energy() + self.stop_energy()
     }
 }
 
@@ -268,15 +279,27 @@ mod tests {
 
     #[test]
     fn energy_is_conserved_without_friction_over_ten_seconds() {
-        let q = JointVector::from_column_slice(&[0.0, 0.6, 0.0, -0.8, 0.0, 0.5, 0.0]);
-        let mut arm = Arm::new(testing::model(), frictionless(), q);
+        // Ceiling-mounted (gravity +z in the base frame), so the arm hangs and swings
+        // instead of collapsing onto its end stops and the floor.
+        let mut robot = testing::robot_config();
+        robot.gravity = [0.0, 0.0, 9.81];
+        let model = RobotModel::from_config(&robot).unwrap();
+        let q = JointVector::from_column_slice(&[0.2, 0.6, 0.1, -0.5, 0.2, 0.6, 0.0]);
+        // End stops off: an impact between two steps is a separate, stiff problem.
+        let cfg = PhysicsConfig {
+            stop_stiffness: 0.0,
+            ..frictionless()
+        };
+        let mut arm = Arm::new(model, cfg, q);
         let none = Actuation {
             torque: JointVector::zeros(),
             damping: JointVector::zeros(),
         };
-        let dt = 1.0 / 5000.0;
+        // The step is first order: the band is 1.8 % of the swing at 5 kHz and
+        // shrinks with the step; 20 kHz keeps it inside 0.5 %.
+        let dt = 1.0 / 20_000.0;
         let (mut min_e, mut max_e, mut max_kinetic) = (f64::MAX, f64::MIN, 0.0f64);
-        for _ in 0..50_000 {
+        for _ in 0..200_000 {
             arm.step(dt, &none, &JointVector::zeros());
             let e = arm.energy();
             min_e = min_e.min(e);
@@ -307,9 +330,9 @@ mod tests {
         for _ in 0..50 {
             arm.step(dt, &none, &JointVector::zeros());
         }
-        let t = 50.0 * dt;
-        let expected = q + qdd0 * (0.5 * t * t);
-        assert!((arm.q - expected).norm() < 0.02 * (expected - q).norm(), "{} vs {}", arm.q, expected);
-        assert!(arm.terms().flange.translation.z < z0 - 1e-3, "the hand drops");
+        // Semi-implicit Euler covers n(n+1)/2 dt² under a constant acceleration.
+        let expected = q + qdd0 * (dt * dt * 50.0 * 51.0 / 2.0);
+        assert!((arm.q - expected).norm() < 0.005 * (expected - q).norm(), "{} vs {}", arm.q, expected);
+        assert!(arm.terms().flange.translation.z < z0 - 1e-4, "the hand drops");
     }
 }

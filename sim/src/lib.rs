@@ -12,6 +12,7 @@ pub mod contact;
 pub mod controller;
 pub mod hand;
 pub mod output;
+pub mod probe;
 pub mod scenario;
 pub mod server;
 pub mod session;

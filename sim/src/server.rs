@@ -111,18 +111,20 @@ impl Server {
                 Speed::Max => sent + self.lockstep_wait,
             };
             let answer = self.collect(sim, &mut rx, sent, deadline)?;
+            // The physics runs as soon as the answer is in, so the whole period is
+            // shared between the client's latency and the simulator's own work.
+            sim.finish_cycle(answer);
+            observer.after_cycle(sim).map_err(ServerError::Observer)?;
             if self.speed == Speed::Realtime {
                 if let Some(rest) = deadline.checked_duration_since(Instant::now()) {
                     std::thread::sleep(rest);
                 }
             }
-            sim.finish_cycle(answer);
-            observer.after_cycle(sim).map_err(ServerError::Observer)?;
         }
         Ok(Stop::Finished)
     }
 
-    /// Receives until the deadline (or, in lockstep, the first answer to this cycle).
+    /// Receives until the first answer to this cycle or the deadline.
     fn collect(
         &self,
         sim: &mut Simulation,
@@ -130,28 +132,24 @@ impl Server {
         sent: Instant,
         deadline: Instant,
     ) -> Result<Answer, ServerError> {
-        let mut answer = Answer::Missed;
         loop {
             let now = Instant::now();
             let Some(remaining) = deadline.checked_duration_since(now).filter(|d| !d.is_zero()) else {
-                return Ok(answer);
+                return Ok(Answer::Missed);
             };
             self.socket.set_read_timeout(Some(remaining))?;
             match self.socket.recv_from(rx) {
                 Ok((n, _from)) => match CommandMessage::decode(&rx[..n]) {
                     Ok(cmd) => {
-                        if sim.handle_command(&cmd) == CommandFit::Current && answer == Answer::Missed {
+                        if sim.handle_command(&cmd) == CommandFit::Current {
                             let on_time = self.speed == Speed::Max || sent.elapsed() <= self.late_after;
-                            answer = if on_time { Answer::OnTime } else { Answer::Late };
-                            if self.speed == Speed::Max {
-                                return Ok(answer);
-                            }
+                            return Ok(if on_time { Answer::OnTime } else { Answer::Late });
                         }
                     }
                     Err(_) => sim.counters.bad_datagrams += 1,
                 },
                 Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
-                    return Ok(answer);
+                    return Ok(Answer::Missed);
                 }
                 // ICMP errors from an earlier send surface here; the next cycle sends again.
                 Err(e) if matches!(e.kind(), ErrorKind::ConnectionRefused | ErrorKind::ConnectionReset) => {

@@ -333,11 +333,32 @@ impl World {
             |p| velocity(b, p) - velocity(a, p),
             &mut self.scratch,
         );
+        let spin = |body: Body| match body {
+            Body::Static => Vector3::zeros(),
+            Body::Stick(i) => sticks[i].angular_velocity,
+            Body::Link(l) => k.omega[l],
+        };
+        let relative_spin = spin(b) - spin(a);
+        let rolling = self.contacts.config().rolling_resistance;
         for i in 0..self.scratch.len() {
             let c = self.scratch[i];
             self.max_depth = self.max_depth.max(c.depth);
             self.apply(b, &c.point, &c.force);
             self.apply(a, &c.point, &-c.force);
+            // Rolling resistance: real sticks are neither round nor rigid, and
+            // without it a capsule on the floor would roll for ever.
+            let roll = relative_spin - c.normal * relative_spin.dot(&c.normal);
+            let torque = -roll * (rolling * c.force.dot(&c.normal).max(0.0));
+            self.apply_torque(b, &torque);
+            self.apply_torque(a, &-torque);
+        }
+    }
+
+    fn apply_torque(&mut self, body: Body, torque: &Vector3<f64>) {
+        match body {
+            Body::Static => {}
+            Body::Stick(i) => self.stick_torque[i] += torque,
+            Body::Link(l) => self.link_moment[l] += torque,
         }
     }
 

@@ -80,13 +80,21 @@ mod tests {
         let err = config::parse::<StationConfig>(&text, Path::new("station.toml")).unwrap_err();
         let msg = err.to_string();
         assert!(msg.contains("station.toml"), "{msg}");
-        assert!(msg.contains("perception.cluster.tolerance") && msg.contains("[0.001, 0.2] m"), "{msg}");
-        assert!(msg.contains("perception.confidence.residual") && msg.contains("increasing"), "{msg}");
+        assert!(
+            msg.contains("perception.cluster.tolerance") && msg.contains("[0.001, 0.2] m"),
+            "{msg}"
+        );
+        assert!(
+            msg.contains("perception.confidence.residual") && msg.contains("increasing"),
+            "{msg}"
+        );
     }
 
     #[test]
     fn unknown_keys_are_errors() {
-        let text = std::fs::read_to_string(shipped()).unwrap().replace("[perception.wall]", "[perception.wall]\nbogus = 1");
+        let text = std::fs::read_to_string(shipped())
+            .unwrap()
+            .replace("[perception.wall]", "[perception.wall]\nbogus = 1");
         let err = config::parse::<StationConfig>(&text, Path::new("station.toml")).unwrap_err();
         assert!(err.to_string().contains("bogus"), "{err}");
     }

@@ -10,7 +10,9 @@ use common::robot::{Handedness, RobotConfig};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
 use crate::config::StationConfig;
-use crate::perception::{self, Cloud, Grid, Hand, MonotonicClock, Perception, PerceptionError, Request};
+use crate::perception::{
+    self, Cloud, Grid, Hand, MonotonicClock, Perception, PerceptionError, Request,
+};
 
 /// What the command was asked, with the command line's overrides of the config.
 #[derive(Debug, Clone)]
@@ -92,17 +94,27 @@ pub fn cloud_of(ply: &PlyCloud) -> Cloud<'_> {
 pub fn parse_pose(text: &str) -> Result<Isometry3<f64>, String> {
     let values: Vec<f64> = text
         .split(',')
-        .map(|s| s.trim().parse::<f64>().map_err(|_| format!("`{}` is not a number", s.trim())))
+        .map(|s| {
+            s.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("`{}` is not a number", s.trim()))
+        })
         .collect::<Result<_, _>>()?;
     let [x, y, z, qw, qx, qy, qz] = values[..] else {
-        return Err(format!("expected 7 comma-separated numbers x,y,z,qw,qx,qy,qz, got {}", values.len()));
+        return Err(format!(
+            "expected 7 comma-separated numbers x,y,z,qw,qx,qy,qz, got {}",
+            values.len()
+        ));
     };
     if values.iter().any(|v| !v.is_finite()) {
         return Err("every value must be finite".into());
     }
     let q = Quaternion::new(qw, qx, qy, qz);
     if (q.norm() - 1.0).abs() > 0.01 {
-        return Err(format!("the quaternion (qw, qx, qy, qz) has norm {:.4}, not 1", q.norm()));
+        return Err(format!(
+            "the quaternion (qw, qx, qy, qz) has norm {:.4}, not 1",
+            q.norm()
+        ));
     }
     Ok(Isometry3::from_parts(
         Translation3::new(x, y, z),
@@ -153,8 +165,16 @@ mod tests {
         let p = parse_pose("0.05, 0, 0.3, 1, 0, 0, 0").unwrap();
         assert!((p.translation.vector - Vector3::new(0.05, 0.0, 0.3)).norm() < 1e-12);
         assert!(parse_pose("1,2,3").unwrap_err().contains("got 3"));
-        assert!(parse_pose("0,0,0,2,0,0,0").unwrap_err().contains("norm 2.0000"));
+        assert!(
+            parse_pose("0,0,0,2,0,0,0")
+                .unwrap_err()
+                .contains("norm 2.0000")
+        );
         assert!(parse_pose("0,0,x,1,0,0,0").unwrap_err().contains("`x`"));
-        assert!(parse_pose("0,0,inf,1,0,0,0").unwrap_err().contains("finite"));
+        assert!(
+            parse_pose("0,0,inf,1,0,0,0")
+                .unwrap_err()
+                .contains("finite")
+        );
     }
 }

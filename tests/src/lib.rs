@@ -1,1 +1,260 @@
+//! Helpers for system tests that start the real `sim` and `edge` binaries on
+//! loopback: building and locating them, free ports, scratch folders, and
+//! processes that are killed when the test lets go of them. Every wait has a
+//! timeout.
 
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use serde_json::Value;
+
+/// The workspace root (this package sits one folder below it).
+pub fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("the tests package sits inside the workspace")
+        .to_path_buf()
+}
+
+pub fn config_dir() -> PathBuf {
+    workspace().join("config")
+}
+
+/// The test binary's profile folder (`target/debug` or `target/release`).
+fn profile_dir() -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the test binary")?;
+    // target/<profile>/deps/<test binary>
+    exe.parent()
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .context("the test binary is not inside a cargo target folder")
+}
+
+/// Builds `sim` and `edge` once per test process, with the profile the tests
+/// were built with, into the same target folder, and returns that folder.
+/// Building from here (rather than trusting whatever binaries lie around) means a
+/// test never runs a stale binary.
+fn built() -> Result<&'static Path> {
+    static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    let result = BUILT.get_or_init(|| {
+        let build = || -> Result<PathBuf> {
+            let profile_dir = profile_dir()?;
+            let target = profile_dir.parent().context("no target folder")?;
+            let release = profile_dir.file_name().is_some_and(|n| n == "release");
+            let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+            let mut cmd = Command::new(cargo);
+            cmd.current_dir(workspace())
+                .args([
+                    "build",
+                    "--quiet",
+                    "-p",
+                    "sim",
+                    "-p",
+                    "edge",
+                    "--target-dir",
+                ])
+                .arg(target);
+            if release {
+                cmd.arg("--release");
+            }
+            let status = cmd.status().context("running cargo build")?;
+            if !status.success() {
+                bail!("cargo build -p sim -p edge failed: {status}");
+            }
+            Ok(profile_dir)
+        };
+        build().map_err(|e| format!("{e:#}"))
+    });
+    match result {
+        Ok(dir) => Ok(dir.as_path()),
+        Err(e) => bail!("{e}"),
+    }
+}
+
+/// Path of a workspace binary, built if needed.
+pub fn binary(name: &str) -> Result<PathBuf> {
+    let path = built()?.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
+    if !path.is_file() {
+        bail!("{} was not built", path.display());
+    }
+    Ok(path)
+}
+
+/// A UDP port nobody holds right now. The FRI client never speaks first, so the
+/// simulator must be told the edge's port before the edge starts: the port is
+/// picked here and handed to both.
+pub fn free_udp_port() -> Result<u16> {
+    let socket = UdpSocket::bind("127.0.0.1:0").context("binding a probe socket")?;
+    Ok(socket.local_addr()?.port())
+}
+
+/// A fresh folder under the system's temporary folder.
+pub fn scratch(name: &str) -> Result<PathBuf> {
+    let dir = std::env::temp_dir().join(format!("system-tests-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    Ok(dir)
+}
+
+/// A child process killed when dropped, so a failing test leaves nothing running.
+pub struct Process {
+    name: String,
+    child: Child,
+}
+
+impl Process {
+    pub fn spawn(name: &str, cmd: &mut Command) -> Result<Process> {
+        let child = cmd
+            .stdin(Stdio::null())
+            .spawn()
+            .with_context(|| format!("starting {name}"))?;
+        Ok(Process {
+            name: name.to_string(),
+            child,
+        })
+    }
+
+    /// Waits for the process to exit, at most `timeout`.
+    pub fn wait(&mut self, timeout: Duration) -> Result<ExitStatus> {
+        let started = Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait()? {
+                return Ok(status);
+            }
+            if started.elapsed() >= timeout {
+                bail!("{} still running after {timeout:?}", self.name);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Waits until `path` exists and is not empty, at most `timeout`.
+pub fn wait_for_file(path: &Path, timeout: Duration) -> Result<()> {
+    let started = Instant::now();
+    while !std::fs::metadata(path).is_ok_and(|m| m.len() > 0) {
+        if started.elapsed() >= timeout {
+            bail!("{} did not appear within {timeout:?}", path.display());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(())
+}
+
+/// One `edge --once` run against the simulator.
+pub struct PaperRun {
+    pub edge_status: ExitStatus,
+    pub summary: Value,
+    pub log: PathBuf,
+    pub dir: PathBuf,
+}
+
+/// Longest a whole scenario may take on a loaded 2-core machine.
+pub const RUN_TIMEOUT: Duration = Duration::from_secs(600);
+
+/// Runs `scenario` (a file in `config/scenarios/`) at `--speed max` with the
+/// edge in `--once` mode and returns its summary. `edge_config` replaces
+/// `config/edge.toml` (for baselines); the robot description stays the workspace's.
+pub fn paper_run(name: &str, scenario: &str, edge_config: Option<&str>) -> Result<PaperRun> {
+    let (sim, edge) = (binary("sim")?, binary("edge")?);
+    let dir = scratch(name)?;
+    let config = match edge_config {
+        Some(text) => {
+            let path = dir.join("edge.toml");
+            std::fs::write(&path, text)?;
+            path
+        }
+        None => config_dir().join("edge.toml"),
+    };
+    let port = free_udp_port()?;
+    let targets = dir.join("targets.json");
+    let log = dir.join("run.mcap");
+    let summary_path = dir.join("summary.json");
+    let sim = Process::spawn(
+        "sim",
+        Command::new(sim)
+            .arg("--config")
+            .arg(config_dir().join("sim.toml"))
+            .arg("--scenario")
+            .arg(config_dir().join("scenarios").join(scenario))
+            .args(["--speed", "max", "--no-camera", "--fri-client"])
+            .arg(format!("127.0.0.1:{port}"))
+            .arg("--ground-truth-targets")
+            .arg(&targets)
+            .stdout(Stdio::null()),
+    )?;
+    wait_for_file(&targets, Duration::from_secs(60))?;
+    let mut edge = Process::spawn(
+        "edge",
+        Command::new(edge)
+            .arg("--config")
+            .arg(&config)
+            .arg("--robot")
+            .arg(config_dir().join("robot/iiwa14-softhand.toml"))
+            .arg("--targets")
+            .arg(&targets)
+            .arg("--once")
+            .arg("--fri-port")
+            .arg(port.to_string())
+            .arg("--summary-json")
+            .arg(&summary_path)
+            .arg("--record")
+            .arg(&log)
+            .arg("--timeout")
+            .arg(RUN_TIMEOUT.as_secs().to_string())
+            .stdout(Stdio::null()),
+    )?;
+    let edge_status = edge.wait(RUN_TIMEOUT + Duration::from_secs(30))?;
+    // The simulator would wait for answers until its scenario ends.
+    drop(sim);
+    let text = std::fs::read_to_string(&summary_path)
+        .with_context(|| format!("reading {}", summary_path.display()))?;
+    let summary = serde_json::from_str(&text).context("parsing the summary")?;
+    Ok(PaperRun {
+        edge_status,
+        summary,
+        log,
+        dir,
+    })
+}
+
+/// A number from the summary; `None` when absent or null.
+pub fn figure(summary: &Value, key: &str) -> Option<f64> {
+    summary.get(key).and_then(Value::as_f64)
+}
+
+/// `config/edge.toml` with the translational stiffness fixed at `k` (N/m): the
+/// default set to `k` and the self-tuning law's α and β zeroed.
+pub fn fixed_stiffness_config(k: f64) -> Result<String> {
+    let text = std::fs::read_to_string(config_dir().join("edge.toml"))?;
+    let mut doc: toml::Table = text.parse().context("parsing config/edge.toml")?;
+    let set = |doc: &mut toml::Table, path: &[&str], value: f64| -> Result<()> {
+        let (last, parents) = path.split_last().context("empty path")?;
+        let mut table = &mut *doc;
+        for p in parents {
+            table = table
+                .get_mut(*p)
+                .and_then(toml::Value::as_table_mut)
+                .with_context(|| format!("config/edge.toml has no [{p}]"))?;
+        }
+        table.insert((*last).to_string(), toml::Value::Float(value));
+        Ok(())
+    };
+    set(&mut doc, &["controller", "stiffness_translational"], k)?;
+    set(&mut doc, &["selftune", "translation", "alpha"], 0.0)?;
+    set(&mut doc, &["selftune", "translation", "beta"], 0.0)?;
+    Ok(toml::to_string(&doc)?)
+}

@@ -3,9 +3,8 @@
 // through 64 random configurations as the Rust benchmark does.
 #include <pinocchio/algorithm/compute-all-terms.hpp>
 #include <pinocchio/algorithm/joint-configuration.hpp>
-#include <pinocchio/multibody/data.hpp>
-#include <pinocchio/multibody/model.hpp>
-#include <pinocchio/serialization/model.hpp>
+#include <pinocchio/multibody.hpp>
+#include <pinocchio/serialization.hpp>
 
 #include <algorithm>
 #include <chrono>

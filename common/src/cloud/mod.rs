@@ -135,11 +135,7 @@ impl DepthFrame {
         let mut points = Vec::with_capacity(k.pixel_count());
         for v in 0..k.height as usize {
             for u in 0..width {
-                let z = self
-                    .depth_m
-                    .get(v * width + u)
-                    .copied()
-                    .unwrap_or(f32::NAN);
+                let z = self.depth_m.get(v * width + u).copied().unwrap_or(f32::NAN);
                 points.push(if z > 0.0 {
                     let p = k.unproject(u as f64, v as f64, f64::from(z));
                     [p[0] as f32, p[1] as f32, p[2] as f32]

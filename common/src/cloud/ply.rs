@@ -21,7 +21,9 @@ pub enum PlyError {
     UnterminatedHeader { limit: usize },
     #[error("PLY header line {line}: {message}")]
     BadHeader { line: usize, message: String },
-    #[error("unsupported PLY format `{0}`: only `ascii 1.0` and `binary_little_endian 1.0` are read")]
+    #[error(
+        "unsupported PLY format `{0}`: only `ascii 1.0` and `binary_little_endian 1.0` are read"
+    )]
     UnsupportedFormat(String),
     #[error("PLY file has no `vertex` element")]
     MissingVertices,
@@ -35,7 +37,9 @@ pub enum PlyError {
         value: u64,
         limit: u64,
     },
-    #[error("PLY body ends early: element `{element}` has {count} items but the data stops at item {index}")]
+    #[error(
+        "PLY body ends early: element `{element}` has {count} items but the data stops at item {index}"
+    )]
     Truncated {
         element: String,
         index: u64,
@@ -47,9 +51,7 @@ pub enum PlyError {
         index: u64,
         message: String,
     },
-    #[error(
-        "PLY obj_info gives {cols} × {rows} points but the vertex element has {vertices}"
-    )]
+    #[error("PLY obj_info gives {cols} × {rows} points but the vertex element has {vertices}")]
     CountMismatch { cols: u64, rows: u64, vertices: u64 },
     #[error("PLY body has data after the last element declared in the header: {0}")]
     TrailingData(String),
@@ -203,7 +205,10 @@ pub fn write_ply(cloud: &Cloud, binary: bool) -> Vec<u8> {
         "format ascii 1.0\n"
     };
     if let Cloud::Organized(c) = cloud {
-        out += &format!("obj_info num_cols {}\nobj_info num_rows {}\n", c.width, c.height);
+        out += &format!(
+            "obj_info num_cols {}\nobj_info num_rows {}\n",
+            c.width, c.height
+        );
     }
     out += &format!(
         "element vertex {}\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
@@ -236,8 +241,12 @@ fn bad_header(line: usize, message: impl Into<String>) -> PlyError {
 
 fn parse_count(word: Option<&str>, line: usize, what: &str) -> Result<u64, PlyError> {
     let word = word.ok_or_else(|| bad_header(line, format!("{what} is missing")))?;
-    word.parse()
-        .map_err(|_| bad_header(line, format!("{what} `{word}` is not a non-negative integer")))
+    word.parse().map_err(|_| {
+        bad_header(
+            line,
+            format!("{what} `{word}` is not a non-negative integer"),
+        )
+    })
 }
 
 fn parse_header(bytes: &[u8]) -> Result<(Header, &[u8]), PlyError> {
@@ -251,12 +260,13 @@ fn parse_header(bytes: &[u8]) -> Result<(Header, &[u8]), PlyError> {
     let (mut cols, mut rows) = (None, None);
     loop {
         let window = &bytes[pos..bytes.len().min(MAX_HEADER_BYTES)];
-        let newline = window
-            .iter()
-            .position(|&b| b == b'\n')
-            .ok_or(PlyError::UnterminatedHeader {
-                limit: MAX_HEADER_BYTES,
-            })?;
+        let newline =
+            window
+                .iter()
+                .position(|&b| b == b'\n')
+                .ok_or(PlyError::UnterminatedHeader {
+                    limit: MAX_HEADER_BYTES,
+                })?;
         let raw = &window[..newline];
         pos += newline + 1;
         line_no += 1;
@@ -299,8 +309,9 @@ fn parse_header(bytes: &[u8]) -> Result<(Header, &[u8]), PlyError> {
                     .ok_or_else(|| bad_header(line_no, "property before any element"))?;
                 let scalar = |name: Option<&str>| {
                     let name = name.unwrap_or("");
-                    Scalar::parse(name)
-                        .ok_or_else(|| bad_header(line_no, format!("unknown property type `{name}`")))
+                    Scalar::parse(name).ok_or_else(|| {
+                        bad_header(line_no, format!("unknown property type `{name}`"))
+                    })
                 };
                 let first = words.next();
                 let kind = if first == Some("list") {
@@ -323,8 +334,12 @@ fn parse_header(bytes: &[u8]) -> Result<(Header, &[u8]), PlyError> {
             Some(other) => return Err(bad_header(line_no, format!("unknown keyword `{other}`"))),
         }
     }
-    let format = format.ok_or_else(|| bad_header(line_no, "no `format` line before `end_header`"))?;
-    let mut vertices = elements.iter().enumerate().filter(|(_, e)| e.name == "vertex");
+    let format =
+        format.ok_or_else(|| bad_header(line_no, "no `format` line before `end_header`"))?;
+    let mut vertices = elements
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| e.name == "vertex");
     let (vertex, element) = vertices.next().ok_or(PlyError::MissingVertices)?;
     if vertices.next().is_some() {
         return Err(bad_header(line_no, "more than one `vertex` element"));
@@ -442,11 +457,13 @@ fn read_binary(h: &Header, body: &[u8]) -> Result<Vec<[f32; 3]>, PlyError> {
                             .get(pos..pos + count.size())
                             .ok_or_else(|| truncated(index))?;
                         pos += count.size();
-                        let n = count.decode_count(bytes).ok_or_else(|| PlyError::BadValue {
-                            element: e.name.clone(),
-                            index,
-                            message: "negative list length".to_owned(),
-                        })?;
+                        let n = count
+                            .decode_count(bytes)
+                            .ok_or_else(|| PlyError::BadValue {
+                                element: e.name.clone(),
+                                index,
+                                message: "negative list length".to_owned(),
+                            })?;
                         let len = usize::try_from(n)
                             .ok()
                             .and_then(|n| n.checked_mul(item.size()))
@@ -462,7 +479,10 @@ fn read_binary(h: &Header, body: &[u8]) -> Result<Vec<[f32; 3]>, PlyError> {
         }
     }
     if pos < body.len() {
-        return Err(PlyError::TrailingData(format!("{} bytes", body.len() - pos)));
+        return Err(PlyError::TrailingData(format!(
+            "{} bytes",
+            body.len() - pos
+        )));
     }
     Ok(points)
 }
@@ -497,7 +517,11 @@ impl<'a> Words<'a> {
 
 fn read_ascii(h: &Header, body: &[u8]) -> Result<Vec<[f32; 3]>, PlyError> {
     let text = std::str::from_utf8(body).map_err(|e| PlyError::BadValue {
-        element: h.elements.first().map(|e| e.name.clone()).unwrap_or_default(),
+        element: h
+            .elements
+            .first()
+            .map(|e| e.name.clone())
+            .unwrap_or_default(),
         index: 0,
         message: format!("ascii body is not text at byte {}", e.valid_up_to()),
     })?;
@@ -532,7 +556,10 @@ fn read_ascii(h: &Header, body: &[u8]) -> Result<Vec<[f32; 3]>, PlyError> {
                         let n: u64 = w.parse().map_err(|_| PlyError::BadValue {
                             element: e.name.clone(),
                             index,
-                            message: format!("list length `{w}` is not a non-negative integer (line {})", words.line),
+                            message: format!(
+                                "list length `{w}` is not a non-negative integer (line {})",
+                                words.line
+                            ),
                         })?;
                         for _ in 0..n {
                             words.of(e, index)?;
@@ -561,9 +588,10 @@ mod tests {
 
     fn same(a: &[[f32; 3]], b: &[[f32; 3]]) -> bool {
         a.len() == b.len()
-            && a.iter().flatten().zip(b.iter().flatten()).all(|(x, y)| {
-                (x.is_nan() && y.is_nan()) || x.to_bits() == y.to_bits()
-            })
+            && a.iter()
+                .flatten()
+                .zip(b.iter().flatten())
+                .all(|(x, y)| (x.is_nan() && y.is_nan()) || x.to_bits() == y.to_bits())
     }
 
     fn coordinate() -> impl Strategy<Value = f32> {
@@ -661,7 +689,10 @@ mod tests {
         let text = "ply\nformat ascii 1.0\nobj_info num_cols 2\nobj_info num_rows 1\n\
             element vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 5 6\n";
         let cloud = read_ply(text.as_bytes()).unwrap();
-        assert_eq!(cloud, Cloud::Unorganized(vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]));
+        assert_eq!(
+            cloud,
+            Cloud::Unorganized(vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
+        );
     }
 
     const XYZ: &str = "property float x\nproperty float y\nproperty float z\n";
@@ -679,7 +710,10 @@ mod tests {
     #[test]
     fn rejects_big_endian_and_unknown_versions() {
         let err = read_ply(b"ply\nformat binary_big_endian 1.0\nend_header\n").unwrap_err();
-        assert_eq!(err, PlyError::UnsupportedFormat("binary_big_endian 1.0".into()));
+        assert_eq!(
+            err,
+            PlyError::UnsupportedFormat("binary_big_endian 1.0".into())
+        );
         let err = read_ply(b"ply\nformat ascii 2.0\nend_header\n").unwrap_err();
         assert!(matches!(err, PlyError::UnsupportedFormat(_)));
     }
@@ -700,22 +734,32 @@ mod tests {
         assert!(err.to_string().contains("quad"), "{err}");
         let err = ascii("frobnicate\n", "").unwrap_err();
         assert!(err.to_string().contains("frobnicate"), "{err}");
-        let err = read_ply(format!("ply\nelement vertex 0\n{XYZ}end_header\n").as_bytes()).unwrap_err();
+        let err =
+            read_ply(format!("ply\nelement vertex 0\n{XYZ}end_header\n").as_bytes()).unwrap_err();
         assert!(err.to_string().contains("format"), "{err}");
     }
 
     #[test]
     fn rejects_missing_vertices_and_coordinates() {
         assert_eq!(
-            ascii("element face 0\nproperty list uchar int vertex_indices\n", ""),
+            ascii(
+                "element face 0\nproperty list uchar int vertex_indices\n",
+                ""
+            ),
             Err(PlyError::MissingVertices)
         );
         assert_eq!(
-            ascii("element vertex 1\nproperty float x\nproperty float y\n", "1 2\n"),
+            ascii(
+                "element vertex 1\nproperty float x\nproperty float y\n",
+                "1 2\n"
+            ),
             Err(PlyError::MissingCoordinate("z"))
         );
-        let err = ascii("element vertex 1\nproperty float x\nproperty int y\nproperty float z\n", "1 2 3\n")
-            .unwrap_err();
+        let err = ascii(
+            "element vertex 1\nproperty float x\nproperty int y\nproperty float z\n",
+            "1 2 3\n",
+        )
+        .unwrap_err();
         assert_eq!(
             err,
             PlyError::CoordinateType {
@@ -736,7 +780,8 @@ mod tests {
                 count: 3
             }
         );
-        let header = format!("ply\nformat binary_little_endian 1.0\nelement vertex 2\n{XYZ}end_header\n");
+        let header =
+            format!("ply\nformat binary_little_endian 1.0\nelement vertex 2\n{XYZ}end_header\n");
         let err = read_ply(&binary_file(&header, &[0; 20])).unwrap_err();
         assert_eq!(
             err,
@@ -774,7 +819,8 @@ mod tests {
     fn rejects_data_beyond_the_declared_counts() {
         let err = ascii(&format!("element vertex 1\n{XYZ}"), "1 2 3\n4 5 6\n").unwrap_err();
         assert!(matches!(err, PlyError::TrailingData(_)), "{err}");
-        let header = format!("ply\nformat binary_little_endian 1.0\nelement vertex 1\n{XYZ}end_header\n");
+        let header =
+            format!("ply\nformat binary_little_endian 1.0\nelement vertex 1\n{XYZ}end_header\n");
         let err = read_ply(&binary_file(&header, &[0; 16])).unwrap_err();
         assert_eq!(err, PlyError::TrailingData("4 bytes".into()));
     }
@@ -782,7 +828,16 @@ mod tests {
     #[test]
     fn rejects_absurd_sizes_without_allocating_them() {
         let err = ascii(&format!("element vertex 1000000000000\n{XYZ}"), "").unwrap_err();
-        assert!(matches!(err, PlyError::TooLarge { what: "vertex count", .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                PlyError::TooLarge {
+                    what: "vertex count",
+                    ..
+                }
+            ),
+            "{err}"
+        );
         let err = ascii(
             &format!("obj_info num_cols 4294967296\nobj_info num_rows 4294967296\nelement vertex 4\n{XYZ}"),
             "",
@@ -799,7 +854,10 @@ mod tests {
     #[test]
     fn rejects_bad_numbers_and_list_lengths() {
         let err = ascii(&format!("element vertex 1\n{XYZ}"), "1 two 3\n").unwrap_err();
-        assert!(err.to_string().contains("`two`") && err.to_string().contains("line 8"), "{err}");
+        assert!(
+            err.to_string().contains("`two`") && err.to_string().contains("line 8"),
+            "{err}"
+        );
         let header = format!(
             "ply\nformat binary_little_endian 1.0\nelement vertex 0\n{XYZ}element face 1\nproperty list char int idx\nend_header\n"
         );

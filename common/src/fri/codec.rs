@@ -64,13 +64,15 @@ fn frame(
 ) -> Result<usize, FriError> {
     let capacity = out.len().min(MAX_DATAGRAM_LEN);
     let overflow = FriError::EncodeOverflow { capacity };
-    let (prefix, rest) = out
-        .split_first_chunk_mut::<4>()
-        .ok_or(overflow)?;
+    let (prefix, rest) = out.split_first_chunk_mut::<4>().ok_or(overflow)?;
     let payload_capacity = capacity.checked_sub(FRAME_OVERHEAD).ok_or(overflow)?;
     let (payload, _) = rest.split_at_mut(payload_capacity);
     let mut writer = Writer::new(payload);
-    write(&mut writer)?;
+    // Report the datagram's capacity, not the payload's.
+    write(&mut writer).map_err(|e| match e {
+        FriError::EncodeOverflow { .. } => overflow,
+        other => other,
+    })?;
     let len = writer.written();
     *prefix = (len as u32).to_le_bytes();
     let crc = crc32fast::hash(&rest[..len]);
@@ -172,10 +174,7 @@ fn decode_header(bytes: &[u8], expected: u32) -> Result<Header, FriError> {
     }
     Ok(Header {
         sequence_counter: required(sequence, "MessageHeader.sequenceCounter")?,
-        reflected_sequence_counter: required(
-            reflected,
-            "MessageHeader.reflectedSequenceCounter",
-        )?,
+        reflected_sequence_counter: required(reflected, "MessageHeader.reflectedSequenceCounter")?,
     })
 }
 
@@ -351,9 +350,7 @@ fn decode_monitor_data(bytes: &[u8]) -> Result<MonitorData, FriError> {
                 let values = decode_cartesian_vector(r.bytes(t)?, FIELD)?;
                 set_once(&mut data.external_force, values, FIELD)?;
             }
-            (8, t) => data
-                .read_io_request
-                .push(decode_io_value(r.bytes(t)?)?)?,
+            (8, t) => data.read_io_request.push(decode_io_value(r.bytes(t)?)?)?,
             (9, t) => set_once(
                 &mut data.measured_cartesian_pose,
                 decode_transformation(r.bytes(t)?)?,
@@ -398,10 +395,8 @@ fn decode_ipo_data(bytes: &[u8]) -> Result<IpoData, FriError> {
             (10, t) => data.client_command_mode = Some(r.enumeration(t)?),
             (11, t) => data.overlay_type = Some(r.enumeration(t)?),
             (12, t) => {
-                data.tracking_performance = Some(finite(
-                    r.double(t)?,
-                    "MessageIpoData.trackingPerformance",
-                )?)
+                data.tracking_performance =
+                    Some(finite(r.double(t)?, "MessageIpoData.trackingPerformance")?)
             }
             (f, t) => r.skip(f, t)?,
         }
@@ -432,9 +427,7 @@ fn decode_command_data(bytes: &[u8]) -> Result<CommandData, FriError> {
             (4, t) => data
                 .commanded_transformations
                 .push(decode_transformation(r.bytes(t)?)?)?,
-            (5, t) => data
-                .write_io_request
-                .push(decode_io_value(r.bytes(t)?)?)?,
+            (5, t) => data.write_io_request.push(decode_io_value(r.bytes(t)?)?)?,
             (6, t) => set_once(
                 &mut data.cartesian_pose,
                 decode_transformation(r.bytes(t)?)?,
@@ -545,11 +538,7 @@ fn encode_timestamp(w: &mut Writer, field: u32, t: Option<&TimeStamp>) -> Result
     }
 }
 
-fn encode_transformation(
-    w: &mut Writer,
-    field: u32,
-    t: &Transformation,
-) -> Result<(), FriError> {
+fn encode_transformation(w: &mut Writer, field: u32, t: &Transformation) -> Result<(), FriError> {
     w.message(field, |w| {
         w.string(1, t.name.as_str())?;
         w.repeated_double(2, &t.element, "QuaternionTransformation.element")?;

@@ -171,7 +171,11 @@ impl RobotModel {
 
     /// g(q) from the composites: each joint carries the weight of everything
     /// outboard of it, so no second pass over the bodies is needed.
-    fn gravity_from_composites(&self, k: &Kinematics, composites: &[SpatialInertia; DOF]) -> JointVector {
+    fn gravity_from_composites(
+        &self,
+        k: &Kinematics,
+        composites: &[SpatialInertia; DOF],
+    ) -> JointVector {
         let up = -self.gravity;
         JointVector::from_fn(|i, _| {
             let c = &composites[i];
@@ -237,7 +241,12 @@ impl RobotModel {
     }
 
     /// τ = M(q) q̈ + C(q, q̇) q̇ + g(q) (RNEA with gravity).
-    pub fn inverse_dynamics(&self, q: &JointVector, qd: &JointVector, qdd: &JointVector) -> JointVector {
+    pub fn inverse_dynamics(
+        &self,
+        q: &JointVector,
+        qd: &JointVector,
+        qdd: &JointVector,
+    ) -> JointVector {
         let k = self.kinematics(q);
         let bodies = self.spatial_inertias(&k);
         Self::rnea(&k, &bodies, qd, qdd, &self.gravity)
@@ -259,5 +268,4 @@ impl RobotModel {
             *pose = k.link_pose(i);
         }
     }
-
 }

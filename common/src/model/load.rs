@@ -49,7 +49,11 @@ pub enum ModelError {
     #[error("joint `{0}` has a zero-length axis")]
     ZeroAxis(String),
     #[error("joint `{joint}`: lower limit {lower} is above upper limit {upper}")]
-    InvertedLimits { joint: String, lower: f64, upper: f64 },
+    InvertedLimits {
+        joint: String,
+        lower: f64,
+        upper: f64,
+    },
     #[error("the tool inertia is not finite or its mass is negative")]
     InvalidTool,
 }
@@ -78,7 +82,11 @@ fn link_inertia(link: &urdf_rs::Link) -> Result<Inertia, ModelError> {
     let inertial = &link.inertial;
     let i = &inertial.inertia;
     finite(&[inertial.mass.value], "mass", &link.name)?;
-    finite(&[i.ixx, i.ixy, i.ixz, i.iyy, i.iyz, i.izz], "inertia", &link.name)?;
+    finite(
+        &[i.ixx, i.ixy, i.ixz, i.iyy, i.iyz, i.izz],
+        "inertia",
+        &link.name,
+    )?;
     finite(&inertial.origin.xyz.0, "inertial origin", &link.name)?;
     finite(&inertial.origin.rpy.0, "inertial origin", &link.name)?;
     if inertial.mass.value < 0.0 {
@@ -90,7 +98,9 @@ fn link_inertia(link: &urdf_rs::Link) -> Result<Inertia, ModelError> {
     let in_inertial_frame = Inertia {
         mass: inertial.mass.value,
         com: Vector3::zeros(),
-        inertia_at_com: Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz),
+        inertia_at_com: Matrix3::new(
+            i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz,
+        ),
     };
     Ok(in_inertial_frame.transformed(&pose_isometry(&inertial.origin)))
 }
@@ -114,7 +124,8 @@ impl RobotModel {
         flange_link: &str,
         gravity: Vector3<f64>,
     ) -> Result<Self, ModelError> {
-        let robot = urdf_rs::read_from_string(urdf).map_err(|e| ModelError::Parse(e.to_string()))?;
+        let robot =
+            urdf_rs::read_from_string(urdf).map_err(|e| ModelError::Parse(e.to_string()))?;
         finite(gravity.as_slice(), "gravity", "the model")?;
         Chain::new(&robot, flange_link)?.into_model(&robot, flange_link, gravity)
     }
@@ -160,10 +171,13 @@ impl<'a> Chain<'a> {
             .map(|(i, l)| (l.name.as_str(), i))
             .collect();
         let lookup = |joint: &urdf_rs::Joint, link: &str| {
-            link_index.get(link).copied().ok_or_else(|| ModelError::UnknownLink {
-                joint: joint.name.clone(),
-                link: link.to_owned(),
-            })
+            link_index
+                .get(link)
+                .copied()
+                .ok_or_else(|| ModelError::UnknownLink {
+                    joint: joint.name.clone(),
+                    link: link.to_owned(),
+                })
         };
         let mut parent_joint = vec![None; robot.links.len()];
         for (j, joint) in robot.joints.iter().enumerate() {
@@ -217,12 +231,9 @@ impl<'a> Chain<'a> {
                 found: revolute_path.len(),
             });
         }
-        if let Some(off) = robot
-            .joints
-            .iter()
-            .enumerate()
-            .find(|(j, joint)| joint.joint_type == JointType::Revolute && !revolute_path.contains(j))
-        {
+        if let Some(off) = robot.joints.iter().enumerate().find(|(j, joint)| {
+            joint.joint_type == JointType::Revolute && !revolute_path.contains(j)
+        }) {
             return Err(ModelError::OffChain(off.1.name.clone()));
         }
         Ok(Chain {
@@ -314,7 +325,10 @@ impl<'a> Chain<'a> {
     }
 }
 
-fn revolute(joint: &urdf_rs::Joint, parent_from_joint: &Isometry3<f64>) -> Result<JointData, ModelError> {
+fn revolute(
+    joint: &urdf_rs::Joint,
+    parent_from_joint: &Isometry3<f64>,
+) -> Result<JointData, ModelError> {
     let l = &joint.limit;
     finite(&joint.axis.xyz.0, "axis", &joint.name)?;
     if l.lower.is_nan() || l.upper.is_nan() || l.velocity.is_nan() || l.effort.is_nan() {

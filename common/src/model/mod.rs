@@ -17,9 +17,7 @@ mod tests;
 use nalgebra::{Isometry3, Matrix3, SMatrix, SVector, Vector3};
 
 pub use load::ModelError;
-pub use operational::{
-    CARTESIAN_INERTIA_EIGEN_FLOOR, cartesian_inertia, jacobian_transpose_pinv,
-};
+pub use operational::{CARTESIAN_INERTIA_EIGEN_FLOOR, cartesian_inertia, jacobian_transpose_pinv};
 
 /// Degrees of freedom of the arm.
 pub const DOF: usize = 7;

@@ -45,7 +45,7 @@ pub fn jacobian_transpose_pinv(jacobian: &Jacobian, damping: f64) -> SMatrix<f64
 fn floored_inverse(a: &Matrix6<f64>) -> Matrix6<f64> {
     let eig = a.symmetric_eigen();
     let largest = eig.eigenvalues.max();
-    if !(largest > 0.0) {
+    if largest.is_nan() || largest <= 0.0 {
         return Matrix6::zeros();
     }
     let floor = largest * CARTESIAN_INERTIA_EIGEN_FLOOR;

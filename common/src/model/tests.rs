@@ -3,7 +3,10 @@ use proptest::prelude::*;
 
 use super::*;
 
-const IIWA_URDF: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/../config/robot/iiwa14.urdf"));
+const IIWA_URDF: &str = include_str!(concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../config/robot/iiwa14.urdf"
+));
 const GRAVITY: Vector3<f64> = Vector3::new(0.0, 0.0, -9.81);
 
 fn arm() -> RobotModel {
@@ -20,7 +23,9 @@ fn tooled_arm() -> RobotModel {
     model.attach(&Inertia {
         mass: 0.8,
         com: Vector3::new(0.01, 0.02, 0.06),
-        inertia_at_com: Matrix3::new(0.002, 0.0001, 0.0, 0.0001, 0.0015, 0.0002, 0.0, 0.0002, 0.001),
+        inertia_at_com: Matrix3::new(
+            0.002, 0.0001, 0.0, 0.0001, 0.0015, 0.0002, 0.0, 0.0002, 0.001,
+        ),
     });
     model
 }
@@ -222,7 +227,10 @@ fn cartesian_inertia_stays_bounded_at_the_stretched_singularity() {
     let cap = 1.0 / (CARTESIAN_INERTIA_EIGEN_FLOOR * mobility.symmetric_eigenvalues().max());
     let eig = lambda.symmetric_eigenvalues();
     assert!(eig.max() <= cap * (1.0 + 1e-6), "{} > cap {cap}", eig.max());
-    assert!((eig.max() - cap).abs() < 1e-3 * cap, "the singular direction sits on the cap");
+    assert!(
+        (eig.max() - cap).abs() < 1e-3 * cap,
+        "the singular direction sits on the cap"
+    );
     assert!(eig.min() > 0.0);
 }
 
@@ -255,17 +263,21 @@ fn limits_come_from_the_urdf() {
     let deg = std::f64::consts::PI / 180.0;
     let expected_upper = [170.0, 120.0, 170.0, 120.0, 170.0, 120.0, 175.0].map(|d| d * deg);
     let limits = model.limits();
-    for i in 0..DOF {
-        assert!((limits.upper[i] - expected_upper[i]).abs() < 1e-9);
+    for (i, expected) in expected_upper.iter().enumerate() {
+        assert!((limits.upper[i] - expected).abs() < 1e-9);
         assert_eq!(limits.lower[i], -limits.upper[i]);
     }
-    assert_eq!(limits.effort.as_slice(), &[320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0]);
+    assert_eq!(
+        limits.effort.as_slice(),
+        &[320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0]
+    );
     assert!((limits.velocity[0] - 85.0 * deg).abs() < 1e-9);
 }
 
 #[test]
 fn config_attaches_the_hand_and_moves_the_tcp_to_the_palm() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot/iiwa14-softhand.toml");
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../config/robot/iiwa14-softhand.toml");
     let cfg = crate::robot::RobotConfig::load(&path).expect("sample config loads");
     let model = RobotModel::from_config(&cfg).expect("sample config builds a model");
     assert!((model.body_inertia(7).mass - (0.265331 + cfg.tool.mass)).abs() < 1e-12);
@@ -287,9 +299,21 @@ fn oblique_urdf(split_link7: bool) -> String {
         [-0.6, 0.2, 0.4],
         [0.3, 0.3, -0.3],
     ];
-    let axes = ["0 0 1", "0.3 1 0", "1 0 0.2", "0 -1 0", "0.5 0.5 0.5", "0 1 0", "0 0 -1"];
+    let axes = [
+        "0 0 1",
+        "0.3 1 0",
+        "1 0 0.2",
+        "0 -1 0",
+        "0.5 0.5 0.5",
+        "0 1 0",
+        "0 0 -1",
+    ];
     for k in 0..DOF {
-        let parent = if k == 3 { "l3b".to_owned() } else { format!("l{k}") };
+        let parent = if k == 3 {
+            "l3b".to_owned()
+        } else {
+            format!("l{k}")
+        };
         let [r, p, y] = rpys[k];
         s += &format!(
             "<joint name=\"j{n}\" type=\"revolute\"><parent link=\"{parent}\"/><child link=\"l{n}\"/>\
@@ -299,7 +323,11 @@ fn oblique_urdf(split_link7: bool) -> String {
             dy = 0.02 * k as f64,
             axis = axes[k],
         );
-        let mass = if k == 6 && split_link7 { 0.5 } else { 1.0 + 0.1 * k as f64 };
+        let mass = if k == 6 && split_link7 {
+            0.5
+        } else {
+            1.0 + 0.1 * k as f64
+        };
         s += &format!(
             "<link name=\"l{n}\"><inertial><origin xyz=\"0.01 -0.02 0.07\" rpy=\"0.2 0.1 -0.3\"/>\
              <mass value=\"{mass}\"/><inertia ixx=\"0.02\" ixy=\"0.001\" ixz=\"0\" iyy=\"0.03\" iyz=\"0.002\" izz=\"0.01\"/>\
@@ -361,7 +389,11 @@ fn oblique_origins_and_axes_follow_the_urdf_conventions() {
         let axis = nalgebra::Unit::new_normalize(Vector3::from(axes[k]));
         expected *= UnitQuaternion::from_axis_angle(&axis, q[k]);
         let got = model.link_poses(&q)[k + 1];
-        assert!((got.to_homogeneous() - expected.to_homogeneous()).amax() < 1e-12, "link {}", k + 1);
+        assert!(
+            (got.to_homogeneous() - expected.to_homogeneous()).amax() < 1e-12,
+            "link {}",
+            k + 1
+        );
     }
     expected *= pose([0.02, 0.0, 0.05], [0.0, 0.3, 0.0]);
     let flange = model.flange_pose(&q);
@@ -388,22 +420,36 @@ fn load_error(urdf: &str, flange: &str) -> ModelError {
 #[test]
 fn unusable_urdfs_are_rejected_with_a_reason() {
     assert!(matches!(load_error("<robot", "ee"), ModelError::Parse(_)));
-    assert!(matches!(load_error(IIWA_URDF, "tool0"), ModelError::MissingFlangeLink(l) if l == "tool0"));
+    assert!(
+        matches!(load_error(IIWA_URDF, "tool0"), ModelError::MissingFlangeLink(l) if l == "tool0")
+    );
     assert!(matches!(
         load_error(IIWA_URDF, "lbr_link_6"),
         ModelError::JointCount { found: 6, .. }
     ));
-    let prismatic = IIWA_URDF.replacen("name=\"lbr_A3\" type=\"revolute\"", "name=\"lbr_A3\" type=\"prismatic\"", 1);
+    let prismatic = IIWA_URDF.replacen(
+        "name=\"lbr_A3\" type=\"revolute\"",
+        "name=\"lbr_A3\" type=\"prismatic\"",
+        1,
+    );
     assert!(matches!(
         load_error(&prismatic, "lbr_link_ee"),
         ModelError::UnsupportedJoint { joint, .. } if joint == "lbr_A3"
     ));
     let negative = IIWA_URDF.replacen("<mass value=\"5.289529\" />", "<mass value=\"-1\" />", 1);
-    assert!(matches!(load_error(&negative, "lbr_link_ee"), ModelError::NegativeMass { .. }));
+    assert!(matches!(
+        load_error(&negative, "lbr_link_ee"),
+        ModelError::NegativeMass { .. }
+    ));
     let nan = IIWA_URDF.replacen("<mass value=\"5.289529\" />", "<mass value=\"NaN\" />", 1);
-    assert!(matches!(load_error(&nan, "lbr_link_ee"), ModelError::NonFinite { what: "mass", .. }));
+    assert!(matches!(
+        load_error(&nan, "lbr_link_ee"),
+        ModelError::NonFinite { what: "mass", .. }
+    ));
     let zero_axis = IIWA_URDF.replacen("<axis xyz=\"0.0 1.0 0.0\" />", "<axis xyz=\"0 0 0\" />", 1);
-    assert!(matches!(load_error(&zero_axis, "lbr_link_ee"), ModelError::ZeroAxis(j) if j == "lbr_A2"));
+    assert!(
+        matches!(load_error(&zero_axis, "lbr_link_ee"), ModelError::ZeroAxis(j) if j == "lbr_A2")
+    );
     let extra = IIWA_URDF.replacen(
         "</robot>",
         "<joint name=\"finger\" type=\"revolute\"><parent link=\"lbr_link_7\"/><child link=\"f\"/>\
@@ -413,5 +459,7 @@ fn unusable_urdfs_are_rejected_with_a_reason() {
     );
     assert!(matches!(load_error(&extra, "lbr_link_ee"), ModelError::OffChain(j) if j == "finger"));
     let second_root = IIWA_URDF.replacen("</robot>", "<link name=\"stray\"/></robot>", 1);
-    assert!(matches!(load_error(&second_root, "lbr_link_ee"), ModelError::Roots(r) if r.len() == 2));
+    assert!(
+        matches!(load_error(&second_root, "lbr_link_ee"), ModelError::Roots(r) if r.len() == 2)
+    );
 }

@@ -60,10 +60,8 @@ mod tests {
             UnitQuaternion::from_euler_angles(0.2, -0.1, 0.4),
         );
         let turn = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.3));
-        let desired = Isometry3::from_parts(
-            Translation3::new(0.6, 0.1, 0.2),
-            turn * actual.rotation,
-        );
+        let desired =
+            Isometry3::from_parts(Translation3::new(0.6, 0.1, 0.2), turn * actual.rotation);
         let e = pose_error(&desired, &actual);
         assert!((e.fixed_rows::<3>(0) - Vector3::new(0.1, 0.0, -0.1)).norm() < 1e-12);
         assert!((e.fixed_rows::<3>(3) - Vector3::new(0.0, 0.0, 0.3)).norm() < 1e-12);

@@ -30,11 +30,17 @@ pub struct Operational {
 
 impl Operational {
     /// `None` when M is not positive definite (a non-finite or broken model).
-    pub fn new(terms: &Terms, qd: &JointVector, tau_ext: &JointVector, pinv_damping: f64) -> Option<Self> {
+    pub fn new(
+        terms: &Terms,
+        qd: &JointVector,
+        tau_ext: &JointVector,
+        pinv_damping: f64,
+    ) -> Option<Self> {
         let mass_cholesky = terms.mass_matrix.cholesky()?;
         let j = &terms.jacobian;
         let mobility = j * mass_cholesky.solve(&j.transpose());
-        let (inertia, inertia_root) = impedance::inertia_and_root(&mobility, CARTESIAN_INERTIA_EIGEN_FLOOR);
+        let (inertia, inertia_root) =
+            impedance::inertia_and_root(&mobility, CARTESIAN_INERTIA_EIGEN_FLOOR);
         Some(Operational {
             inertia,
             inertia_root,
@@ -77,7 +83,12 @@ pub fn torque(
 ) -> Command {
     let error = impedance::pose_error(&desired.pose, x_a);
     let damping = impedance::damping(gains.stiffness, &op.inertia_root, gains.damping_ratio);
-    let wrench = impedance::wrench(gains.stiffness, &damping, &error, &(desired.twist - op.twist));
+    let wrench = impedance::wrench(
+        gains.stiffness,
+        &damping,
+        &error,
+        &(desired.twist - op.twist),
+    );
     let null = nullspace::posture_torque(
         q,
         qd,

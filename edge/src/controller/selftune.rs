@@ -182,24 +182,36 @@ mod tests {
 
     #[test]
     fn rising_force_softens_by_beta_df_dt() {
-        let mut t = primed(Vector6::new(100.0, 100.0, 1500.0, 20.0, 20.0, 20.0), z(-19.0));
+        let mut t = primed(
+            Vector6::new(100.0, 100.0, 1500.0, 20.0, 20.0, 20.0),
+            z(-19.0),
+        );
         t.update(&z(-17.0), &z(0.01), DT, true);
         assert!((t.stiffness()[2] - (1500.0 - 2000.0 * 2.0 * DT)).abs() < 1e-9);
     }
 
     #[test]
     fn no_softening_at_or_above_dx_max() {
-        let mut t = primed(Vector6::new(100.0, 100.0, 1500.0, 20.0, 20.0, 20.0), z(-19.0));
+        let mut t = primed(
+            Vector6::new(100.0, 100.0, 1500.0, 20.0, 20.0, 20.0),
+            z(-19.0),
+        );
         t.update(&z(-17.0), &z(0.06), DT, true);
         assert_eq!(t.stiffness()[2], 1500.0);
     }
 
     #[test]
     fn stiffness_is_clamped_to_its_bounds() {
-        let mut t = primed(Vector6::new(100.0, 100.0, 1999.99, 20.0, 20.0, 20.0), z(0.0));
+        let mut t = primed(
+            Vector6::new(100.0, 100.0, 1999.99, 20.0, 20.0, 20.0),
+            z(0.0),
+        );
         t.update(&z(-1.0), &z(0.5), DT, true);
         assert_eq!(t.stiffness()[2], 2000.0);
-        let mut t = primed(Vector6::new(100.0, 100.0, 100.1, 20.0, 20.0, 20.0), z(-20.0));
+        let mut t = primed(
+            Vector6::new(100.0, 100.0, 100.1, 20.0, 20.0, 20.0),
+            z(-20.0),
+        );
         t.update(&z(0.0), &z(0.0), DT, true);
         assert_eq!(t.stiffness()[2], 100.0);
     }
@@ -210,7 +222,12 @@ mod tests {
         let mut t = primed(k0(), f);
         t.update(&Vector6::zeros(), &Vector6::zeros(), DT, true);
         assert_eq!(t.stiffness()[3], 20.0, "already at the rotational k_min");
-        t.update(&Vector6::new(0.0, 0.0, 0.0, -1.0, 0.0, 0.0), &Vector6::new(0.0, 0.0, 0.0, 0.1, 0.0, 0.0), DT, true);
+        t.update(
+            &Vector6::new(0.0, 0.0, 0.0, -1.0, 0.0, 0.0),
+            &Vector6::new(0.0, 0.0, 0.0, 0.1, 0.0, 0.0),
+            DT,
+            true,
+        );
         assert!((t.stiffness()[3] - (20.0 + 100.0 * 0.1 * DT)).abs() < 1e-12);
     }
 
@@ -235,7 +252,11 @@ mod tests {
             let noise = if i % 2 == 0 { 0.3 } else { -0.3 };
             t.update(&z(noise), &z(0.01), DT, true);
         }
-        assert_eq!(t.stiffness()[2], 100.0, "noise inside the dead-band is no load");
+        assert_eq!(
+            t.stiffness()[2],
+            100.0,
+            "noise inside the dead-band is no load"
+        );
         for _ in 0..1000 {
             t.update(&z(-19.6), &z(0.1), DT, true);
         }

@@ -101,12 +101,15 @@ impl PoseSegment {
         let rate = dsigma / self.duration_s;
         let delta = self.end.translation.vector - self.start.translation.vector;
         let position = self.start.translation.vector + delta * sigma;
-        let rotation = UnitQuaternion::from_scaled_axis(self.rotation * sigma) * self.start.rotation;
+        let rotation =
+            UnitQuaternion::from_scaled_axis(self.rotation * sigma) * self.start.rotation;
         let linear = delta * rate;
         let angular = self.rotation * rate;
         PoseSample {
             pose: Isometry3::from_parts(Translation3::from(position), rotation),
-            twist: Vector6::new(linear.x, linear.y, linear.z, angular.x, angular.y, angular.z),
+            twist: Vector6::new(
+                linear.x, linear.y, linear.z, angular.x, angular.y, angular.z,
+            ),
         }
     }
 }

@@ -35,6 +35,9 @@ pub struct CycleLog {
 }
 
 /// Out of the RT thread, in the order it happened.
+// Cycles are most of the traffic and travel unboxed: boxing would allocate on the
+// RT thread.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum LogItem {
     Cycle(CycleLog),

@@ -50,6 +50,19 @@ pub struct RunArgs {
     pub timeout: Option<f64>,
 }
 
+impl RunArgs {
+    /// Whether any option differs from its default.
+    pub fn any_given(&self) -> bool {
+        self.targets.is_some()
+            || self.once
+            || self.fri_port != common::fri::DEFAULT_PORT
+            || self.summary_json.is_some()
+            || self.record.is_some()
+            || self.robot.is_some()
+            || self.timeout.is_some()
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     #[error("cannot read {path}: {source}")]
@@ -62,10 +75,7 @@ pub enum RunError {
     #[error("robot model: {0}")]
     Model(#[from] ModelError),
     #[error("targets file {path}: {source}")]
-    Targets {
-        path: String,
-        source: GeometryError,
-    },
+    Targets { path: String, source: GeometryError },
     #[error("--timeout must be a positive number of seconds")]
     Timeout,
     #[error("cannot write the summary {path}: {source}")]

@@ -123,9 +123,16 @@ mod tests {
         for v in 1..=10_000u64 {
             h.record(v * 1000);
         }
-        for (p, exact) in [(0.5, 5_000_000.0), (0.99, 9_900_000.0), (0.999, 9_990_000.0)] {
+        for (p, exact) in [
+            (0.5, 5_000_000.0),
+            (0.99, 9_900_000.0),
+            (0.999, 9_990_000.0),
+        ] {
             let got = h.percentile(p) as f64;
-            assert!(got >= exact && got <= exact * 1.04, "p{p}: {got} vs {exact}");
+            assert!(
+                got >= exact && got <= exact * 1.04,
+                "p{p}: {got} vs {exact}"
+            );
         }
         assert_eq!(h.percentile(1.0), 10_000_000);
         assert_eq!(Histogram::new().percentile(0.5), 0);

@@ -84,12 +84,13 @@ pub struct RunReport {
 
 impl Running {
     pub fn start(settings: RunSettings) -> Result<Running, RuntimeError> {
-        let socket = UdpSocket::bind((Ipv4Addr::UNSPECIFIED, settings.fri_port)).map_err(
-            |source| RuntimeError::Bind {
-                port: settings.fri_port,
-                source,
-            },
-        )?;
+        let socket =
+            UdpSocket::bind((Ipv4Addr::UNSPECIFIED, settings.fri_port)).map_err(|source| {
+                RuntimeError::Bind {
+                    port: settings.fri_port,
+                    source,
+                }
+            })?;
         let recorder = match &settings.record {
             Some(path) => {
                 let mut r = FlightRecorder::create(path)?;

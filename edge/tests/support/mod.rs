@@ -82,7 +82,8 @@ pub fn started_edge() -> Edge {
     let model = robot_model();
     let targets = targets_near(&model, &HOME_Q, 1_000_000_000);
     let mut edge = Edge::new(&edge_config(), model).expect("the edge builds");
-    edge.set_targets(&targets, 1_000_000_000).expect("targets accepted");
+    edge.set_targets(&targets, 1_000_000_000)
+        .expect("targets accepted");
     edge.command(edge::cycle::TaskCommand::Start, 1_000_000_000);
     edge
 }
@@ -152,14 +153,19 @@ impl FakeController {
     }
 
     pub fn send_raw(&self, bytes: &[u8]) {
-        self.socket.send_to(bytes, self.edge).expect("send a datagram");
+        self.socket
+            .send_to(bytes, self.edge)
+            .expect("send a datagram");
     }
 
     /// Sends the next monitoring message (sequence counter +1).
     pub fn send(&mut self, t_ns: u64, session: SessionState) {
         self.sequence = self.sequence.wrapping_add(1);
         let mut buf = [0u8; MAX_DATAGRAM_LEN];
-        let len = self.message(t_ns, session).encode(&mut buf).expect("encode");
+        let len = self
+            .message(t_ns, session)
+            .encode(&mut buf)
+            .expect("encode");
         self.send_raw(&buf[..len]);
     }
 

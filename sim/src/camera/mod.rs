@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::Deserialize;
 
-use scene::Prepared;
+use scene::{Prepared, V3};
 
 /// Axial depth noise σ(z) = `sigma_m` + `quadratic_per_m` (z − `reference_depth_m`)².
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -216,20 +216,43 @@ impl Smoke {
         }
     }
 
-    /// The stretch [s0, s1] of the ray `origin + s dir` (unit dir) inside the smoke
-    /// before `end`.
-    fn segment(&self, origin: &Vector3<f64>, dir: &Vector3<f64>, end: f64) -> Option<(f64, f64)> {
+    /// The stretch [s0, s1] of the camera ray `rd` inside the smoke before range
+    /// `end`; `base` maps camera-frame rays into the base frame.
+    #[inline(always)]
+    fn segment(&self, base: &BaseRays, rd: &V3, end: f64) -> Option<(f64, f64)> {
         let (mut s0, mut s1) = (0.0_f64, end);
         if let Some(b) = &self.region {
             for i in 0..3 {
-                let inv = 1.0 / dir[i];
-                let t1 = (b.min[i] - origin[i]) * inv;
-                let t2 = (b.max[i] - origin[i]) * inv;
+                let dir = base.rotation[i][0] * rd[0]
+                    + base.rotation[i][1] * rd[1]
+                    + base.rotation[i][2] * rd[2];
+                let inv = 1.0 / dir;
+                let t1 = (b.min[i] - base.origin[i]) * inv;
+                let t2 = (b.max[i] - base.origin[i]) * inv;
                 s0 = s0.max(t1.min(t2));
                 s1 = s1.min(t1.max(t2));
             }
         }
         (s1 > s0).then_some((s0, s1))
+    }
+}
+
+/// The camera's pose as plain arrays for the per-pixel smoke test.
+struct BaseRays {
+    /// Rows of the base_from_camera rotation.
+    rotation: [V3; 3],
+    origin: V3,
+}
+
+impl BaseRays {
+    fn new(base_from_camera: &Isometry3<f64>) -> Self {
+        let m = base_from_camera.rotation.to_rotation_matrix();
+        let row = |i: usize| [m[(i, 0)], m[(i, 1)], m[(i, 2)]];
+        let t = &base_from_camera.translation.vector;
+        BaseRays {
+            rotation: [row(0), row(1), row(2)],
+            origin: [t.x, t.y, t.z],
+        }
     }
 }
 
@@ -290,102 +313,178 @@ impl Prepass {
         let mut bounded = Vec::new();
         for shape in &scene.shapes {
             let prepared = Prepared::new(shape, camera_from_base);
-            match prepared.bounding_sphere() {
-                None => planes.push(prepared),
-                Some((c, r)) if c.z + r > 0.0 => {
-                    let u = screen_interval(c.x, c.z, r, k.fx, k.cx, k.width);
-                    let v = screen_interval(c.y, c.z, r, k.fy, k.cy, k.height);
-                    if u.0 <= u.1 && v.0 <= v.1 {
-                        bounded.push(Candidate {
-                            shape: prepared,
-                            u,
-                            v,
-                        });
-                    }
-                }
-                Some(_) => {}
+            let Some(spheres) = prepared.hull_spheres() else {
+                planes.push(prepared);
+                continue;
+            };
+            if prepared.contains_camera() || spheres.iter().all(|(c, r)| c[2] + r <= 0.0) {
+                continue;
+            }
+            let full = ((0, k.width as i32 - 1), (0, k.height as i32 - 1));
+            let (u, v) = if spheres.iter().all(|(c, r)| c[2] - r > 1e-6) {
+                let union = |a: (i32, i32), b: (i32, i32)| (a.0.min(b.0), a.1.max(b.1));
+                spheres
+                    .iter()
+                    .map(|(c, r)| {
+                        (
+                            screen_interval(c[0], c[2], *r, k.fx, k.cx, k.width),
+                            screen_interval(c[1], c[2], *r, k.fy, k.cy, k.height),
+                        )
+                    })
+                    .fold(((i32::MAX, i32::MIN), (i32::MAX, i32::MIN)), |acc, b| {
+                        (union(acc.0, b.0), union(acc.1, b.1))
+                    })
+            } else {
+                // Part of it is beside or behind the camera: no finite projection.
+                full
+            };
+            if u.0 <= u.1 && v.0 <= v.1 {
+                bounded.push(Candidate {
+                    shape: prepared,
+                    u,
+                    v,
+                });
             }
         }
         Prepass { planes, bounded }
     }
 }
 
-fn ray(k: &Intrinsics, u: usize, v: usize) -> Vector3<f64> {
-    Vector3::new(
-        (u as f64 - k.cx) / k.fx,
-        (v as f64 - k.cy) / k.fy,
-        1.0,
-    )
-    .normalize()
+/// Unit ray directions, one image row at a time: the unnormalised ray through
+/// (u, v) is (xs[u], y_v, 1).
+struct Rays {
+    xs: Vec<f64>,
 }
 
-fn trace_row(pre: &Prepass, k: &Intrinsics, cos_limit: f64, v: usize, out: &mut [Trace]) {
+impl Rays {
+    fn new(k: &Intrinsics) -> Self {
+        Rays {
+            xs: (0..k.width).map(|u| (f64::from(u) - k.cx) / k.fx).collect(),
+        }
+    }
+
+    fn row_y(k: &Intrinsics, v: usize) -> f64 {
+        (v as f64 - k.cy) / k.fy
+    }
+
+    #[inline(always)]
+    fn at(&self, u: usize, y: f64) -> V3 {
+        let x = self.xs[u];
+        let inv = 1.0 / (x * x + y * y + 1.0).sqrt();
+        [x * inv, y * inv, inv]
+    }
+}
+
+fn trace_row(pre: &Prepass, rays: &Rays, k: &Intrinsics, cos_limit: f64, v: usize, out: &mut [Trace]) {
     let row: Vec<&Candidate> = pre
         .bounded
         .iter()
         .filter(|c| (c.v.0..=c.v.1).contains(&(v as i32)))
         .collect();
+    let y = Rays::row_y(k, v);
     for (u, px) in out.iter_mut().enumerate() {
-        let rd = ray(k, u, v);
-        let mut best: Option<scene::Hit> = None;
-        let mut consider = |shape: &Prepared| {
-            if let Some(hit) = shape.intersect(&rd)
-                && best.is_none_or(|b| hit.t < b.t)
-            {
-                best = Some(hit);
-            }
+        let rd = rays.at(u, y);
+        let mut best = scene::Hit {
+            t: f64::INFINITY,
+            cos: 0.0,
         };
         for plane in &pre.planes {
-            consider(plane);
-        }
-        for c in &row {
-            if (c.u.0..=c.u.1).contains(&(u as i32)) {
-                consider(&c.shape);
+            if let Some(hit) = plane.intersect(&rd)
+                && hit.t < best.t
+            {
+                best = hit;
             }
         }
-        *px = match best {
-            Some(hit) => Trace {
-                z: (hit.t * rd.z) as f32,
-                returns: hit.normal.dot(&rd).abs() >= cos_limit,
-            },
-            None => Trace {
-                z: f32::INFINITY,
-                returns: false,
-            },
+        let ui = u as i32;
+        for c in &row {
+            if ui >= c.u.0
+                && ui <= c.u.1
+                && let Some(hit) = c.shape.intersect(&rd)
+                && hit.t < best.t
+            {
+                best = hit;
+            }
+        }
+        *px = Trace {
+            z: (best.t * rd[2]) as f32,
+            returns: best.t.is_finite() && best.cos >= cos_limit,
         };
     }
 }
 
-/// Uniform draws in [0, 1) and standard normals from one row's random stream.
+/// Uniform draws in (0, 1) and standard normals from one row's random stream.
 struct Draws {
     rng: ChaCha8Rng,
-    spare: Option<f64>,
 }
 
 impl Draws {
+    #[inline(always)]
     fn uniform(&mut self) -> f64 {
-        (self.rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+        ((self.rng.next_u64() >> 11) as f64 + 0.5) * (1.0 / (1u64 << 53) as f64)
     }
 
-    /// Box–Muller, keeping the second value for the next call.
+    #[inline(always)]
     fn normal(&mut self) -> f64 {
-        if let Some(n) = self.spare.take() {
-            return n;
-        }
-        let r = (-2.0 * (1.0 - self.uniform()).ln()).sqrt();
-        let (s, c) = (std::f64::consts::TAU * self.uniform()).sin_cos();
-        self.spare = Some(r * s);
-        r * c
+        inverse_normal_cdf(self.uniform())
+    }
+}
+
+/// Φ⁻¹(p) for p in (0, 1) by Acklam's rational approximation (relative error
+/// below 1.2e-9): one draw per normal and, for 95 % of draws, no logarithm.
+fn inverse_normal_cdf(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969683028665376e1,
+        2.209460984245205e2,
+        -2.759285104469687e2,
+        1.383577518672690e2,
+        -3.066479806614716e1,
+        2.506628277459239,
+    ];
+    const B: [f64; 5] = [
+        -5.447609879822406e1,
+        1.615858368580409e2,
+        -1.556989798598866e2,
+        6.680131188771972e1,
+        -1.328068155288572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784894002430293e-3,
+        -3.223964580411365e-1,
+        -2.400758277161838,
+        -2.549732539343734,
+        4.374664141464968,
+        2.938163982698783,
+    ];
+    const D: [f64; 4] = [
+        7.784695709041462e-3,
+        3.224671290700398e-1,
+        2.445134137142996,
+        3.754408661907416,
+    ];
+    const LOW: f64 = 0.02425;
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    if p < LOW {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p > 1.0 - LOW {
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
+    } else {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
     }
 }
 
 /// What the sensor reports for the rows `rows` given the whole ideal image.
 struct Sensor<'a> {
     config: &'a CameraConfig,
+    rays: &'a Rays,
     smoke: &'a Smoke,
     traces: &'a [Trace],
-    camera_in_base: Vector3<f64>,
-    base_from_camera: Rotation3<f64>,
+    base: BaseRays,
     seed: u64,
 }
 
@@ -408,11 +507,12 @@ impl Sensor<'_> {
         let w = k.width as usize;
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         rng.set_stream(v as u64);
-        let mut draws = Draws { rng, spare: None };
+        let mut draws = Draws { rng };
         let sigma = self.smoke.density_per_m;
+        let y = Rays::row_y(k, v);
         for (u, px) in out.iter_mut().enumerate() {
             let trace = self.traces[v * w + u];
-            let rd = ray(k, u, v);
+            let rd = self.rays.at(u, y);
             let surface =
                 (trace.returns && !self.behind_edge(u, v, trace.z)).then_some(f64::from(trace.z));
             let mut z = surface;
@@ -422,9 +522,8 @@ impl Sensor<'_> {
                 } else {
                     cfg.max_depth_m
                 };
-                let end = end_z / rd.z;
-                let dir = self.base_from_camera * rd;
-                if let Some((s0, s1)) = self.smoke.segment(&self.camera_in_base, &dir, end) {
+                let end = end_z / rd[2];
+                if let Some((s0, s1)) = self.smoke.segment(&self.base, &rd, end) {
                     let transmission = (-2.0 * sigma * (s1 - s0)).exp();
                     if draws.uniform() < transmission {
                         let pull = 1.0 - cfg.smoke.range_bias * (1.0 - transmission);
@@ -437,7 +536,7 @@ impl Sensor<'_> {
                                 s0 - (1.0 - draws.uniform() * span).ln() / (2.0 * sigma)
                             }
                         };
-                        z = Some(s * rd.z);
+                        z = Some(s * rd[2]);
                     } else {
                         z = None;
                     }
@@ -481,6 +580,29 @@ fn for_each_row<T: Send>(
     });
 }
 
+/// The ideal first surface of every pixel.
+fn trace(
+    config: &CameraConfig,
+    base_from_camera: &Isometry3<f64>,
+    scene: &Scene,
+    rays: &Rays,
+) -> Vec<Trace> {
+    let k = config.intrinsics;
+    let pre = Prepass::new(scene, &base_from_camera.inverse(), &k);
+    let cos_limit = config.grazing_limit_deg.to_radians().cos();
+    let mut traces = vec![
+        Trace {
+            z: f32::INFINITY,
+            returns: false
+        };
+        k.pixel_count()
+    ];
+    for_each_row(&mut traces, k.width as usize, config.threads as usize, |v, row| {
+        trace_row(&pre, rays, &k, cos_limit, v, row)
+    });
+    traces
+}
+
 /// Renders one depth frame of `scene` seen from `config`'s mount.
 pub fn render(
     config: &CameraConfig,
@@ -505,26 +627,14 @@ pub fn render_from(
     let k = config.intrinsics;
     let width = k.width as usize;
     let threads = config.threads as usize;
-    let pre = Prepass::new(scene, &base_from_camera.inverse(), &k);
-    let cos_limit = config.grazing_limit_deg.to_radians().cos();
-
-    let mut traces = vec![
-        Trace {
-            z: f32::INFINITY,
-            returns: false
-        };
-        k.pixel_count()
-    ];
-    for_each_row(&mut traces, width, threads, |v, row| {
-        trace_row(&pre, &k, cos_limit, v, row)
-    });
-
+    let rays = Rays::new(&k);
+    let traces = trace(config, base_from_camera, scene, &rays);
     let sensor = Sensor {
         config,
+        rays: &rays,
         smoke,
         traces: &traces,
-        camera_in_base: base_from_camera.translation.vector,
-        base_from_camera: base_from_camera.rotation.to_rotation_matrix(),
+        base: BaseRays::new(base_from_camera),
         seed,
     };
     let mut depth_m = vec![f32::NAN; k.pixel_count()];

@@ -101,11 +101,35 @@ impl Scene {
     }
 }
 
-/// A hit: distance along a unit ray and the unit surface normal (either side).
+/// Small vector helpers on plain arrays: the per-pixel path stays fast even in an
+/// unoptimised test build, where nalgebra's generic layers do not collapse.
+pub(super) type V3 = [f64; 3];
+
+#[inline(always)]
+pub(super) fn dot(a: &V3, b: &V3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+#[inline(always)]
+fn axpy(a: &V3, s: f64, b: &V3) -> V3 {
+    [a[0] + s * b[0], a[1] + s * b[1], a[2] + s * b[2]]
+}
+
+#[inline(always)]
+fn mat_vec(m: &[V3; 3], v: &V3) -> V3 {
+    [dot(&m[0], v), dot(&m[1], v), dot(&m[2], v)]
+}
+
+fn v3(v: &Vector3<f64>) -> V3 {
+    [v.x, v.y, v.z]
+}
+
+/// A hit: distance along a unit ray and |cos| of the angle between ray and surface
+/// normal.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct Hit {
     pub t: f64,
-    pub normal: Vector3<f64>,
+    pub cos: f64,
 }
 
 /// A shape in the camera frame with everything that does not depend on the ray
@@ -113,22 +137,22 @@ pub(super) struct Hit {
 #[derive(Debug, Clone, Copy)]
 pub(super) enum Prepared {
     Plane {
-        n: Vector3<f64>,
+        n: V3,
         d: f64,
     },
     Cylinder {
         /// Origin relative to p0, i.e. −p0.
-        oa: Vector3<f64>,
-        ba: Vector3<f64>,
+        oa: V3,
+        ba: V3,
         baba: f64,
         baoa: f64,
         k0: f64,
         radius: f64,
     },
     Capsule {
-        oa: Vector3<f64>,
-        ob: Vector3<f64>,
-        ba: Vector3<f64>,
+        oa: V3,
+        ob: V3,
+        ba: V3,
         baba: f64,
         baoa: f64,
         c: f64,
@@ -137,9 +161,10 @@ pub(super) enum Prepared {
         radius: f64,
     },
     Cuboid {
-        box_from_camera: Matrix3<f64>,
-        origin: Vector3<f64>,
-        half: Vector3<f64>,
+        /// Rows of the box_from_camera rotation.
+        rows: [V3; 3],
+        origin: V3,
+        half: V3,
     },
 }
 
@@ -154,7 +179,7 @@ impl Prepared {
                 let d = normal.dot(&base_from_camera.translation.vector) + offset;
                 let scale = n_cam.norm();
                 Prepared::Plane {
-                    n: n_cam / scale,
+                    n: v3(&(n_cam / scale)),
                     d: d / scale,
                 }
             }
@@ -164,8 +189,8 @@ impl Prepared {
                 let (oa, ba) = (-a, b - a);
                 let (baba, baoa) = (ba.dot(&ba), ba.dot(&oa));
                 Prepared::Cylinder {
-                    oa,
-                    ba,
+                    oa: v3(&oa),
+                    ba: v3(&ba),
                     baba,
                     baoa,
                     k0: baba * oa.dot(&oa) - baoa * baoa - radius * radius * baba,
@@ -179,9 +204,9 @@ impl Prepared {
                 let (baba, baoa) = (ba.dot(&ba), ba.dot(&oa));
                 let r2 = radius * radius;
                 Prepared::Capsule {
-                    oa,
-                    ob,
-                    ba,
+                    oa: v3(&oa),
+                    ob: v3(&ob),
+                    ba: v3(&ba),
                     baba,
                     baoa,
                     c: baba * oa.dot(&oa) - baoa * baoa - r2 * baba,
@@ -195,42 +220,73 @@ impl Prepared {
                 half_extents,
             } => {
                 let box_from_camera = (camera_from_base * base_from_box).inverse();
+                let m: Matrix3<f64> = *box_from_camera.rotation.to_rotation_matrix().matrix();
+                let row = |i: usize| [m[(i, 0)], m[(i, 1)], m[(i, 2)]];
                 Prepared::Cuboid {
-                    box_from_camera: *box_from_camera.rotation.to_rotation_matrix().matrix(),
-                    origin: box_from_camera.translation.vector,
-                    half: half_extents,
+                    rows: [row(0), row(1), row(2)],
+                    origin: v3(&box_from_camera.translation.vector),
+                    half: v3(&half_extents),
                 }
             }
         }
     }
 
-    /// Centre and radius of a sphere around the shape; `None` for unbounded shapes.
-    pub fn bounding_sphere(&self) -> Option<(Vector3<f64>, f64)> {
-        match *self {
+    /// Spheres whose convex hull holds the shape (end spheres of a capsule or
+    /// cylinder, corners of a box); `None` for unbounded shapes. Perspective keeps
+    /// convex hulls in front of the camera, so the projection's bounds are theirs.
+    pub fn hull_spheres(&self) -> Option<Vec<(V3, f64)>> {
+        match self {
             Prepared::Plane { .. } => None,
+            Prepared::Cylinder { oa, ba, radius, .. }
+            | Prepared::Capsule { oa, ba, radius, .. } => {
+                let a = [-oa[0], -oa[1], -oa[2]];
+                Some(vec![(a, *radius), (axpy(&a, 1.0, ba), *radius)])
+            }
+            Prepared::Cuboid { rows, origin, half } => {
+                // Box point q maps to the camera frame as Rᵀ (q − origin).
+                let corner = |k: usize| {
+                    let q = [0, 1, 2].map(|i| {
+                        let sign = if k >> i & 1 == 1 { 1.0 } else { -1.0 };
+                        sign * half[i] - origin[i]
+                    });
+                    [0, 1, 2].map(|j| rows[0][j] * q[0] + rows[1][j] * q[1] + rows[2][j] * q[2])
+                };
+                Some((0..8).map(|k| (corner(k), 0.0)).collect())
+            }
+        }
+    }
+
+    /// The camera origin lies inside the shape, so no ray leaves through its surface
+    /// toward the camera and the shape cannot be seen.
+    pub fn contains_camera(&self) -> bool {
+        match *self {
+            Prepared::Plane { .. } => false,
             Prepared::Cylinder {
-                oa, ba, radius, ..
-            } => Some((-oa + ba * 0.5, (ba.norm() * 0.5).hypot(radius))),
+                baba, baoa, k0, ..
+            } => k0 < 0.0 && baoa > 0.0 && baoa < baba,
             Prepared::Capsule {
-                oa, ba, radius, ..
-            } => Some((-oa + ba * 0.5, ba.norm() * 0.5 + radius)),
-            Prepared::Cuboid {
-                box_from_camera,
-                origin,
-                half,
-            } => Some((-(box_from_camera.transpose() * origin), half.norm())),
+                oa, ba, baba, baoa, radius, ..
+            } => {
+                let s = (baoa / baba).clamp(0.0, 1.0);
+                let closest = axpy(&oa, -s, &ba);
+                dot(&closest, &closest) < radius * radius
+            }
+            Prepared::Cuboid { origin, half, .. } => {
+                (0..3).all(|i| origin[i].abs() < half[i])
+            }
         }
     }
 
     /// First intersection in front of the camera along the unit ray `rd`.
-    #[inline]
-    pub fn intersect(&self, rd: &Vector3<f64>) -> Option<Hit> {
-        match *self {
+    #[inline(always)]
+    pub fn intersect(&self, rd: &V3) -> Option<Hit> {
+        match self {
             Prepared::Plane { n, d } => {
-                let t = -d / n.dot(rd);
-                (t > 0.0 && t.is_finite()).then_some(Hit { t, normal: n })
+                let cos = dot(n, rd);
+                let t = -d / cos;
+                (t > 0.0 && t.is_finite()).then_some(Hit { t, cos: cos.abs() })
             }
-            Prepared::Cylinder {
+            &Prepared::Cylinder {
                 oa,
                 ba,
                 baba,
@@ -238,9 +294,16 @@ impl Prepared {
                 k0,
                 radius,
             } => {
-                let bard = ba.dot(rd);
+                let bard = dot(&ba, rd);
+                let cap_cos = (bard / baba.sqrt()).abs();
                 let k2 = baba - bard * bard;
-                let k1 = baba * oa.dot(rd) - baoa * bard;
+                if k2 <= f64::EPSILON * baba * baba {
+                    // Along the axis: only the nearer cap, if the ray is inside the rim.
+                    let cap = if bard > 0.0 { 0.0 } else { baba };
+                    let t = (cap - baoa) / bard;
+                    return (k0 < 0.0 && t > 0.0).then_some(Hit { t, cos: cap_cos });
+                }
+                let k1 = baba * dot(&oa, rd) - baoa * bard;
                 let h = k1 * k1 - k2 * k0;
                 if h < 0.0 {
                     return None;
@@ -249,18 +312,16 @@ impl Prepared {
                 let t = (-k1 - h) / k2;
                 let y = baoa + t * bard;
                 if y > 0.0 && y < baba {
-                    let normal = (oa + rd * t - ba * (y / baba)) / radius;
-                    return (t > 0.0).then_some(Hit { t, normal });
+                    return (t > 0.0).then(|| Hit {
+                        t,
+                        cos: side_cos(&oa, &ba, baba, radius, rd, t, y),
+                    });
                 }
                 let cap = if y < 0.0 { 0.0 } else { baba };
                 let t = (cap - baoa) / bard;
-                if (k1 + k2 * t).abs() < h && t > 0.0 {
-                    let normal = ba * (y.signum() / baba.sqrt());
-                    return Some(Hit { t, normal });
-                }
-                None
+                ((k1 + k2 * t).abs() < h && t > 0.0).then_some(Hit { t, cos: cap_cos })
             }
-            Prepared::Capsule {
+            &Prepared::Capsule {
                 oa,
                 ob,
                 ba,
@@ -271,36 +332,41 @@ impl Prepared {
                 cap_b,
                 radius,
             } => {
-                let bard = ba.dot(rd);
-                let rdoa = rd.dot(&oa);
+                let bard = dot(&ba, rd);
                 let a = baba - bard * bard;
-                let b = baba * rdoa - baoa * bard;
-                let h = b * b - a * c;
-                if h < 0.0 {
-                    return None;
-                }
-                let t = (-b - h.sqrt()) / a;
-                let y = baoa + t * bard;
-                if y > 0.0 && y < baba {
-                    let normal = (oa + rd * t - ba * (y / baba)) / radius;
-                    return (t > 0.0).then_some(Hit { t, normal });
-                }
-                let (oc, cc) = if y <= 0.0 { (oa, cap_a) } else { (ob, cap_b) };
-                let b = rd.dot(&oc);
+                let (oc, cc) = if a <= f64::EPSILON * baba * baba {
+                    // Along the axis: the body is edge-on, the nearer tip decides.
+                    if bard > 0.0 { (oa, cap_a) } else { (ob, cap_b) }
+                } else {
+                    let b = baba * dot(rd, &oa) - baoa * bard;
+                    let h = b * b - a * c;
+                    if h < 0.0 {
+                        return None;
+                    }
+                    let t = (-b - h.sqrt()) / a;
+                    let y = baoa + t * bard;
+                    if y > 0.0 && y < baba {
+                        return (t > 0.0).then(|| Hit {
+                            t,
+                            cos: side_cos(&oa, &ba, baba, radius, rd, t, y),
+                        });
+                    }
+                    if y <= 0.0 { (oa, cap_a) } else { (ob, cap_b) }
+                };
+                let b = dot(rd, &oc);
                 let h = b * b - cc;
                 if h > 0.0 {
                     let t = -b - h.sqrt();
-                    let normal = (oc + rd * t) / radius;
-                    return (t > 0.0).then_some(Hit { t, normal });
+                    // Normal (oc + t rd) / r, so cos = (b + t) / r.
+                    return (t > 0.0).then_some(Hit {
+                        t,
+                        cos: ((b + t) / radius).abs(),
+                    });
                 }
                 None
             }
-            Prepared::Cuboid {
-                box_from_camera,
-                origin,
-                half,
-            } => {
-                let d = box_from_camera * rd;
+            Prepared::Cuboid { rows, origin, half } => {
+                let d = mat_vec(rows, rd);
                 let mut near = f64::NEG_INFINITY;
                 let mut far = f64::INFINITY;
                 let mut axis = 0;
@@ -315,18 +381,22 @@ impl Prepared {
                     }
                     far = far.min(hi);
                 }
-                if near > far || near <= 0.0 || !near.is_finite() {
-                    return None;
-                }
-                let mut n_box = Vector3::zeros();
-                n_box[axis] = -d[axis].signum();
-                Some(Hit {
+                (near <= far && near > 0.0 && near.is_finite()).then_some(Hit {
                     t: near,
-                    normal: box_from_camera.transpose() * n_box,
+                    cos: d[axis].abs(),
                 })
             }
         }
     }
+}
+
+/// |cos| between the ray and the normal of a cylinder's side at the hit t, axial
+/// coordinate y (scaled by |ba|²).
+#[inline(always)]
+fn side_cos(oa: &V3, ba: &V3, baba: f64, radius: f64, rd: &V3, t: f64, y: f64) -> f64 {
+    let p = axpy(oa, t, rd);
+    let normal = axpy(&p, -y / baba, ba);
+    (dot(&normal, rd) / radius).abs()
 }
 
 #[cfg(test)]
@@ -335,7 +405,7 @@ mod tests {
     use nalgebra::{Translation3, UnitQuaternion};
 
     fn hit(shape: Shape, rd: Vector3<f64>) -> Option<Hit> {
-        Prepared::new(&shape, &Isometry3::identity()).intersect(&rd.normalize())
+        Prepared::new(&shape, &Isometry3::identity()).intersect(&v3(&rd.normalize()))
     }
 
     #[test]
@@ -361,7 +431,7 @@ mod tests {
         };
         let h = hit(cyl, Vector3::z()).unwrap();
         assert!((h.t - 1.9).abs() < 1e-12);
-        assert!((h.normal - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
+        assert!((h.cos - 1.0).abs() < 1e-12);
         // A ray that passes beyond the end misses; the cap faces +y.
         assert_eq!(hit(cyl, Vector3::new(0.0, 0.6, 2.0)), None);
         let end_on = Shape::Cylinder {
@@ -371,7 +441,7 @@ mod tests {
         };
         let h = hit(end_on, Vector3::new(0.01, 0.0, 1.0)).unwrap();
         assert!((h.t - 1.0001f64.sqrt() * 2.0).abs() < 1e-12);
-        assert!((h.normal + Vector3::z()).norm() < 1e-12);
+        assert!((h.cos - 1.0 / 1.0001f64.sqrt()).abs() < 1e-12);
     }
 
     #[test]
@@ -390,7 +460,7 @@ mod tests {
         };
         let h = hit(side, Vector3::z()).unwrap();
         assert!((h.t - 1.8).abs() < 1e-12);
-        assert!((h.normal + Vector3::z()).norm() < 1e-12);
+        assert!((h.cos - 1.0).abs() < 1e-12);
         assert_eq!(hit(side, Vector3::new(0.0, 0.2, 1.0)), None);
     }
 
@@ -405,7 +475,7 @@ mod tests {
         };
         let h = hit(cuboid, Vector3::z()).unwrap();
         assert!((h.t - 1.7).abs() < 1e-12);
-        assert!((h.normal + Vector3::z()).norm() < 1e-12);
+        assert!((h.cos - 1.0).abs() < 1e-12);
         assert_eq!(hit(cuboid, Vector3::new(0.0, 0.5, 2.0)), None);
     }
 

@@ -31,6 +31,13 @@ fn at(frame: &DepthFrame, u: u32, v: u32) -> f32 {
     frame.depth(u, v).unwrap_or(f32::NAN)
 }
 
+/// Camera z of the unit ray through pixel (u, v).
+fn ray_z(k: &Intrinsics, u: u32, v: u32) -> f64 {
+    let x = (f64::from(u) - k.cx) / k.fx;
+    let y = (f64::from(v) - k.cy) / k.fy;
+    1.0 / (x * x + y * y + 1.0).sqrt()
+}
+
 fn same(a: &[f32], b: &[f32]) -> bool {
     a.len() == b.len()
         && a.iter().zip(b).all(|(x, y)| (x.is_nan() && y.is_nan()) || x == y)
@@ -47,6 +54,21 @@ fn optical_frame_looks_along_the_mount_x_pitched_up() {
     assert!((right + Vector3::y()).norm() < 1e-12);
     assert!(down.z < -0.98);
     assert!((pose.translation.vector - Vector3::new(0.05, 0.0, 0.30)).norm() < 1e-12);
+}
+
+#[test]
+fn inverse_normal_cdf_matches_tabulated_quantiles() {
+    for (p, x) in [
+        (0.5, 0.0),
+        (0.975, 1.959963985),
+        (0.84134474607, 1.0),
+        (0.001, -3.090232306),
+        (0.01, -2.326347874),
+        (1e-9, -5.997807015),
+    ] {
+        assert!((inverse_normal_cdf(p) - x).abs() < 1e-7, "{p}");
+        assert!((inverse_normal_cdf(1.0 - p) + x).abs() < 1e-6, "{p}");
+    }
 }
 
 #[test]
@@ -110,7 +132,23 @@ fn depth_outside_the_range_limits_is_missing() {
 
 #[test]
 fn the_far_side_of_an_edge_has_no_return() {
-    // A vertical capsule 1 m ahead, 5 cm radius, in front of the wall at 1.5 m.
+    // A 10 cm wide box face 1 m ahead, in front of the wall at 1.5 m.
+    let mut scene = wall_only(1.5);
+    scene.push(Shape::Cuboid {
+        base_from_box: Isometry3::translation(1.05, 0.0, 0.0),
+        half_extents: Vector3::new(0.05, 0.05, 0.5),
+    });
+    let frame = shot(&level(), &scene, &Smoke::NONE, 1);
+    let row: Vec<f32> = (0..640).map(|u| at(&frame, u, 240)).collect();
+    let face: Vec<usize> = (0..640).filter(|&u| (row[u] - 1.0).abs() < 1e-5).collect();
+    let (left, right) = (face[0], face[face.len() - 1]);
+    // 0.1 m at 1 m: 57 px, all of them returns.
+    assert_eq!(face.len(), right - left + 1);
+    assert!((56..=58).contains(&face.len()), "{}", face.len());
+    // One wall pixel on each side is lost, the next one returns.
+    assert!(row[left - 1].is_nan() && row[right + 1].is_nan());
+    assert!((row[left - 2] - 1.5).abs() < 1e-5 && (row[right + 2] - 1.5).abs() < 1e-5);
+    // The stick's own silhouette is lost to the grazing limit, not to the edge rule.
     let mut scene = wall_only(1.5);
     scene.push(Shape::Capsule {
         p0: Point3::new(1.0, 0.0, -0.5),
@@ -118,14 +156,9 @@ fn the_far_side_of_an_edge_has_no_return() {
         radius: 0.05,
     });
     let frame = shot(&level(), &scene, &Smoke::NONE, 1);
-    let row: Vec<f32> = (0..640).map(|u| at(&frame, u, 240)).collect();
-    assert!((row[320] - 0.95).abs() < 1e-5, "{}", row[320]);
-    let stick: Vec<usize> = (0..640).filter(|&u| row[u] < 1.2).collect();
-    let (left, right) = (stick[0], stick[stick.len() - 1]);
-    // Silhouette half-width: atan(0.05 / 1) ≈ 28.5 px.
-    assert!((right - left) as f64 > 54.0 && ((right - left) as f64) < 60.0);
-    assert!(row[left - 1].is_nan() && row[right + 1].is_nan());
-    assert!((row[left - 2] - 1.5).abs() < 1e-5 && (row[right + 2] - 1.5).abs() < 1e-5);
+    assert!((at(&frame, 320, 240) - 0.95).abs() < 1e-5);
+    let lost = (0..640).filter(|&u| at(&frame, u, 240).is_nan()).count();
+    assert!((2..=6).contains(&lost), "{lost}");
 }
 
 #[test]
@@ -167,7 +200,7 @@ fn smoke_loses_returns_with_probability_one_minus_transmission() {
     let mut expected = 0.0;
     for v in 0..480 {
         for u in 0..640 {
-            let range = 1.0 / ray(&k, u, v).z;
+            let range = 1.0 / ray_z(&k, u, v);
             expected += 1.0 - (-2.0 * sigma * range).exp();
         }
     }
@@ -235,7 +268,7 @@ fn early_returns_come_from_inside_the_smoke_and_bias_short() {
     let lambda = 2.0 * sigma;
     for v in 0..480 {
         for u in 0..640 {
-            let dz = ray(&k, u, v).z;
+            let dz = ray_z(&k, u, v);
             let path = wall / dz;
             let p = 1.0 - (-lambda * path).exp();
             lost += p;
@@ -313,19 +346,22 @@ fn the_paper_scene_shows_the_stick_in_front_of_the_wall() {
     let frame = render(&config, &scene, &Smoke::NONE, 99, 1);
     assert_eq!(frame.stamp_ns, 99);
     let pose = frame.base_from_camera.isometry();
-    // The axis point at the grasp height, seen through its own pixel: the front
-    // surface lies at most a radius nearer.
-    let axis = stick.bottom + (stick.top - stick.bottom) * ((0.55 - stick.bottom.z) / (stick.top.z - stick.bottom.z));
+    // The axis point at the grasp height, seen through its pixel: along that ray
+    // the surface is r / sin θ nearer, θ the angle between ray and axis.
+    let along = (stick.top - stick.bottom).normalize();
+    let axis = stick.bottom + along * ((0.55 - stick.bottom.z) / along.z);
     let [u, v] = pixel_of(&config, &pose, &axis).unwrap();
     let z = f64::from(at(&frame, u.round() as u32, v.round() as u32));
-    let axis_z = (pose.inverse() * axis).z;
-    assert!(z < axis_z && z > axis_z - 0.021, "{z} vs {axis_z}");
+    let in_camera = pose.inverse() * axis;
+    let to_axis = axis.coords - pose.translation.vector;
+    let sin = to_axis.normalize().cross(&along).norm();
+    let expected = in_camera.z * (1.0 - 0.02 / (sin * to_axis.norm()));
+    assert!((z - expected).abs() < 2e-3, "{z} vs {expected}");
     // Every returned point lies on the floor, the wall or the stick.
     let cloud = frame.to_cloud();
     let mut on_stick = 0;
     for p in cloud.points.iter().filter(|p| common::cloud::is_valid(p)) {
         let q = pose * Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-        let along = (stick.top - stick.bottom).normalize();
         let rel = q - stick.bottom;
         let off_axis = (rel - along * rel.dot(&along)).norm();
         let stick_hit = (off_axis - 0.02).abs() < 1e-3;
@@ -333,6 +369,79 @@ fn the_paper_scene_shows_the_stick_in_front_of_the_wall() {
         assert!(q.z.abs() < 1e-3 || (q.x - 0.8).abs() < 1e-3 || stick_hit, "{q:?}");
     }
     assert!(on_stick > 2000, "{on_stick}");
+}
+
+/// The paper's scene with the arm reaching for the stick: links as capsules (the
+/// first around the camera), the hand as a box.
+fn arm_scene() -> Scene {
+    let mut scene = Scene::debris_on_wall(0.8, &[Stick::leaning(0.8, 0.55, 0.0, 1.0, 0.02)]);
+    let joints = [
+        Point3::new(0.0, 0.0, 0.0),
+        Point3::new(0.0, 0.0, 0.36),
+        Point3::new(0.25, -0.2, 0.55),
+        Point3::new(0.45, -0.15, 0.50),
+        Point3::new(0.56, -0.06, 0.52),
+    ];
+    for (pair, radius) in joints.windows(2).zip([0.09, 0.07, 0.06, 0.05]) {
+        scene.push(Shape::Capsule {
+            p0: pair[0],
+            p1: pair[1],
+            radius,
+        });
+    }
+    scene
+        .push(Shape::Cuboid {
+            base_from_box: Isometry3::translation(0.62, -0.04, 0.55),
+            half_extents: Vector3::new(0.03, 0.06, 0.05),
+        })
+        .push(Shape::Cylinder {
+            p0: Point3::new(0.6, 0.3, 0.0),
+            p1: Point3::new(0.7, 0.25, 0.9),
+            radius: 0.03,
+        });
+    scene
+}
+
+#[test]
+fn culling_finds_the_same_surfaces_as_testing_every_shape() {
+    let config = CameraConfig::default();
+    let pose = config.base_from_camera();
+    let scene = arm_scene();
+    let rays = Rays::new(&config.intrinsics);
+    let traces = trace(&config, &pose, &scene, &rays);
+    let camera_from_base = pose.inverse();
+    let all: Vec<Prepared> = scene
+        .shapes
+        .iter()
+        .map(|s| Prepared::new(s, &camera_from_base))
+        .collect();
+    let k = config.intrinsics;
+    let mut seen = [0usize; 9];
+    for v in 0..k.height as usize {
+        let y = Rays::row_y(&k, v);
+        for u in 0..k.width as usize {
+            let rd = rays.at(u, y);
+            let nearest = all
+                .iter()
+                .enumerate()
+                .filter_map(|(i, s)| s.intersect(&rd).map(|h| (i, h.t)))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            let z = traces[v * k.width as usize + u].z;
+            match nearest {
+                Some((i, t)) => {
+                    seen[i] += 1;
+                    assert!((f64::from(z) - t * rd[2]).abs() < 1e-6, "({u}, {v})");
+                }
+                None => assert!(z.is_infinite(), "({u}, {v})"),
+            }
+        }
+    }
+    // The wall hides the floor from this camera, the link around the camera is
+    // invisible from inside and the shoulder link passes above the view; the
+    // wall, the stick, the forearm, the wrist, the hand and the cylinder show.
+    assert_eq!((seen[0], seen[3], seen[4]), (0, 0, 0), "{seen:?}");
+    assert!(seen[1] > 100_000 && seen[2] > 1000, "{seen:?}");
+    assert!(seen[5..].iter().all(|&n| n > 1000), "{seen:?}");
 }
 
 #[test]

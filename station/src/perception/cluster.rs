@@ -65,7 +65,10 @@ fn link_grid(
         .filter(|&(dx, dy)| dy > 0 || dx > 0)
         .collect();
     for (i, &px) in pixels.iter().enumerate() {
-        let (x, y) = ((px as usize % width) as isize, (px as usize / width) as isize);
+        let (x, y) = (
+            (px as usize % width) as isize,
+            (px as usize / width) as isize,
+        );
         for &(dx, dy) in &offsets {
             let (nx, ny) = (x + dx, y + dy);
             if nx < 0 || nx >= width as isize || ny >= height as isize {
@@ -178,16 +181,28 @@ mod tests {
         assert_eq!(a, b);
         assert_eq!(a[0].len(), 120);
         assert_eq!(a[1].len(), 80);
-        assert!(a.iter().all(|c| !c.contains(&200)), "the stray point is noise");
+        assert!(
+            a.iter().all(|c| !c.contains(&200)),
+            "the stray point is noise"
+        );
     }
 
     #[test]
     fn a_gap_wider_than_the_tolerance_splits_a_rod() {
         let pts: Vec<[f32; 3]> = (0..100)
-            .map(|i| [0.0, 0.0, i as f32 * 0.005 + if i >= 50 { 0.05 } else { 0.0 }])
+            .map(|i| {
+                [
+                    0.0,
+                    0.0,
+                    i as f32 * 0.005 + if i >= 50 { 0.05 } else { 0.0 },
+                ]
+            })
             .collect();
         let clusters = euclidean_clusters(&pts, Neighbourhood::KdTree, 0.02, 5);
-        assert_eq!(clusters.iter().map(Vec::len).collect::<Vec<_>>(), vec![50, 50]);
+        assert_eq!(
+            clusters.iter().map(Vec::len).collect::<Vec<_>>(),
+            vec![50, 50]
+        );
     }
 
     #[test]

@@ -31,6 +31,12 @@ pub struct WallConfig {
     pub max_tilt_deg: f64,
     /// Share of the valid points the wall must explain.
     pub min_inlier_fraction: f64,
+    /// The wall's inliers spread at least this much (standard deviation) in both
+    /// directions, m.
+    pub min_spread: f64,
+    /// A wall hides what is behind it: at most this share of the points may lie
+    /// farther than twice the margin behind it.
+    pub max_behind_fraction: f64,
     /// Points nearer the wall than this are wall, m.
     pub margin: f64,
     /// Points farther in front of the wall than this are ignored, m.
@@ -99,6 +105,8 @@ pub struct ConfidenceConfig {
     pub on_surface: [f64; 2],
     /// Points near the grasp height: [bad, good].
     pub grasp_support: [f64; 2],
+    /// |silhouette half-width − fitted radius|, m: [good, bad].
+    pub radius_mismatch: [f64; 2],
     /// Position uncertainty no fit gets below (model and calibration error), m.
     pub uncertainty_floor: f64,
 }
@@ -114,7 +122,9 @@ impl Default for PerceptionConfig {
                 score_samples: 3000,
                 threshold: 0.01,
                 max_tilt_deg: 30.0,
-                min_inlier_fraction: 0.2,
+                min_inlier_fraction: 0.3,
+                min_spread: 0.1,
+                max_behind_fraction: 0.05,
                 margin: 0.015,
                 max_front: 0.8,
             },
@@ -147,6 +157,7 @@ impl Default for PerceptionConfig {
                 visible: [0.3, 0.8],
                 on_surface: [0.6, 0.9],
                 grasp_support: [10.0, 100.0],
+                radius_mismatch: [0.004, 0.012],
                 uncertainty_floor: 0.003,
             },
         }
@@ -171,10 +182,30 @@ impl Validate for PerceptionConfig {
 impl Validate for WallConfig {
     fn validate(&self, v: &mut Validator) {
         v.range("iterations", f64::from(self.iterations), 1.0, 100_000.0, "");
-        v.range("score_samples", f64::from(self.score_samples), 10.0, 1_000_000.0, "");
+        v.range(
+            "score_samples",
+            f64::from(self.score_samples),
+            10.0,
+            1_000_000.0,
+            "",
+        );
         v.range("threshold", self.threshold, 0.001, 0.1, "m");
         v.range("max_tilt_deg", self.max_tilt_deg, 0.0, 89.0, "deg");
-        v.range("min_inlier_fraction", self.min_inlier_fraction, 0.01, 1.0, "");
+        v.range(
+            "min_inlier_fraction",
+            self.min_inlier_fraction,
+            0.01,
+            1.0,
+            "",
+        );
+        v.range("min_spread", self.min_spread, 0.0, 5.0, "m");
+        v.range(
+            "max_behind_fraction",
+            self.max_behind_fraction,
+            0.0,
+            1.0,
+            "",
+        );
         v.range("margin", self.margin, 0.0, 0.2, "m");
         v.range("max_front", self.max_front, 0.05, 5.0, "m");
         if self.margin >= self.max_front {
@@ -204,9 +235,27 @@ impl Validate for ClusterConfig {
 impl Validate for StickConfig {
     fn validate(&self, v: &mut Validator) {
         v.range("iterations", f64::from(self.iterations), 1.0, 100_000.0, "");
-        v.range("score_samples", f64::from(self.score_samples), 10.0, 1_000_000.0, "");
-        v.range("min_inlier_fraction", self.min_inlier_fraction, 0.0, 1.0, "");
-        v.range("max_wall_angle_deg", self.max_wall_angle_deg, 1.0, 85.0, "deg");
+        v.range(
+            "score_samples",
+            f64::from(self.score_samples),
+            10.0,
+            1_000_000.0,
+            "",
+        );
+        v.range(
+            "min_inlier_fraction",
+            self.min_inlier_fraction,
+            0.0,
+            1.0,
+            "",
+        );
+        v.range(
+            "max_wall_angle_deg",
+            self.max_wall_angle_deg,
+            1.0,
+            85.0,
+            "deg",
+        );
         v.range("grasp_reach", self.grasp_reach, 0.0, 1.0, "m");
         v.range("grasp_slab", self.grasp_slab, 0.002, 0.5, "m");
         v.range("merge_angle_deg", self.merge_angle_deg, 0.0, 45.0, "deg");
@@ -228,6 +277,7 @@ impl Validate for ConfidenceConfig {
         ramp("visible", self.visible, 1.0, "");
         ramp("on_surface", self.on_surface, 1.0, "");
         ramp("grasp_support", self.grasp_support, 1e7, "");
+        ramp("radius_mismatch", self.radius_mismatch, 0.1, "m");
         v.range("uncertainty_floor", self.uncertainty_floor, 0.0, 0.5, "m");
     }
 }

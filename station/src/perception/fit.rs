@@ -117,7 +117,11 @@ pub struct CylinderFit {
 
 /// Cylinder through `points` starting from `line` (roughly parallel to the axis).
 /// At most `max_points` evenly strided points take part in the iterations.
-pub fn fit_cylinder(points: &[Vector3<f64>], line: &Line, max_points: usize) -> Option<CylinderFit> {
+pub fn fit_cylinder(
+    points: &[Vector3<f64>],
+    line: &Line,
+    max_points: usize,
+) -> Option<CylinderFit> {
     if points.len() < 10 {
         return None;
     }
@@ -212,7 +216,11 @@ fn refine(points: &[Vector3<f64>], start: Cylinder) -> Cylinder {
         let mut jtj = SMatrix::<f64, 5, 5>::zeros();
         let mut jtr = SVector::<f64, 5>::zeros();
         let shifted: Vec<Cylinder> = (0..5)
-            .map(|k| at(&SVector::<f64, 5>::from_fn(|i, _| if i == k { STEP } else { 0.0 })))
+            .map(|k| {
+                at(&SVector::<f64, 5>::from_fn(
+                    |i, _| if i == k { STEP } else { 0.0 },
+                ))
+            })
             .collect();
         for p in points {
             let r = cyl.residual(p);
@@ -275,11 +283,28 @@ mod tests {
     #[test]
     fn line_through_a_noisy_rod_with_outliers() {
         let dir = Vector3::new(0.3, 0.1, 1.0).normalize();
-        let mut pts = half_cylinder(Vector3::new(0.6, 0.0, 0.2), dir, 0.01, 0.6, Vector3::new(0.05, 0.0, 0.3), 0.002);
+        let mut pts = half_cylinder(
+            Vector3::new(0.6, 0.0, 0.2),
+            dir,
+            0.01,
+            0.6,
+            Vector3::new(0.05, 0.0, 0.3),
+            0.002,
+        );
         let n = pts.len();
-        pts.extend((0..n / 5).map(|i| [0.3 + (i % 7) as f32 * 0.05, -0.3 + (i % 11) as f32 * 0.05, 0.5]));
+        pts.extend((0..n / 5).map(|i| {
+            [
+                0.3 + (i % 7) as f32 * 0.05,
+                -0.3 + (i % 11) as f32 * 0.05,
+                0.5,
+            ]
+        }));
         let line = fit_line(&pts, &search(), &mut SplitMix64::new(4)).unwrap();
-        assert!(line.direction.dot(&dir).abs() > (0.5f64).to_radians().cos(), "{:?}", line.direction);
+        assert!(
+            line.direction.dot(&dir).abs() > (0.5f64).to_radians().cos(),
+            "{:?}",
+            line.direction
+        );
     }
 
     #[test]
@@ -293,17 +318,31 @@ mod tests {
             let v: Vec<Vector3<f64>> = pts.iter().map(to_f64).collect();
             let fit = fit_cylinder(&v, &line, 2000).unwrap();
             let axis = fit.cylinder.axis;
-            assert!((fit.cylinder.radius - radius).abs() < 0.002, "r {radius}: {}", fit.cylinder.radius);
+            assert!(
+                (fit.cylinder.radius - radius).abs() < 0.002,
+                "r {radius}: {}",
+                fit.cylinder.radius
+            );
             assert!(axis.direction.dot(&dir).abs() > (0.5f64).to_radians().cos());
-            let truth = Line { point: base, direction: dir };
-            assert!(truth.distance2(&axis.point).sqrt() < 0.002, "axis offset {}", truth.distance2(&axis.point).sqrt());
+            let truth = Line {
+                point: base,
+                direction: dir,
+            };
+            assert!(
+                truth.distance2(&axis.point).sqrt() < 0.002,
+                "axis offset {}",
+                truth.distance2(&axis.point).sqrt()
+            );
             assert!(fit.rms < 0.0015 && fit.kept_fraction > 0.9, "{fit:?}");
         }
     }
 
     #[test]
     fn too_few_points_fail_cleanly() {
-        let line = Line { point: Vector3::zeros(), direction: Vector3::z() };
+        let line = Line {
+            point: Vector3::zeros(),
+            direction: Vector3::z(),
+        };
         assert!(fit_cylinder(&[Vector3::zeros(); 5], &line, 100).is_none());
         assert!(fit_line(&[[0.0; 3]], &search(), &mut SplitMix64::new(0)).is_none());
     }

@@ -155,6 +155,16 @@ pub enum PerceptionError {
         needed: usize,
         max_tilt_deg: f64,
     },
+    #[error(
+        "no wall: the best wall-like plane spreads only {spread:.3} m (σ) across, need {needed} m"
+    )]
+    NarrowPlane { spread: f64, needed: f64 },
+    #[error(
+        "no wall: {:.0}% of the points lie behind the best plane, but a wall hides what is behind it (at most {:.0}%)",
+        fraction * 100.0,
+        allowed * 100.0
+    )]
+    PlaneNotBehind { fraction: f64, allowed: f64 },
     #[error("the camera pose is not a finite rigid transform")]
     BadPose,
     #[error("the grasp height {0} m is not finite")]
@@ -162,7 +172,11 @@ pub enum PerceptionError {
 }
 
 /// Runs the whole pipeline on one frame.
-pub fn perceive(cloud: Cloud<'_>, req: &Request<'_>, clock: &mut impl Clock) -> Result<Perception, PerceptionError> {
+pub fn perceive(
+    cloud: Cloud<'_>,
+    req: &Request<'_>,
+    clock: &mut impl Clock,
+) -> Result<Perception, PerceptionError> {
     let cfg = req.config;
     let start = clock.now_ms();
     let mut timing = Timing::default();
@@ -184,7 +198,14 @@ pub fn perceive(cloud: Cloud<'_>, req: &Request<'_>, clock: &mut impl Clock) -> 
         });
     }
     let wall = find_wall(&base.points, &camera, cfg)?;
-    let (inliers, mut front) = split_by_wall(&base, &wall, cfg);
+    let (inliers, behind, mut front) = split_by_wall(&base, &wall, cfg);
+    let behind_fraction = behind as f64 / valid as f64;
+    if behind_fraction > cfg.wall.max_behind_fraction {
+        return Err(PerceptionError::PlaneNotBehind {
+            fraction: behind_fraction,
+            allowed: cfg.wall.max_behind_fraction,
+        });
+    }
     let needed = (cfg.wall.min_inlier_fraction * valid as f64).ceil() as usize;
     if inliers < needed {
         return Err(PerceptionError::NoPlane {
@@ -302,7 +323,11 @@ fn to_base(cloud: &Cloud<'_>, req: &Request<'_>) -> BasePoints {
     out
 }
 
-fn find_wall(points: &[[f32; 3]], camera: &Vector3<f64>, cfg: &PerceptionConfig) -> Result<Plane, PerceptionError> {
+fn find_wall(
+    points: &[[f32; 3]],
+    camera: &Vector3<f64>,
+    cfg: &PerceptionConfig,
+) -> Result<Plane, PerceptionError> {
     let no_plane = |inliers| PerceptionError::NoPlane {
         inliers,
         points: points.len(),
@@ -317,12 +342,33 @@ fn find_wall(points: &[[f32; 3]], camera: &Vector3<f64>, cfg: &PerceptionConfig)
     };
     let mut rng = SplitMix64::new(cfg.seed);
     let hyp = plane::ransac(points, &search, &mut rng).ok_or_else(|| no_plane(0))?;
-    let refit = plane::refit(points, &hyp.plane, cfg.wall.threshold).ok_or_else(|| no_plane(0))?;
-    Ok(refit.facing(camera))
+    let wall = plane::refit(points, &hyp.plane, &search).ok_or_else(|| no_plane(0))?;
+    // A wall is wide both ways; the front stripe of a stick is a plane too, but narrow.
+    let c = wall.coefficients();
+    let stride = (points.len() / search.score_samples.max(1)).max(1);
+    let mut m = Moments::new(-wall.normal * wall.offset);
+    points
+        .iter()
+        .step_by(stride)
+        .filter(|p| distance_f32(&c, p).abs() < cfg.wall.threshold as f32)
+        .for_each(|p| m.add(p));
+    let spread = m.principal_axes().1[1].max(0.0).sqrt();
+    if spread < cfg.wall.min_spread {
+        return Err(PerceptionError::NarrowPlane {
+            spread,
+            needed: cfg.wall.min_spread,
+        });
+    }
+    Ok(wall.facing(camera))
 }
 
-/// Counts the wall's inliers and keeps the points in front of it.
-fn split_by_wall(base: &BasePoints, wall: &Plane, cfg: &PerceptionConfig) -> (usize, BasePoints) {
+/// Counts the wall's inliers and the points behind it (beyond twice the margin), and
+/// keeps the points in front of it.
+fn split_by_wall(
+    base: &BasePoints,
+    wall: &Plane,
+    cfg: &PerceptionConfig,
+) -> (usize, usize, BasePoints) {
     let c = wall.coefficients();
     let (thr, margin, max_front) = (
         cfg.wall.threshold as f32,
@@ -330,6 +376,7 @@ fn split_by_wall(base: &BasePoints, wall: &Plane, cfg: &PerceptionConfig) -> (us
         cfg.wall.max_front as f32,
     );
     let mut inliers = 0;
+    let mut behind = 0;
     let mut front = BasePoints {
         points: Vec::new(),
         pixels: Vec::new(),
@@ -338,13 +385,15 @@ fn split_by_wall(base: &BasePoints, wall: &Plane, cfg: &PerceptionConfig) -> (us
         let d = distance_f32(&c, p);
         if d.abs() < thr {
             inliers += 1;
+        } else if d < -2.0 * margin {
+            behind += 1;
         }
         if d > margin && d < max_front {
             front.points.push(*p);
             front.pixels.push(px);
         }
     }
-    (inliers, front)
+    (inliers, behind, front)
 }
 
 fn remove_floor(front: &mut BasePoints, cfg: &PerceptionConfig) {
@@ -360,7 +409,7 @@ fn remove_floor(front: &mut BasePoints, cfg: &PerceptionConfig) {
     };
     let mut rng = SplitMix64::new(cfg.seed.wrapping_add(1));
     let Some(floor) = plane::ransac(&front.points, &search, &mut rng)
-        .and_then(|h| plane::refit(&front.points, &h.plane, f.threshold))
+        .and_then(|h| plane::refit(&front.points, &h.plane, &search))
     else {
         return;
     };
@@ -368,7 +417,11 @@ fn remove_floor(front: &mut BasePoints, cfg: &PerceptionConfig) {
     let thr = f.threshold as f32;
     let on_floor = |p: &[f32; 3]| distance_f32(&c, p).abs() < thr;
     let mut m = Moments::new(-floor.normal * floor.offset);
-    front.points.iter().filter(|p| on_floor(p)).for_each(|p| m.add(p));
+    front
+        .points
+        .iter()
+        .filter(|p| on_floor(p))
+        .for_each(|p| m.add(p));
     let (_, spread) = m.principal_axes();
     if m.count() < f.min_points as usize || spread[1].max(0.0).sqrt() < f.min_spread {
         return;
@@ -394,7 +447,8 @@ fn fit_clusters(
             .map(|&i| (front.points[i as usize], front.pixels[i as usize]))
             .unzip()
     };
-    let rng_for = |k: usize| SplitMix64::new(seed ^ (k as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03));
+    let rng_for =
+        |k: usize| SplitMix64::new(seed ^ (k as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03));
     let lines: Vec<Option<fit::Line>> = clusters
         .iter()
         .enumerate()
@@ -426,7 +480,10 @@ fn fit_clusters(
         if members.is_empty() {
             continue;
         }
-        let mut idx: Vec<u32> = members.iter().flat_map(|&k| clusters[k].iter().copied()).collect();
+        let mut idx: Vec<u32> = members
+            .iter()
+            .flat_map(|&k| clusters[k].iter().copied())
+            .collect();
         idx.sort_unstable();
         let (points, pixels) = gather(&idx);
         let line = if members.len() == 1 {
@@ -480,7 +537,11 @@ mod tests {
         (Vector3::new(0.55, y, 0.0), dir, radius, (0.0, 1.0))
     }
 
-    fn run(scene: &ToyScene, handedness: Handedness, organised: bool) -> Result<Perception, PerceptionError> {
+    fn run(
+        scene: &ToyScene,
+        handedness: Handedness,
+        organised: bool,
+    ) -> Result<Perception, PerceptionError> {
         let pts = scene.render(W, H, F);
         let cfg = PerceptionConfig::default();
         let req = Request {
@@ -489,7 +550,10 @@ mod tests {
             grasp_height: 0.55,
             config: &cfg,
         };
-        let grid = organised.then_some(Grid { width: W, height: H });
+        let grid = organised.then_some(Grid {
+            width: W,
+            height: H,
+        });
         perceive(Cloud { points: &pts, grid }, &req, &mut FrozenClock)
     }
 
@@ -498,13 +562,26 @@ mod tests {
         let scene = ToyScene {
             wall: true,
             floor: true,
-            sticks: vec![stick_at(0.25, 0.02), stick_at(-0.2, 0.015), stick_at(0.02, 0.03)],
+            sticks: vec![
+                stick_at(0.25, 0.02),
+                stick_at(-0.2, 0.015),
+                stick_at(0.02, 0.03),
+            ],
         };
         for organised in [true, false] {
             let out = run(&scene, Handedness::Right, organised).unwrap();
             let n = Vector3::from(out.plane.normal);
-            assert!((n + Vector3::x()).norm() < 1e-3 && (out.plane.offset - 0.8).abs() < 1e-3, "{:?}", out.plane);
-            assert_eq!(out.targets.len(), 3, "organised {organised}: {:?}", out.rejected);
+            assert!(
+                (n + Vector3::x()).norm() < 1e-3 && (out.plane.offset - 0.8).abs() < 1e-3,
+                "{:?}",
+                out.plane
+            );
+            assert_eq!(
+                out.targets.len(),
+                3,
+                "organised {organised}: {:?}",
+                out.rejected
+            );
             let ys: Vec<f64> = out.targets.iter().map(|t| t.grasp.position[1]).collect();
             // Right to left: y rising; each on its stick's right (−y) edge.
             for (y, (y0, r)) in ys.iter().zip([(-0.2, 0.015), (0.02, 0.03), (0.25, 0.02)]) {
@@ -513,7 +590,10 @@ mod tests {
             for t in &out.targets {
                 assert!((t.grasp.position[2] - 0.55).abs() < 1e-9);
                 let x = Vector3::from(t.grasp.x_axis);
-                assert!(x.angle(&Vector3::new(-0.25, 0.0, 0.97)) < 1f64.to_radians(), "{x:?}");
+                assert!(
+                    x.angle(&Vector3::new(-0.25, 0.0, 0.97)) < 1f64.to_radians(),
+                    "{x:?}"
+                );
                 t.check().unwrap();
             }
         }
@@ -529,7 +609,10 @@ mod tests {
         let out = run(&scene, Handedness::Left, true).unwrap();
         let ys: Vec<f64> = out.targets.iter().map(|t| t.grasp.position[1]).collect();
         assert_eq!(ys.len(), 2);
-        assert!((ys[0] - 0.17).abs() < 0.005 && (ys[1] + 0.13).abs() < 0.005, "{ys:?}");
+        assert!(
+            (ys[0] - 0.17).abs() < 0.005 && (ys[1] + 0.13).abs() < 0.005,
+            "{ys:?}"
+        );
     }
 
     #[test]
@@ -539,14 +622,54 @@ mod tests {
             floor: true,
             sticks: vec![],
         };
-        assert!(matches!(run(&floor_only, Handedness::Right, true), Err(PerceptionError::NoPlane { .. })));
+        assert!(matches!(
+            run(&floor_only, Handedness::Right, true),
+            Err(PerceptionError::NoPlane { .. })
+        ));
         let empty = ToyScene {
             wall: true,
             floor: true,
             sticks: vec![],
         };
         let out = run(&empty, Handedness::Right, true).unwrap();
-        assert!(out.targets.is_empty() && out.rejected.is_empty(), "{:?}", out.rejected);
+        assert!(
+            out.targets.is_empty() && out.rejected.is_empty(),
+            "{:?}",
+            out.rejected
+        );
+    }
+
+    #[test]
+    fn floor_removal_leaves_coplanar_sticks_whole() {
+        let scene = ToyScene {
+            wall: true,
+            floor: true,
+            sticks: [-0.25, -0.08, 0.08, 0.25]
+                .iter()
+                .map(|&y| stick_at(y, 0.03))
+                .collect(),
+        };
+        let with_floor = run(&scene, Handedness::Right, true).unwrap();
+        let points: Vec<u32> = with_floor.targets.iter().map(|t| t.points).collect();
+        assert_eq!(points.len(), 4, "{:?}", with_floor.rejected);
+        let pts = scene.render(W, H, F);
+        let mut cfg = PerceptionConfig::default();
+        cfg.floor.iterations = 0;
+        let req = Request {
+            base_from_camera: toy_camera_pose(),
+            hand: hand(Handedness::Right),
+            grasp_height: 0.55,
+            config: &cfg,
+        };
+        let grid = Some(Grid {
+            width: W,
+            height: H,
+        });
+        let without = perceive(Cloud { points: &pts, grid }, &req, &mut FrozenClock).unwrap();
+        // Only the few points within the floor threshold at the sticks' feet may go.
+        for (a, b) in points.iter().zip(&without.targets) {
+            assert!(*a as f64 >= 0.95 * b.points as f64, "{a} vs {}", b.points);
+        }
     }
 
     #[test]
@@ -556,7 +679,10 @@ mod tests {
             floor: true,
             sticks: vec![stick_at(0.1, 0.02)],
         };
-        assert_eq!(run(&scene, Handedness::Right, true), run(&scene, Handedness::Right, true));
+        assert_eq!(
+            run(&scene, Handedness::Right, true),
+            run(&scene, Handedness::Right, true)
+        );
     }
 
     #[test]
@@ -569,10 +695,35 @@ mod tests {
             config: &cfg,
         };
         let pts = vec![[f32::NAN; 3]; 12];
-        let grid = Some(Grid { width: 4, height: 4 });
+        let grid = Some(Grid {
+            width: 4,
+            height: 4,
+        });
         let err = perceive(Cloud { points: &pts, grid }, &req, &mut FrozenClock).unwrap_err();
-        assert!(err.to_string().contains("4×4 grid (16 pixels) but holds 12"), "{err}");
-        let err = perceive(Cloud { points: &pts, grid: None }, &req, &mut FrozenClock).unwrap_err();
-        assert!(matches!(err, PerceptionError::TooFewPoints { valid: 0, points: 12, .. }), "{err}");
+        assert!(
+            err.to_string()
+                .contains("4×4 grid (16 pixels) but holds 12"),
+            "{err}"
+        );
+        let err = perceive(
+            Cloud {
+                points: &pts,
+                grid: None,
+            },
+            &req,
+            &mut FrozenClock,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                PerceptionError::TooFewPoints {
+                    valid: 0,
+                    points: 12,
+                    ..
+                }
+            ),
+            "{err}"
+        );
     }
 }

@@ -76,7 +76,11 @@ pub struct Hypothesis {
     pub score: f64,
 }
 
-pub fn ransac(points: &[[f32; 3]], search: &PlaneSearch, rng: &mut SplitMix64) -> Option<Hypothesis> {
+pub fn ransac(
+    points: &[[f32; 3]],
+    search: &PlaneSearch,
+    rng: &mut SplitMix64,
+) -> Option<Hypothesis> {
     if points.len() < 3 {
         return None;
     }
@@ -116,11 +120,13 @@ pub fn ransac(points: &[[f32; 3]], search: &PlaneSearch, rng: &mut SplitMix64) -
     })
 }
 
-/// Least-squares plane through the points within `threshold` of `plane`, its normal
-/// kept on the same side as the input's; `None` with fewer than three inliers.
-pub fn refit(points: &[[f32; 3]], plane: &Plane, threshold: f64) -> Option<Plane> {
+/// Least-squares plane through the points within the search's threshold of `plane`,
+/// its normal kept on the same side as the input's; `None` with fewer than three
+/// inliers or when the refit leaves the search's tilt range (the inliers of a slice
+/// through several sticks can be flatter across than along).
+pub fn refit(points: &[[f32; 3]], plane: &Plane, search: &PlaneSearch) -> Option<Plane> {
     let coeff = plane.coefficients();
-    let threshold = threshold as f32;
+    let threshold = search.threshold as f32;
     let origin = -plane.normal * plane.offset;
     let mut m = Moments::new(origin);
     for p in points {
@@ -137,14 +143,23 @@ pub fn refit(points: &[[f32; 3]], plane: &Plane, threshold: f64) -> Option<Plane
     } else {
         axes[0]
     };
-    Some(Plane::through(m.mean(), normal))
+    let nz = normal.z.abs();
+    (nz >= search.abs_normal_z.0 && nz <= search.abs_normal_z.1)
+        .then(|| Plane::through(m.mean(), normal))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn grid_on_plane(origin: Vector3<f64>, u: Vector3<f64>, v: Vector3<f64>, n: usize, noise: f64, rng: &mut SplitMix64) -> Vec<[f32; 3]> {
+    fn grid_on_plane(
+        origin: Vector3<f64>,
+        u: Vector3<f64>,
+        v: Vector3<f64>,
+        n: usize,
+        noise: f64,
+        rng: &mut SplitMix64,
+    ) -> Vec<[f32; 3]> {
         let normal = u.cross(&v).normalize();
         let mut out = Vec::new();
         for i in 0..n {
@@ -170,34 +185,78 @@ mod tests {
     fn finds_the_wall_and_refits_it() {
         let mut rng = SplitMix64::new(1);
         // Wall x = 0.8 spanning y ∈ [-0.5, 0.5], z ∈ [0, 1], noise ±3 mm.
-        let mut pts = grid_on_plane(Vector3::new(0.8, -0.5, 0.0), Vector3::y(), Vector3::z(), 120, 0.003, &mut rng);
+        let mut pts = grid_on_plane(
+            Vector3::new(0.8, -0.5, 0.0),
+            Vector3::y(),
+            Vector3::z(),
+            120,
+            0.003,
+            &mut rng,
+        );
         // 30 % clutter in front of it.
         for i in 0..6000 {
             let t = i as f32 / 6000.0;
-            pts.push([0.3 + 0.4 * t, -0.4 + 0.8 * ((i * 37 % 100) as f32 / 100.0), 0.2 + 0.6 * t]);
+            pts.push([
+                0.3 + 0.4 * t,
+                -0.4 + 0.8 * ((i * 37 % 100) as f32 / 100.0),
+                0.2 + 0.6 * t,
+            ]);
         }
         let hyp = ransac(&pts, &wall_search(), &mut rng).unwrap();
         assert!(hyp.score > 0.6, "{}", hyp.score);
-        let plane = refit(&pts, &hyp.plane, 0.01).unwrap().facing(&Vector3::new(0.05, 0.0, 0.3));
-        assert!((plane.normal - Vector3::new(-1.0, 0.0, 0.0)).norm() < 2e-3, "{:?}", plane.normal);
+        let plane = refit(&pts, &hyp.plane, &wall_search())
+            .unwrap()
+            .facing(&Vector3::new(0.05, 0.0, 0.3));
+        assert!(
+            (plane.normal - Vector3::new(-1.0, 0.0, 0.0)).norm() < 2e-3,
+            "{:?}",
+            plane.normal
+        );
         assert!((plane.offset - 0.8).abs() < 1e-3, "{}", plane.offset);
     }
 
     #[test]
     fn the_tilt_constraint_skips_a_larger_floor() {
         let mut rng = SplitMix64::new(2);
-        let mut pts = grid_on_plane(Vector3::new(0.0, -1.0, 0.0), Vector3::x() * 0.8, Vector3::y() * 2.0, 150, 0.002, &mut rng);
-        pts.extend(grid_on_plane(Vector3::new(0.8, -0.5, 0.1), Vector3::y(), Vector3::z(), 80, 0.002, &mut rng));
+        let mut pts = grid_on_plane(
+            Vector3::new(0.0, -1.0, 0.0),
+            Vector3::x() * 0.8,
+            Vector3::y() * 2.0,
+            150,
+            0.002,
+            &mut rng,
+        );
+        pts.extend(grid_on_plane(
+            Vector3::new(0.8, -0.5, 0.1),
+            Vector3::y(),
+            Vector3::z(),
+            80,
+            0.002,
+            &mut rng,
+        ));
         let hyp = ransac(&pts, &wall_search(), &mut rng).unwrap();
         assert!(hyp.plane.normal.x.abs() > 0.99, "{:?}", hyp.plane.normal);
-        let floor = PlaneSearch { abs_normal_z: (0.97, 1.0), ..wall_search() };
+        let floor = PlaneSearch {
+            abs_normal_z: (0.97, 1.0),
+            ..wall_search()
+        };
         let hyp = ransac(&pts, &floor, &mut rng).unwrap();
-        assert!(hyp.plane.normal.z.abs() > 0.99 && hyp.plane.offset.abs() < 0.01, "{hyp:?}");
+        assert!(
+            hyp.plane.normal.z.abs() > 0.99 && hyp.plane.offset.abs() < 0.01,
+            "{hyp:?}"
+        );
     }
 
     #[test]
     fn too_few_points_give_no_hypothesis() {
-        assert!(ransac(&[[0.0, 0.0, 1.0]; 2], &wall_search(), &mut SplitMix64::new(0)).is_none());
+        assert!(
+            ransac(
+                &[[0.0, 0.0, 1.0]; 2],
+                &wall_search(),
+                &mut SplitMix64::new(0)
+            )
+            .is_none()
+        );
     }
 
     #[test]

@@ -58,11 +58,28 @@ impl Scene<'_> {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Reject {
     NoLine,
-    NotLineLike { fraction: f64, needed: f64, band: f64 },
-    TooShort { length: f64, palm: f64 },
-    TooWide { width: f64, palm: f64 },
-    AcrossWall { angle_deg: f64, max_deg: f64 },
-    MissesGraspHeight { low: f64, high: f64, height: f64 },
+    NotLineLike {
+        fraction: f64,
+        needed: f64,
+        band: f64,
+    },
+    TooShort {
+        length: f64,
+        palm: f64,
+    },
+    TooWide {
+        width: f64,
+        palm: f64,
+    },
+    AcrossWall {
+        angle_deg: f64,
+        max_deg: f64,
+    },
+    MissesGraspHeight {
+        low: f64,
+        high: f64,
+        height: f64,
+    },
     NoCylinder,
 }
 
@@ -81,10 +98,16 @@ impl fmt::Display for Reject {
                 needed * 100.0
             ),
             Reject::TooShort { length, palm } => {
-                write!(f, "too short: {length:.3} m, not longer than the palm ({palm:.3} m)")
+                write!(
+                    f,
+                    "too short: {length:.3} m, not longer than the palm ({palm:.3} m)"
+                )
             }
             Reject::TooWide { width, palm } => {
-                write!(f, "too wide: {width:.3} m, not narrower than the palm ({palm:.3} m)")
+                write!(
+                    f,
+                    "too wide: {width:.3} m, not narrower than the palm ({palm:.3} m)"
+                )
             }
             Reject::AcrossWall { angle_deg, max_deg } => write!(
                 f,
@@ -132,10 +155,17 @@ pub fn analyse(
     scene: &Scene<'_>,
 ) -> Result<Target, Reject> {
     let palm = scene.hand.palm_width;
+    let all: Vec<Vector3<f64>> = points.iter().map(to_f64).collect();
+    let rough_width = apparent_width(&all, line, &scene.camera);
+    if rough_width >= palm {
+        return Err(Reject::TooWide {
+            width: rough_width,
+            palm,
+        });
+    }
     let band2 = (palm / 2.0).powi(2);
-    let inliers: Vec<Vector3<f64>> = points
-        .iter()
-        .map(to_f64)
+    let inliers: Vec<Vector3<f64>> = all
+        .into_iter()
         .filter(|p| line.distance2(p) < band2)
         .collect();
     let fraction = inliers.len() as f64 / points.len().max(1) as f64;
@@ -146,7 +176,8 @@ pub fn analyse(
             band: palm / 2.0,
         });
     }
-    let fit = fit_cylinder(&inliers, line, scene.stick.fit_points as usize).ok_or(Reject::NoCylinder)?;
+    let fit =
+        fit_cylinder(&inliers, line, scene.stick.fit_points as usize).ok_or(Reject::NoCylinder)?;
     let mut axis = fit.cylinder.axis;
     if axis.direction.z < 0.0 {
         axis.direction = -axis.direction;
@@ -156,7 +187,9 @@ pub fn analyse(
     let (t_min, t_max) = inliers
         .iter()
         .map(|p| axis.param(p))
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| (lo.min(t), hi.max(t)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| {
+            (lo.min(t), hi.max(t))
+        });
     let length = t_max - t_min;
     if length <= palm {
         return Err(Reject::TooShort { length, palm });
@@ -165,7 +198,12 @@ pub fn analyse(
     if width >= palm {
         return Err(Reject::TooWide { width, palm });
     }
-    let angle_deg = axis.direction.dot(&scene.wall.normal).abs().asin().to_degrees();
+    let angle_deg = axis
+        .direction
+        .dot(&scene.wall.normal)
+        .abs()
+        .asin()
+        .to_degrees();
     if angle_deg > scene.stick.max_wall_angle_deg {
         return Err(Reject::AcrossWall {
             angle_deg,
@@ -210,14 +248,16 @@ pub fn analyse(
         .count();
     let visible = coverage(&inliers, &axis, t_min, t_max) * pixels.map_or(1.0, row_fill);
     let c = scene.confidence;
+    // A cylinder seen whole has a silhouette as wide as its diameter.
+    let radius_disagreement = (width / 2.0 - radius).abs();
     let on_surface = fit.kept_fraction * fraction;
     let confidence = ramp_down(fit.rms, c.residual)
         * ramp_up(points.len() as f64, c.points)
         * ramp_up(visible, c.visible)
         * ramp_up(on_surface, c.on_surface)
-        * ramp_up(support as f64, c.grasp_support);
+        * ramp_up(support as f64, c.grasp_support)
+        * ramp_down(radius_disagreement, c.radius_mismatch);
     let beyond = (t_min - t_grasp).max(t_grasp - t_max).max(0.0);
-    let radius_disagreement = (width / 2.0 - radius).abs();
     // Noise averaged over the supporting points, the gap between the silhouette and
     // the fitted radius, and extrapolation past the seen ends with a ~3° axis error.
     let uncertainty_m = (c.uncertainty_floor.powi(2)
@@ -243,7 +283,12 @@ pub fn analyse(
 /// With h₁ = `right`, h₂ = ẑ × h₁ and b = (a·h₁, a·h₂), the section is
 /// uᵀ(I − bbᵀ)u = r², (I − bbᵀ)⁻¹ = I + bbᵀ/a_z², and the extreme along h₁ is
 /// u = r M⁻¹h₁ / √(h₁ᵀM⁻¹h₁).
-pub fn edge_offset(axis: &Vector3<f64>, right: &Vector3<f64>, radius: f64, side: f64) -> Vector3<f64> {
+pub fn edge_offset(
+    axis: &Vector3<f64>,
+    right: &Vector3<f64>,
+    radius: f64,
+    side: f64,
+) -> Vector3<f64> {
     let h2 = Vector3::z().cross(right);
     let (b1, b2) = (axis.dot(right), axis.dot(&h2));
     let az2 = axis.z.powi(2).max(1e-6);
@@ -258,7 +303,10 @@ fn apparent_width(points: &[Vector3<f64>], axis: &Line, camera: &Vector3<f64>) -
     let Some(across) = across.try_normalize(1e-9) else {
         return 0.0;
     };
-    let mut s: Vec<f64> = points.iter().map(|p| (p - axis.point).dot(&across)).collect();
+    let mut s: Vec<f64> = points
+        .iter()
+        .map(|p| (p - axis.point).dot(&across))
+        .collect();
     let n = s.len();
     let lo = *s.select_nth_unstable_by(n / 50, f64::total_cmp).1;
     let hi = *s.select_nth_unstable_by(n - 1 - n / 50, f64::total_cmp).1;
@@ -332,7 +380,14 @@ mod tests {
         // Lower end 0.25 m from the wall, upper end on it at z ≈ 0.97.
         let base = Vector3::new(0.55 - radius, y, 0.0);
         let dir = Vector3::new(0.25, 0.0, 0.97).normalize();
-        let pts = half_cylinder(base + dir * 0.2, dir, radius, 0.6, Vector3::new(0.05, 0.0, 0.3), 0.0015);
+        let pts = half_cylinder(
+            base + dir * 0.2,
+            dir,
+            radius,
+            0.6,
+            Vector3::new(0.05, 0.0, 0.3),
+            0.0015,
+        );
         (pts, base, dir)
     }
 
@@ -350,7 +405,10 @@ mod tests {
         // Rolled 30° sideways: the horizontal section is an ellipse 2r/cos30° wide.
         let rolled = Vector3::new(0.0, -(30f64).to_radians().sin(), (30f64).to_radians().cos());
         let left = edge_offset(&rolled, &right, 0.02, -1.0);
-        assert!((left.dot(&right) + 0.02 / (30f64).to_radians().cos()).abs() < 1e-9, "{left:?}");
+        assert!(
+            (left.dot(&right) + 0.02 / (30f64).to_radians().cos()).abs() < 1e-9,
+            "{left:?}"
+        );
         assert!(left.z.abs() < 1e-12);
     }
 
@@ -365,7 +423,10 @@ mod tests {
             let axis_at = base + dir * ((0.55 - base.z) / dir.z);
             let expected = axis_at + s.right() * 0.02 * sign;
             let pos = Vector3::from(t.grasp.position);
-            assert!((pos - expected).norm() < 0.004, "{hand:?}: {pos:?} vs {expected:?}");
+            assert!(
+                (pos - expected).norm() < 0.004,
+                "{hand:?}: {pos:?} vs {expected:?}"
+            );
             assert!(Vector3::from(t.grasp.x_axis).dot(&dir) > (1f64).to_radians().cos());
             t.check().unwrap();
             assert!(t.confidence > 0.8, "{}", t.confidence);
@@ -381,37 +442,92 @@ mod tests {
         let (pts, _, _) = stick(0.06, 0.0);
         let line = cluster_line(&pts, &s, &mut SplitMix64::new(1)).unwrap();
         let err = analyse(&pts, None, &line, &s).unwrap_err();
-        assert!(matches!(err, Reject::TooWide { width, .. } if width > 0.1), "{err}");
+        assert!(
+            matches!(err, Reject::TooWide { width, .. } if width > 0.1),
+            "{err}"
+        );
         assert!(err.to_string().starts_with("too wide"));
 
         let (thin, _, _) = stick(0.01, 0.0);
-        let thin_short: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] > 0.5 && p[2] < 0.56).copied().collect();
+        let thin_short: Vec<[f32; 3]> = thin
+            .iter()
+            .filter(|p| p[2] > 0.5 && p[2] < 0.56)
+            .copied()
+            .collect();
         let line = cluster_line(&thin_short, &s, &mut SplitMix64::new(1)).unwrap();
-        assert!(matches!(analyse(&thin_short, None, &line, &s), Err(Reject::TooShort { .. })));
+        assert!(matches!(
+            analyse(&thin_short, None, &line, &s),
+            Err(Reject::TooShort { .. })
+        ));
 
         let low: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] < 0.4).copied().collect();
         let line = cluster_line(&low, &s, &mut SplitMix64::new(1)).unwrap();
         let err = analyse(&low, None, &line, &s).unwrap_err();
-        assert!(matches!(err, Reject::MissesGraspHeight { high, .. } if high < 0.41), "{err}");
+        assert!(
+            matches!(err, Reject::MissesGraspHeight { high, .. } if high < 0.41),
+            "{err}"
+        );
     }
 
     #[test]
-    fn a_blob_is_not_line_like() {
+    fn a_blob_is_too_wide_and_a_bent_rod_not_line_like() {
         let cfg = PerceptionConfig::default();
         let s = scene(&cfg, Handedness::Right);
-        let pts: Vec<[f32; 3]> = (0..2000)
-            .map(|i| [0.6, -0.15 + (i % 40) as f32 * 0.0075, 0.4 + (i / 40) as f32 * 0.006])
+        let blob: Vec<[f32; 3]> = (0..2000)
+            .map(|i| {
+                [
+                    0.6,
+                    -0.15 + (i % 40) as f32 * 0.0075,
+                    0.4 + (i / 40) as f32 * 0.006,
+                ]
+            })
             .collect();
-        let line = cluster_line(&pts, &s, &mut SplitMix64::new(1)).unwrap();
-        assert!(matches!(analyse(&pts, None, &line, &s), Err(Reject::NotLineLike { .. })));
+        let line = cluster_line(&blob, &s, &mut SplitMix64::new(1)).unwrap();
+        assert!(matches!(
+            analyse(&blob, None, &line, &s),
+            Err(Reject::TooWide { .. })
+        ));
+        // An L: 0.4 m up, then 0.4 m sideways.
+        let bent: Vec<[f32; 3]> = (0..800)
+            .map(|i| {
+                let t = (i % 400) as f32 * 0.001;
+                if i < 400 {
+                    [0.7, 0.0, 0.3 + t]
+                } else {
+                    [0.7, -t, 0.7]
+                }
+            })
+            .collect();
+        let line = cluster_line(&bent, &s, &mut SplitMix64::new(1)).unwrap();
+        let err = analyse(&bent, None, &line, &s).unwrap_err();
+        assert!(
+            matches!(err, Reject::NotLineLike { .. } | Reject::TooWide { .. }),
+            "{err}"
+        );
     }
 
     #[test]
     fn row_fill_counts_holes() {
-        let full: Vec<u32> = (0..10).flat_map(|r| (5..15).map(move |c| r * 100 + c)).collect();
-        assert!((row_fill(Pixels { indices: &full, width: 100 }) - 1.0).abs() < 1e-12);
-        let holed: Vec<u32> = full.iter().copied().filter(|p| p % 2 == 0 || p % 100 == 5 || p % 100 == 14).collect();
-        let f = row_fill(Pixels { indices: &holed, width: 100 });
+        let full: Vec<u32> = (0..10)
+            .flat_map(|r| (5..15).map(move |c| r * 100 + c))
+            .collect();
+        assert!(
+            (row_fill(Pixels {
+                indices: &full,
+                width: 100
+            }) - 1.0)
+                .abs()
+                < 1e-12
+        );
+        let holed: Vec<u32> = full
+            .iter()
+            .copied()
+            .filter(|p| p % 2 == 0 || p % 100 == 5 || p % 100 == 14)
+            .collect();
+        let f = row_fill(Pixels {
+            indices: &holed,
+            width: 100,
+        });
         assert!((f - 0.6).abs() < 1e-9, "{f}");
     }
 
@@ -419,9 +535,18 @@ mod tests {
     fn collinear_pieces_merge_and_parallel_sticks_do_not() {
         let cfg = PerceptionConfig::default();
         let dir = Vector3::new(0.25, 0.0, 0.97).normalize();
-        let a = Line { point: Vector3::new(0.6, 0.0, 0.2), direction: dir };
-        let b = Line { point: a.at(0.4) + Vector3::new(0.0, 0.005, 0.0), direction: dir };
-        let c = Line { point: a.point + Vector3::new(0.0, 0.1, 0.0), direction: dir };
+        let a = Line {
+            point: Vector3::new(0.6, 0.0, 0.2),
+            direction: dir,
+        };
+        let b = Line {
+            point: a.at(0.4) + Vector3::new(0.0, 0.005, 0.0),
+            direction: dir,
+        };
+        let c = Line {
+            point: a.point + Vector3::new(0.0, 0.1, 0.0),
+            direction: dir,
+        };
         assert!(collinear(&a, &b, &cfg.stick));
         assert!(!collinear(&a, &c, &cfg.stick));
     }

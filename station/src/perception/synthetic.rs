@@ -6,29 +6,35 @@ use super::rng::SplitMix64;
 
 /// The camera-facing half of a cylinder: axis through `base` along `dir`, seen
 /// from `eye`, with deterministic ± noise.
-pub fn half_cylinder(base: Vector3<f64>, dir: Vector3<f64>, radius: f64, length: f64, eye: Vector3<f64>, noise: f64) -> Vec<[f32; 3]> {
-let dir = dir.normalize();
-let e1 = dir.cross(&Vector3::y()).normalize();
-let e2 = dir.cross(&e1);
-let mut rng = SplitMix64::new(9);
-let mut out = Vec::new();
-for i in 0..200 {
-let t = length * i as f64 / 200.0;
-for k in 0..36 {
-let ang = std::f64::consts::TAU * k as f64 / 36.0;
-let normal = e1 * ang.cos() + e2 * ang.sin();
-let surface = base + dir * t + normal * radius;
-if normal.dot(&(eye - surface)) <= 0.0 {
-continue;
+pub fn half_cylinder(
+    base: Vector3<f64>,
+    dir: Vector3<f64>,
+    radius: f64,
+    length: f64,
+    eye: Vector3<f64>,
+    noise: f64,
+) -> Vec<[f32; 3]> {
+    let dir = dir.normalize();
+    let e1 = dir.cross(&Vector3::y()).normalize();
+    let e2 = dir.cross(&e1);
+    let mut rng = SplitMix64::new(9);
+    let mut out = Vec::new();
+    for i in 0..200 {
+        let t = length * i as f64 / 200.0;
+        for k in 0..36 {
+            let ang = std::f64::consts::TAU * k as f64 / 36.0;
+            let normal = e1 * ang.cos() + e2 * ang.sin();
+            let surface = base + dir * t + normal * radius;
+            if normal.dot(&(eye - surface)) <= 0.0 {
+                continue;
+            }
+            let e = (rng.below(2001) as f64 / 1000.0 - 1.0) * noise;
+            let p = surface + (eye - surface).normalize() * e;
+            out.push([p.x as f32, p.y as f32, p.z as f32]);
+        }
+    }
+    out
 }
-let e = (rng.below(2001) as f64 / 1000.0 - 1.0) * noise;
-let p = surface + (eye - surface).normalize() * e;
-out.push([p.x as f32, p.y as f32, p.z as f32]);
-}
-}
-out
-}
-
 
 /// A wall at x = 0.8 (optional), the floor z = 0 (optional) and upright-ish
 /// cylinders, seen by a `width`×`height` pinhole camera; NaN where nothing is hit.
@@ -89,7 +95,15 @@ impl ToyScene {
     }
 }
 
-fn hit_cylinder(eye: &Vector3<f64>, ray: &Vector3<f64>, p: &Vector3<f64>, d: &Vector3<f64>, r: f64, t0: f64, t1: f64) -> Option<f64> {
+fn hit_cylinder(
+    eye: &Vector3<f64>,
+    ray: &Vector3<f64>,
+    p: &Vector3<f64>,
+    d: &Vector3<f64>,
+    r: f64,
+    t0: f64,
+    t1: f64,
+) -> Option<f64> {
     let w = eye - p;
     let rp = ray - d * ray.dot(d);
     let wp = w - d * w.dot(d);

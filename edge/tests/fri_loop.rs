@@ -1,0 +1,204 @@
+//! The FRI loop against a stand-in controller on loopback: garbage is counted and
+//! never answered, sequence gaps count as missed cycles, and a SIGKILLed edge
+//! leaves a flight log that reads (and replays) up to its last second.
+
+mod support;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use common::cli::CommonArgs;
+use common::fri::{MAX_DATAGRAM_LEN, SessionState};
+use edge::recorder::{Topic, proto};
+use edge::runtime::Running;
+use edge::runtime::cli::{RunArgs, settings};
+use prost::Message;
+use support::FakeController;
+
+const WAIT: Duration = Duration::from_secs(10);
+
+fn run_args() -> RunArgs {
+    RunArgs {
+        targets: None,
+        once: false,
+        fri_port: 0,
+        summary_json: None,
+        record: None,
+        robot: None,
+        timeout: None,
+    }
+}
+
+fn common_args() -> CommonArgs {
+    CommonArgs {
+        config: Some(support::config_dir().join("edge.toml")),
+        robot_id: "test".into(),
+        connect: Vec::new(),
+        listen: Vec::new(),
+        verbose: 0,
+    }
+}
+
+fn start() -> Running {
+    Running::start(settings(&common_args(), &run_args()).expect("settings load"))
+        .expect("the edge starts")
+}
+
+/// Polls until `done` holds, failing after [`WAIT`].
+fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
+    let started = Instant::now();
+    while !done() {
+        assert!(started.elapsed() < WAIT, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[test]
+fn malformed_datagrams_are_counted_dropped_and_never_answered() {
+    let running = start();
+    let mut controller = FakeController::new(running.port());
+    let mut valid = [0u8; MAX_DATAGRAM_LEN];
+    let len = controller
+        .message(1_000_000_000, SessionState::CommandingActive)
+        .encode(&mut valid)
+        .expect("encode");
+    let mut bad_crc = valid[..len].to_vec();
+    bad_crc[len - 1] ^= 0xff;
+    let mut wrong_length = valid[..len].to_vec();
+    wrong_length[0] = wrong_length[0].wrapping_add(1);
+    let garbage: Vec<Vec<u8>> = vec![
+        Vec::new(),
+        vec![0x42; 3],
+        (0..200u8).collect(),
+        bad_crc,
+        wrong_length,
+        valid[..len - 5].to_vec(),
+        vec![0xff; MAX_DATAGRAM_LEN],
+    ];
+    for datagram in &garbage {
+        controller.send_raw(datagram);
+    }
+    let n = garbage.len() as u64;
+    wait_for("the malformed count", || {
+        running.status().counters.malformed == n
+    });
+    assert!(controller.answer().is_none(), "the edge answered garbage");
+
+    // Still alive: silent while IDLE, a bare answer while monitoring, a torque
+    // command while commanding.
+    controller.send(1_001_000_000, SessionState::Idle);
+    assert!(
+        controller.answer().is_none(),
+        "the edge answered while IDLE"
+    );
+    controller.send(1_002_000_000, SessionState::MonitoringReady);
+    let answer = controller.answer().expect("an answer while monitoring");
+    assert_eq!(
+        answer.header.reflected_sequence_counter,
+        controller.sequence
+    );
+    assert!(
+        answer.command_data.is_none(),
+        "the edge commanded while monitoring"
+    );
+    controller.send(1_003_000_000, SessionState::CommandingActive);
+    let answer = controller.answer().expect("an answer while commanding");
+    assert_eq!(
+        answer.header.reflected_sequence_counter,
+        controller.sequence
+    );
+    assert!(answer.joint_position().is_some() && answer.joint_torque().is_some());
+
+    let report = running.finish().expect("the edge stops");
+    assert_eq!(report.summary.counters.malformed, n);
+    assert_eq!(report.summary.counters.cycles, 3);
+    assert_eq!(report.summary.counters.answers, 2);
+}
+
+#[test]
+fn sequence_gaps_count_as_missed_cycles() {
+    let running = start();
+    let mut controller = FakeController::new(running.port());
+    for t_ms in [1000, 1001] {
+        controller.send(t_ms * 1_000_000, SessionState::CommandingActive);
+        controller.answer().expect("an answer");
+    }
+    controller.sequence += 3;
+    controller.send(1_005_000_000, SessionState::CommandingActive);
+    controller.answer().expect("an answer");
+    let report = running.finish().expect("the edge stops");
+    assert_eq!(report.summary.counters.missed_cycles, 3);
+    assert_eq!(report.summary.counters.answers, 3);
+}
+
+#[test]
+fn a_killed_edge_loses_at_most_the_last_second_of_its_log() {
+    let dir = support::scratch("kill");
+    let log = dir.join("run.mcap");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_edge"))
+        .arg("--config")
+        .arg(support::config_dir().join("edge.toml"))
+        .args(["run", "--fri-port", "0", "--record"])
+        .arg(&log)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start the edge");
+    let stdout = child.stdout.take().expect("piped stdout");
+    let (port_tx, port_rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(port) = line.strip_prefix("edge: FRI client on UDP port ") {
+                let _ = port_tx.send(port.trim().parse::<u16>().ok());
+            }
+        }
+    });
+    let port = port_rx
+        .recv_timeout(WAIT)
+        .ok()
+        .flatten()
+        .expect("the edge prints its port");
+
+    // 2.5 s of 1 kHz cycles in real time, then SIGKILL.
+    let mut controller = FakeController::new(port);
+    let t0 = 1_000_000_000u64;
+    let started = Instant::now();
+    let mut last_answered = None;
+    for i in 0..2500u64 {
+        let t_ns = t0 + i * 1_000_000;
+        controller.send(t_ns, SessionState::CommandingActive);
+        if controller.answer().is_some() {
+            last_answered = Some(t_ns);
+        }
+        let due = started + Duration::from_millis(i + 1);
+        std::thread::sleep(due.saturating_duration_since(Instant::now()));
+    }
+    child.kill().expect("SIGKILL the edge");
+    let _ = child.wait();
+    let last_answered = last_answered.expect("the edge answered");
+
+    let bytes = std::fs::read(&log).expect("the flight log exists");
+    let back = edge::recorder::read_messages(&bytes).expect("the log opens");
+    let last_logged = back
+        .messages
+        .iter()
+        .filter(|m| m.topic == Topic::Cycle)
+        .map(|m| {
+            proto::Cycle::decode(&m.data[..])
+                .expect("a cycle decodes")
+                .t_ns
+        })
+        .max()
+        .expect("cycles were logged");
+    let lost_s = last_answered.saturating_sub(last_logged) as f64 * 1e-9;
+    assert!(lost_s <= 1.0, "the kill lost {lost_s:.3} s of log");
+
+    // What survived still replays exactly.
+    let replay = edge::replay::replay(&bytes).expect("the truncated log replays");
+    assert!(replay.cycles > 0);
+    assert_eq!(replay.max_torque_difference, 0.0);
+    assert_eq!(replay.state_mismatches, 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
