@@ -79,6 +79,8 @@ pub struct NullspaceConfig {
     pub stiffness: f64,
     /// D_n, Nm s/rad.
     pub damping: f64,
+    /// Per-joint saturation of the posture error, rad.
+    pub max_error: f64,
 }
 
 /// Eqs. 4–7, one law per group of axes.
@@ -397,6 +399,7 @@ impl Validate for NullspaceConfig {
     fn validate(&self, v: &mut Validator) {
         v.range("stiffness", self.stiffness, 0.0, 200.0, "Nm/rad");
         v.range("damping", self.damping, 0.0, 50.0, "Nm s/rad");
+        v.range("max_error", self.max_error, 0.01, 3.2, "rad");
     }
 }
 

@@ -392,6 +392,7 @@ impl Edge {
                 damping_ratio: self.cfg.controller.damping_ratio,
                 nullspace_stiffness: self.cfg.controller.nullspace.stiffness,
                 nullspace_damping: self.cfg.controller.nullspace.damping,
+                nullspace_max_error: self.cfg.controller.nullspace.max_error,
                 preferred: &self.q_home,
             },
         );
@@ -717,6 +718,7 @@ mod tests {
                     damping_ratio: c.damping_ratio,
                     nullspace_stiffness: c.nullspace.stiffness,
                     nullspace_damping: c.nullspace.damping,
+                    nullspace_max_error: c.nullspace.max_error,
                     preferred: &q0,
                 },
             );
@@ -765,6 +767,7 @@ mod tests {
             &preferred,
             10.0,
             1.0,
+            0.5,
             &terms.jacobian,
             &op.inertia,
             &op.mass_cholesky,

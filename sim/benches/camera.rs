@@ -46,9 +46,17 @@ fn frame(c: &mut Criterion) {
         });
     };
     bench("frame 640x480, 2 threads", &config, Smoke::NONE);
-    bench("frame 640x480, 2 threads, smoke 0.5/m", &config, Smoke::everywhere(0.5));
+    bench(
+        "frame 640x480, 2 threads, smoke 0.5/m",
+        &config,
+        Smoke::everywhere(0.5),
+    );
     bench("frame 640x480, 1 thread", &single, Smoke::NONE);
-    bench("frame 640x480, 1 thread, smoke 0.5/m", &single, Smoke::everywhere(0.5));
+    bench(
+        "frame 640x480, 1 thread, smoke 0.5/m",
+        &single,
+        Smoke::everywhere(0.5),
+    );
 }
 
 criterion_group!(benches, frame);

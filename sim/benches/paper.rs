@@ -34,9 +34,12 @@ fn main() -> anyhow::Result<()> {
     let mut probe = Probe::bind()?;
     let server = Server::bind(&cfg.fri, probe.local_addr()?, Speed::Max)?;
     let stop = Arc::new(AtomicBool::new(false));
-    let client = std::thread::spawn(move || {
-        while let Ok(Some(_)) = probe.serve_one(Duration::from_secs(2)) {}
-    });
+    let client =
+        std::thread::spawn(
+            move || {
+                while let Ok(Some(_)) = probe.serve_one(Duration::from_secs(2)) {}
+            },
+        );
     let started = Instant::now();
     server.run(&mut sim, &stop, &mut Quiet)?;
     let wall = started.elapsed().as_secs_f64();

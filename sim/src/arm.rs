@@ -234,7 +234,8 @@ impl Arm {
         let limits = self.model.limits();
         (0..DOF)
             .map(|i| {
-                let over = (self.q[i] - limits.upper[i]).max(0.0) + (limits.lower[i] - self.q[i]).max(0.0);
+                let over =
+                    (self.q[i] - limits.upper[i]).max(0.0) + (limits.lower[i] - self.q[i]).max(0.0);
                 0.5 * self.cfg.stop_stiffness * over * over
             })
             .sum()
@@ -313,14 +314,24 @@ mod tests {
             error * 100.0
         );
         assert!(max_kinetic > 10.0, "the arm swings");
-        assert!(error < 0.005, "energy error {:.3} % over 10 s", error * 100.0);
+        assert!(
+            error < 0.005,
+            "energy error {:.3} % over 10 s",
+            error * 100.0
+        );
     }
 
     #[test]
     fn without_compensation_it_falls_as_gravity_says() {
         let q = JointVector::from_column_slice(&[0.0, 0.6, 0.0, -0.8, 0.0, 0.5, 0.0]);
         let mut arm = Arm::new(testing::model(), frictionless(), q);
-        let qdd0 = arm.terms().mass_matrix.clone().cholesky().unwrap().solve(&(-arm.terms().gravity));
+        let qdd0 = arm
+            .terms()
+            .mass_matrix
+            .clone()
+            .cholesky()
+            .unwrap()
+            .solve(&(-arm.terms().gravity));
         let none = Actuation {
             torque: JointVector::zeros(),
             damping: JointVector::zeros(),
@@ -332,7 +343,15 @@ mod tests {
         }
         // Semi-implicit Euler covers n(n+1)/2 dt² under a constant acceleration.
         let expected = q + qdd0 * (dt * dt * 50.0 * 51.0 / 2.0);
-        assert!((arm.q - expected).norm() < 0.005 * (expected - q).norm(), "{} vs {}", arm.q, expected);
-        assert!(arm.terms().flange.translation.z < z0 - 1e-4, "the hand drops");
+        assert!(
+            (arm.q - expected).norm() < 0.005 * (expected - q).norm(),
+            "{} vs {}",
+            arm.q,
+            expected
+        );
+        assert!(
+            arm.terms().flange.translation.z < z0 - 1e-4,
+            "the hand drops"
+        );
     }
 }

@@ -135,10 +135,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let mut outputs = Outputs::default();
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        write_json(&dir.join("ground_truth.json"), &serde_json::to_value(sim.ground_truth(&robot.tool)?)?)?;
+        write_json(
+            &dir.join("ground_truth.json"),
+            &serde_json::to_value(sim.ground_truth(&robot.tool)?)?,
+        )?;
         outputs.log = Some(RunLog::create(dir, cfg.output.log_rate_hz, &sim)?);
         if !args.no_camera {
-            outputs.camera = Some(CameraDriver::new(cfg.camera.period_ns(), Box::new(FrameFiles::create(dir)?)));
+            outputs.camera = Some(CameraDriver::new(
+                cfg.camera.period_ns(),
+                Box::new(FrameFiles::create(dir)?),
+            ));
         }
     }
     if std::io::stderr().is_terminal() {
@@ -148,7 +154,8 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = Arc::clone(&stop);
-        ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed)).context("installing the Ctrl-C handler")?;
+        ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
+            .context("installing the Ctrl-C handler")?;
     }
     let server = Server::bind(&cfg.fri, args.fri_client, args.speed)?;
     eprintln!(
@@ -173,7 +180,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     }
     eprintln!(
         "sim: {} at t = {:.3} s after {wall:.2} s wall ({:.1}x), {} commands, {} bad datagrams, session {:?}",
-        if stopped == Stop::Finished { "finished" } else { "interrupted" },
+        if stopped == Stop::Finished {
+            "finished"
+        } else {
+            "interrupted"
+        },
         sim.time(),
         sim.time() / wall.max(1e-9),
         sim.counters.commands,

@@ -74,9 +74,21 @@ pub struct PhysicsConfig {
 impl Validate for PhysicsConfig {
     fn validate(&self, v: &mut Validator) {
         v.range("substep_hz", self.substep_hz, 4000.0, 100_000.0, "Hz");
-        v.range_each("viscous_friction", &self.viscous_friction, 0.0, 100.0, "N m s/rad");
+        v.range_each(
+            "viscous_friction",
+            &self.viscous_friction,
+            0.0,
+            100.0,
+            "N m s/rad",
+        );
         v.range_each("coulomb_friction", &self.coulomb_friction, 0.0, 50.0, "N m");
-        v.range("coulomb_velocity", self.coulomb_velocity, 1e-4, 1.0, "rad/s");
+        v.range(
+            "coulomb_velocity",
+            self.coulomb_velocity,
+            1e-4,
+            1.0,
+            "rad/s",
+        );
         v.range_each("armature", &self.armature, 0.0, 10.0, "kg m^2");
         v.range("stop_stiffness", self.stop_stiffness, 0.0, 1e6, "N m/rad");
         v.range("stop_damping", self.stop_damping, 0.0, 1e4, "N m s/rad");
@@ -119,8 +131,20 @@ impl Validate for ContactConfig {
     fn validate(&self, v: &mut Validator) {
         v.range("stiffness", self.stiffness, 1e2, 1e6, "N/m");
         v.range("damping", self.damping, 0.0, 1e4, "N s/m");
-        v.range("tangential_stiffness", self.tangential_stiffness, 1e2, 1e6, "N/m");
-        v.range("tangential_damping", self.tangential_damping, 0.0, 1e4, "N s/m");
+        v.range(
+            "tangential_stiffness",
+            self.tangential_stiffness,
+            1e2,
+            1e6,
+            "N/m",
+        );
+        v.range(
+            "tangential_damping",
+            self.tangential_damping,
+            0.0,
+            1e4,
+            "N s/m",
+        );
         for (name, mu) in [
             ("floor_friction", self.floor_friction),
             ("wall_friction", self.wall_friction),
@@ -129,11 +153,23 @@ impl Validate for ContactConfig {
         ] {
             v.range(name, mu, 0.0, 2.0, "");
         }
-        v.range("rolling_resistance", self.rolling_resistance, 0.0, 0.1, "m s");
+        v.range(
+            "rolling_resistance",
+            self.rolling_resistance,
+            0.0,
+            0.1,
+            "m s",
+        );
         v.range_each("link_radius", &self.link_radius, 0.0, 0.3, "m");
         v.range_each("hand_capsule.a", &self.hand_capsule.a, -0.5, 0.5, "m");
         v.range_each("hand_capsule.b", &self.hand_capsule.b, -0.5, 0.5, "m");
-        v.range("hand_capsule.radius", self.hand_capsule.radius, 0.005, 0.2, "m");
+        v.range(
+            "hand_capsule.radius",
+            self.hand_capsule.radius,
+            0.005,
+            0.2,
+            "m",
+        );
     }
 }
 
@@ -158,9 +194,27 @@ impl Validate for ControllerConfig {
     fn validate(&self, v: &mut Validator) {
         v.range_each("hold_stiffness", &self.hold_stiffness, 0.0, 1e5, "N m/rad");
         v.range_each("hold_damping", &self.hold_damping, 0.0, 1e3, "N m s/rad");
-        v.range_each("external_torque_noise", &self.external_torque_noise, 0.0, 10.0, "N m");
-        v.range_each("external_torque_bias", &self.external_torque_bias, -20.0, 20.0, "N m");
-        v.range_each("measured_torque_noise", &self.measured_torque_noise, 0.0, 10.0, "N m");
+        v.range_each(
+            "external_torque_noise",
+            &self.external_torque_noise,
+            0.0,
+            10.0,
+            "N m",
+        );
+        v.range_each(
+            "external_torque_bias",
+            &self.external_torque_bias,
+            -20.0,
+            20.0,
+            "N m",
+        );
+        v.range_each(
+            "measured_torque_noise",
+            &self.measured_torque_noise,
+            0.0,
+            10.0,
+            "N m",
+        );
     }
 }
 
@@ -195,15 +249,33 @@ pub struct FriConfig {
 impl Validate for FriConfig {
     fn validate(&self, v: &mut Validator) {
         if !matches!(self.send_period_ms, 1 | 2) {
-            v.error("send_period_ms", format!("{} must be 1 or 2 ms", self.send_period_ms));
+            v.error(
+                "send_period_ms",
+                format!("{} must be 1 or 2 ms", self.send_period_ms),
+            );
         }
         if self.bind.parse::<std::net::SocketAddr>().is_err() {
-            v.error("bind", format!("`{}` is not an address like 127.0.0.1:0", self.bind));
+            v.error(
+                "bind",
+                format!("`{}` is not an address like 127.0.0.1:0", self.bind),
+            );
         }
         v.range("late_after_ms", self.late_after_ms, 0.1, 10.0, "ms");
-        v.range("lockstep_wait_ms", self.lockstep_wait_ms, 1.0, 60_000.0, "ms");
+        v.range(
+            "lockstep_wait_ms",
+            self.lockstep_wait_ms,
+            1.0,
+            60_000.0,
+            "ms",
+        );
         v.range("timeout_ms", self.timeout_ms, 1.0, 10_000.0, "ms");
-        v.range("quality_window", f64::from(self.quality_window), 10.0, 10_000.0, "cycles");
+        v.range(
+            "quality_window",
+            f64::from(self.quality_window),
+            10.0,
+            10_000.0,
+            "cycles",
+        );
         let window = f64::from(self.quality_window);
         for (name, n) in [
             ("excellent_max_late", self.excellent_max_late),
@@ -211,10 +283,22 @@ impl Validate for FriConfig {
             ("good_max_missed", self.good_max_missed),
             ("fair_max_missed", self.fair_max_missed),
         ] {
-            v.range(name, f64::from(n), 0.0, window, "cycles (at most quality_window)");
+            v.range(
+                name,
+                f64::from(n),
+                0.0,
+                window,
+                "cycles (at most quality_window)",
+            );
         }
         v.range("ready_after_ms", self.ready_after_ms, 0.0, 10_000.0, "ms");
-        v.range("commanding_after_ms", self.commanding_after_ms, 0.0, 10_000.0, "ms");
+        v.range(
+            "commanding_after_ms",
+            self.commanding_after_ms,
+            0.0,
+            10_000.0,
+            "ms",
+        );
         v.range("active_after_ms", self.active_after_ms, 0.0, 10_000.0, "ms");
     }
 }
@@ -241,14 +325,23 @@ pub struct HandConfig {
 
 impl Validate for HandConfig {
     fn validate(&self, v: &mut Validator) {
-        for (name, io) in [("command_io", &self.command_io), ("state_io", &self.state_io)] {
+        for (name, io) in [
+            ("command_io", &self.command_io),
+            ("state_io", &self.state_io),
+        ] {
             if io.is_empty() || io.len() > common::fri::MAX_NAME_LEN {
                 v.error(name, "must be a name of 1 to 64 bytes");
             }
         }
         v.range("close_time", self.close_time, 0.01, 10.0, "s");
         v.range("grasp_closure", self.grasp_closure, 0.05, 1.0, "");
-        v.range("release_closure", self.release_closure, 0.0, self.grasp_closure, "(below grasp_closure)");
+        v.range(
+            "release_closure",
+            self.release_closure,
+            0.0,
+            self.grasp_closure,
+            "(below grasp_closure)",
+        );
         v.range_each("grasp_point", &self.grasp_point, -0.3, 0.3, "m");
         v.range("grasp_reach", self.grasp_reach, 0.001, 0.3, "m");
     }

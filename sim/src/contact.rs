@@ -102,7 +102,15 @@ impl Contacts {
         self.manifold.clear();
         self.manifold.points.clear();
         if DefaultQueryDispatcher
-            .contact_manifold_convex_convex(&pos12, shape1, shape2, None, None, 0.0, &mut self.manifold)
+            .contact_manifold_convex_convex(
+                &pos12,
+                shape1,
+                shape2,
+                None,
+                None,
+                0.0,
+                &mut self.manifold,
+            )
             .is_err()
         {
             return;
@@ -150,7 +158,8 @@ impl Contacts {
                 None => Vector3::zeros(),
             };
             stretch += vt * dt;
-            let mut ft = -self.cfg.tangential_stiffness * stretch - self.cfg.tangential_damping * vt;
+            let mut ft =
+                -self.cfg.tangential_stiffness * stretch - self.cfg.tangential_damping * vt;
             let cap = friction * fn_;
             let ft_norm = ft.norm();
             if ft_norm > cap {

@@ -49,7 +49,11 @@ impl SunriseController {
     pub fn clamp_overlay(&self, tau: &[f64; DOF]) -> JointVector {
         JointVector::from_fn(|i, _| {
             let t = tau[i];
-            if t.is_finite() { t.clamp(-self.effort[i], self.effort[i]) } else { 0.0 }
+            if t.is_finite() {
+                t.clamp(-self.effort[i], self.effort[i])
+            } else {
+                0.0
+            }
         })
     }
 

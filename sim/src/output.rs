@@ -85,7 +85,8 @@ impl FrameSink for FrameFiles {
         if !self.written_image {
             self.written_image = true;
             let path = self.dir.join("depth-first.pgm");
-            std::fs::write(&path, pgm_millimetres(frame)).with_context(|| format!("writing {}", path.display()))?;
+            std::fs::write(&path, pgm_millimetres(frame))
+                .with_context(|| format!("writing {}", path.display()))?;
         }
         Ok(())
     }
@@ -95,7 +96,11 @@ fn pgm_millimetres(frame: &DepthFrame) -> Vec<u8> {
     let k = &frame.intrinsics;
     let mut out = format!("P5\n{} {}\n65535\n", k.width, k.height).into_bytes();
     for d in &frame.depth_m {
-        let mm = if d.is_finite() { (d * 1000.0).round().clamp(0.0, 65535.0) as u16 } else { 0 };
+        let mm = if d.is_finite() {
+            (d * 1000.0).round().clamp(0.0, 65535.0) as u16
+        } else {
+            0
+        };
         out.extend_from_slice(&mm.to_be_bytes());
     }
     out
@@ -198,9 +203,13 @@ fn event_json(t: f64, e: &SimEvent) -> Value {
             "from": format!("{:?}", tr.from), "to": format!("{:?}", tr.to),
             "quality": format!("{:?}", tr.quality),
         }),
-        SimEvent::Grasped { object } => json!({"t": t, "kind": "hand", "event": "grasped", "object": object}),
+        SimEvent::Grasped { object } => {
+            json!({"t": t, "kind": "hand", "event": "grasped", "object": object})
+        }
         SimEvent::ClosedEmpty => json!({"t": t, "kind": "hand", "event": "closed_empty"}),
-        SimEvent::Released { object } => json!({"t": t, "kind": "hand", "event": "released", "object": object}),
+        SimEvent::Released { object } => {
+            json!({"t": t, "kind": "hand", "event": "released", "object": object})
+        }
         SimEvent::MassChanged { object, mass } => {
             json!({"t": t, "kind": "mass_change", "object": object, "mass": mass})
         }
@@ -253,7 +262,10 @@ impl Status {
             return;
         }
         let speed = (sim.time() - self.last_time) / elapsed;
-        let held = sim.world.grasped().map_or("-", |i| sim.world.sticks[i].name.as_str());
+        let held = sim
+            .world
+            .grasped()
+            .map_or("-", |i| sim.world.sticks[i].name.as_str());
         eprintln!(
             "t {:6.1}/{:.0} s  x{speed:5.2}  {:?} {:?}  cmds {} bad {}  hand {:.2} holding {held}",
             sim.time(),

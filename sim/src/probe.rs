@@ -7,7 +7,9 @@ use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
-use common::fri::{ClientCommand, IoDirection, IoValue, JointValues, MAX_DATAGRAM_LEN, MonitoringMessage};
+use common::fri::{
+    ClientCommand, IoDirection, IoValue, JointValues, MAX_DATAGRAM_LEN, MonitoringMessage,
+};
 
 pub struct Probe {
     socket: UdpSocket,
@@ -41,7 +43,8 @@ impl Probe {
 
     /// The next monitoring message, or `None` after `timeout`; undecodable datagrams are counted.
     pub fn receive(&mut self, timeout: Duration) -> io::Result<Option<MonitoringMessage>> {
-        self.socket.set_read_timeout(Some(timeout.max(Duration::from_micros(1))))?;
+        self.socket
+            .set_read_timeout(Some(timeout.max(Duration::from_micros(1))))?;
         loop {
             match self.socket.recv_from(&mut self.buf) {
                 Ok((n, from)) => match MonitoringMessage::decode(&self.buf[..n]) {
@@ -51,7 +54,12 @@ impl Probe {
                     }
                     Err(_) => self.bad_datagrams += 1,
                 },
-                Err(e) if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut) => {
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                    ) =>
+                {
                     return Ok(None);
                 }
                 Err(e) => return Err(e),
@@ -66,9 +74,11 @@ impl Probe {
         };
         let q = m.measured_joint_position().copied().unwrap_or([0.0; 7]);
         self.sequence = self.sequence.wrapping_add(1);
-        let mut cmd = ClientCommand::torque(self.sequence, m.header.sequence_counter, q, self.torque);
+        let mut cmd =
+            ClientCommand::torque(self.sequence, m.header.sequence_counter, q, self.torque);
         if let Some((name, value)) = &self.hand {
-            let io = IoValue::analog(name, IoDirection::Output, *value).map_err(io::Error::other)?;
+            let io =
+                IoValue::analog(name, IoDirection::Output, *value).map_err(io::Error::other)?;
             cmd = cmd.write_io(io).map_err(io::Error::other)?;
         }
         let n = cmd.encode(&mut self.buf).map_err(io::Error::other)?;

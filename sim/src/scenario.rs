@@ -182,7 +182,9 @@ impl Scenario {
 
     pub fn initial_joint_position(&self) -> common::model::JointVector {
         common::model::JointVector::from_iterator(
-            self.initial_joint_position_deg.iter().map(|d| d.to_radians()),
+            self.initial_joint_position_deg
+                .iter()
+                .map(|d| d.to_radians()),
         )
     }
 
@@ -249,7 +251,12 @@ impl PushSchedule {
             }
             let envelope = smoothstep(((t - p.start) / p.ramp).min((p.end - t) / p.ramp));
             let peak = [
-                p.force[0], p.force[1], p.force[2], p.torque[0], p.torque[1], p.torque[2],
+                p.force[0],
+                p.force[1],
+                p.force[2],
+                p.torque[0],
+                p.torque[1],
+                p.torque[2],
             ];
             for axis in 0..6 {
                 let shape = match p.profile {
@@ -295,54 +302,114 @@ impl Validate for Scenario {
             "deg",
         );
         v.range("world.wall_x", self.world.wall_x, 0.3, 3.0, "m");
-        v.range("world.grasp_height", self.world.grasp_height, 0.05, 2.0, "m");
+        v.range(
+            "world.grasp_height",
+            self.world.grasp_height,
+            0.05,
+            2.0,
+            "m",
+        );
         let mut names = HashSet::new();
         for (i, s) in self.sticks.iter().enumerate() {
             let field = format!("stick[{i}]");
             if !names.insert(s.name.as_str()) || s.name.is_empty() {
-                v.error(&format!("{field}.name"), format!("`{}` must be non-empty and unique", s.name));
+                v.error(
+                    &format!("{field}.name"),
+                    format!("`{}` must be non-empty and unique", s.name),
+                );
             }
             v.nested(&field, s);
             if s.foot[0] + s.radius > self.world.wall_x {
-                v.error(&format!("{field}.foot"), "the foot must stand in front of the wall (x < world.wall_x)");
+                v.error(
+                    &format!("{field}.foot"),
+                    "the foot must stand in front of the wall (x < world.wall_x)",
+                );
             }
             if s.placement == Placement::Leaning {
                 let reach = self.world.wall_x - s.foot[0];
                 if reach >= 0.9 * s.length {
                     v.error(
                         &format!("{field}.foot"),
-                        format!("the wall is {reach:.3} m away; a {:.3} m stick cannot lean on it", s.length),
+                        format!(
+                            "the wall is {reach:.3} m away; a {:.3} m stick cannot lean on it",
+                            s.length
+                        ),
                     );
                 }
             }
         }
         for (i, p) in self.pushes.iter().enumerate() {
             let field = format!("push[{i}]");
-            v.range(&format!("{field}.start"), p.start, 0.0, self.duration, "s (within duration)");
-            v.range(&format!("{field}.end"), p.end, p.start, self.duration.max(p.start), "s (after start)");
+            v.range(
+                &format!("{field}.start"),
+                p.start,
+                0.0,
+                self.duration,
+                "s (within duration)",
+            );
+            v.range(
+                &format!("{field}.end"),
+                p.end,
+                p.start,
+                self.duration.max(p.start),
+                "s (after start)",
+            );
             v.range_each(&format!("{field}.force"), &p.force, -200.0, 200.0, "N");
             v.range_each(&format!("{field}.torque"), &p.torque, -30.0, 30.0, "N m");
-            v.range(&format!("{field}.frequency_hz"), p.frequency_hz, 0.01, 10.0, "Hz");
+            v.range(
+                &format!("{field}.frequency_hz"),
+                p.frequency_hz,
+                0.01,
+                10.0,
+                "Hz",
+            );
             v.range(&format!("{field}.ramp"), p.ramp, 0.001, 10.0, "s");
         }
         for (i, m) in self.mass_changes.iter().enumerate() {
             let field = format!("mass_change[{i}]");
-            v.range(&format!("{field}.t"), m.t, 0.0, self.duration, "s (within duration)");
+            v.range(
+                &format!("{field}.t"),
+                m.t,
+                0.0,
+                self.duration,
+                "s (within duration)",
+            );
             v.range(&format!("{field}.mass"), m.mass, 0.01, 10.0, "kg");
             if !names.contains(m.object.as_str()) {
-                v.error(&format!("{field}.object"), format!("no stick is called `{}`", m.object));
+                v.error(
+                    &format!("{field}.object"),
+                    format!("no stick is called `{}`", m.object),
+                );
             }
         }
         for (i, k) in self.smoke.iter().enumerate() {
             let field = format!("smoke[{i}]");
             let after = if i == 0 { 0.0 } else { self.smoke[i - 1].t };
-            v.range(&format!("{field}.t"), k.t, after, f64::MAX, "s (increasing)");
+            v.range(
+                &format!("{field}.t"),
+                k.t,
+                after,
+                f64::MAX,
+                "s (increasing)",
+            );
             v.range(&format!("{field}.density"), k.density, 0.0, 20.0, "1/m");
         }
         for (i, e) in self.link_events.iter().enumerate() {
             let field = format!("link_event[{i}]");
-            v.range(&format!("{field}.start"), e.start, 0.0, self.duration, "s (within duration)");
-            v.range(&format!("{field}.end"), e.end, e.start, f64::MAX, "s (after start)");
+            v.range(
+                &format!("{field}.start"),
+                e.start,
+                0.0,
+                self.duration,
+                "s (within duration)",
+            );
+            v.range(
+                &format!("{field}.end"),
+                e.end,
+                e.start,
+                f64::MAX,
+                "s (after start)",
+            );
             let (max, unit) = match e.kind {
                 LinkEventKind::Outage => (f64::MAX, ""),
                 LinkEventKind::Loss => (1.0, "(fraction lost)"),
@@ -356,7 +423,13 @@ impl Validate for Scenario {
 impl Validate for StickSpec {
     fn validate(&self, v: &mut Validator) {
         v.range("radius", self.radius, 0.003, 0.1, "m");
-        v.range("length", self.length, 4.0 * self.radius.max(0.0), 3.0, "m (at least 4 radii)");
+        v.range(
+            "length",
+            self.length,
+            4.0 * self.radius.max(0.0),
+            3.0,
+            "m (at least 4 radii)",
+        );
         v.range("mass", self.mass, 0.01, 10.0, "kg");
         v.range("friction", self.friction, 0.0, 2.0, "");
         v.range_each("foot", &self.foot, -2.0, 3.0, "m");
@@ -429,7 +502,10 @@ pub fn generate(seed: u64) -> Scenario {
         }],
         mass_changes: Vec::new(),
         smoke: vec![
-            SmokeKey { t: 0.0, density: 0.0 },
+            SmokeKey {
+                t: 0.0,
+                density: 0.0,
+            },
             SmokeKey {
                 t: rng.random_range(5.0..40.0),
                 density: max_smoke,
@@ -514,7 +590,9 @@ mod tests {
         let a = PushSchedule::new(std::slice::from_ref(&p), 1);
         let b = PushSchedule::new(std::slice::from_ref(&p), 1);
         for axis in 0..3 {
-            let samples: Vec<f64> = (0..100).map(|i| a.wrench(0.5 + i as f64 * 0.09)[axis]).collect();
+            let samples: Vec<f64> = (0..100)
+                .map(|i| a.wrench(0.5 + i as f64 * 0.09)[axis])
+                .collect();
             let max = samples.iter().cloned().fold(f64::MIN, f64::max);
             let min = samples.iter().cloned().fold(f64::MAX, f64::min);
             assert!(max > 2.0 && min < -2.0, "axis {axis}: {min}..{max}");

@@ -106,7 +106,11 @@ impl Server {
                 Speed::Realtime => {
                     let due = start + period * cycle;
                     // Far behind (a stalled machine): start counting from now again.
-                    if due + period * 10 < sent { sent + period } else { due }
+                    if due + period * 10 < sent {
+                        sent + period
+                    } else {
+                        due
+                    }
                 }
                 Speed::Max => sent + self.lockstep_wait,
             };
@@ -134,7 +138,10 @@ impl Server {
     ) -> Result<Answer, ServerError> {
         loop {
             let now = Instant::now();
-            let Some(remaining) = deadline.checked_duration_since(now).filter(|d| !d.is_zero()) else {
+            let Some(remaining) = deadline
+                .checked_duration_since(now)
+                .filter(|d| !d.is_zero())
+            else {
                 return Ok(Answer::Missed);
             };
             self.socket.set_read_timeout(Some(remaining))?;
@@ -142,8 +149,13 @@ impl Server {
                 Ok((n, _from)) => match CommandMessage::decode(&rx[..n]) {
                     Ok(cmd) => {
                         if sim.handle_command(&cmd) == CommandFit::Current {
-                            let on_time = self.speed == Speed::Max || sent.elapsed() <= self.late_after;
-                            return Ok(if on_time { Answer::OnTime } else { Answer::Late });
+                            let on_time =
+                                self.speed == Speed::Max || sent.elapsed() <= self.late_after;
+                            return Ok(if on_time {
+                                Answer::OnTime
+                            } else {
+                                Answer::Late
+                            });
                         }
                     }
                     Err(_) => sim.counters.bad_datagrams += 1,
@@ -152,7 +164,12 @@ impl Server {
                     return Ok(Answer::Missed);
                 }
                 // ICMP errors from an earlier send surface here; the next cycle sends again.
-                Err(e) if matches!(e.kind(), ErrorKind::ConnectionRefused | ErrorKind::ConnectionReset) => {
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        ErrorKind::ConnectionRefused | ErrorKind::ConnectionReset
+                    ) =>
+                {
                     sim.counters.send_errors += 1;
                 }
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}

@@ -97,11 +97,16 @@ impl Session {
         self.push(answer);
         self.quality = self.grade();
         let from = self.state;
-        let good = matches!(self.quality, ConnectionQuality::Good | ConnectionQuality::Excellent);
+        let good = matches!(
+            self.quality,
+            ConnectionQuality::Good | ConnectionQuality::Excellent
+        );
         self.timer_ms += self.period_ms;
         let next = match self.state {
             _ if !good => SessionState::MonitoringWait,
-            SessionState::Idle | SessionState::MonitoringWait if self.timer_ms >= self.cfg.ready_after_ms => {
+            SessionState::Idle | SessionState::MonitoringWait
+                if self.timer_ms >= self.cfg.ready_after_ms =>
+            {
                 SessionState::MonitoringReady
             }
             SessionState::MonitoringReady if self.timer_ms >= self.cfg.commanding_after_ms => {
@@ -180,7 +185,9 @@ mod tests {
     }
 
     fn run(s: &mut Session, answer: Answer, cycles: usize) -> Vec<Transition> {
-        (0..cycles).filter_map(|_| s.end_cycle(answer, true)).collect()
+        (0..cycles)
+            .filter_map(|_| s.end_cycle(answer, true))
+            .collect()
     }
 
     #[test]

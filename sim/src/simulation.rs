@@ -5,9 +5,9 @@
 //! decides, by its clock, whether an answer came in time.
 
 use common::fri::{
-    CommandMessage, ConnectionInfo, ControlMode, DriveState, Header, IoDirection, IoValue,
-    IoValues, IpoData, MonitorData, MonitoringMessage, OperationMode, OverlayType, RobotInfo,
-    SafetyState, TimeStamp, ClientCommandMode,
+    ClientCommandMode, CommandMessage, ConnectionInfo, ControlMode, DriveState, Header,
+    IoDirection, IoValue, IoValues, IpoData, MonitorData, MonitoringMessage, OperationMode,
+    OverlayType, RobotInfo, SafetyState, TimeStamp,
 };
 use common::model::{DOF, Frame, JointVector, ModelError, RobotModel, Terms};
 use common::robot::RobotConfig;
@@ -219,7 +219,9 @@ impl Simulation {
         let mut external = [0.0; DOF];
         let mut measured = [0.0; DOF];
         for i in 0..DOF {
-            external[i] = self.external_torque[i] + external_bias[i] + external_noise[i] * gaussian(&mut self.rng);
+            external[i] = self.external_torque[i]
+                + external_bias[i]
+                + external_noise[i] * gaussian(&mut self.rng);
             measured[i] = self.measured_torque[i] + measured_noise[i] * gaussian(&mut self.rng);
         }
         let (ipo, commanded) = match self.mode {
@@ -296,7 +298,10 @@ impl Simulation {
                     self.torque_this_cycle = true;
                 }
             }
-            if let Some(v) = cmd.write_io(&self.command_io).and_then(|io| io.analog_value) {
+            if let Some(v) = cmd
+                .write_io(&self.command_io)
+                .and_then(|io| io.analog_value)
+            {
                 self.world.hand.command(v);
             }
         }
@@ -333,9 +338,13 @@ impl Simulation {
             for e in self.world.events.drain(..) {
                 let name = |i: usize| self.world.sticks[i].name.clone();
                 let event = match e {
-                    WorldEvent::Grasped { stick } => SimEvent::Grasped { object: name(stick) },
+                    WorldEvent::Grasped { stick } => SimEvent::Grasped {
+                        object: name(stick),
+                    },
                     WorldEvent::ClosedEmpty => SimEvent::ClosedEmpty,
-                    WorldEvent::Released { stick } => SimEvent::Released { object: name(stick) },
+                    WorldEvent::Released { stick } => SimEvent::Released {
+                        object: name(stick),
+                    },
                 };
                 self.events.push((ts, event));
             }
@@ -359,7 +368,9 @@ impl Simulation {
             .model()
             .compute_all(&arm.q, &arm.qd, Frame::Flange, &mut self.ctrl_terms);
         let (c, p) = (&self.ctrl_terms, arm.terms());
-        (c.gravity - p.gravity) + (c.mass_matrix - p.mass_matrix) * arm.qdd + (c.coriolis - p.coriolis)
+        (c.gravity - p.gravity)
+            + (c.mass_matrix - p.mass_matrix) * arm.qdd
+            + (c.coriolis - p.coriolis)
     }
 
     fn apply_scenario_events(&mut self, t: f64) {
@@ -382,7 +393,14 @@ impl Simulation {
         let active = self.push.is_active(t);
         if active != self.push_active {
             self.push_active = active;
-            self.events.push((t, if active { SimEvent::PushStarted } else { SimEvent::PushEnded }));
+            self.events.push((
+                t,
+                if active {
+                    SimEvent::PushStarted
+                } else {
+                    SimEvent::PushEnded
+                },
+            ));
         }
     }
 
@@ -392,8 +410,13 @@ impl Simulation {
     }
 
     /// The true grasp targets of the sticks as they stand now.
-    pub fn ground_truth(&self, tool: &common::robot::ToolConfig) -> Result<common::geometry::TargetSet, SimError> {
-        let sticks: Vec<truth::Stick> = (0..self.world.sticks.len()).map(|i| self.truth_stick(i)).collect();
+    pub fn ground_truth(
+        &self,
+        tool: &common::robot::ToolConfig,
+    ) -> Result<common::geometry::TargetSet, SimError> {
+        let sticks: Vec<truth::Stick> = (0..self.world.sticks.len())
+            .map(|i| self.truth_stick(i))
+            .collect();
         Ok(truth::target_set(
             &sticks,
             &crate::camera::Plane::wall(self.world.wall_x()),
@@ -420,10 +443,16 @@ impl Simulation {
 
     /// Everything the camera can see now: floor, wall, sticks, arm links and hand.
     pub fn scene(&self) -> Scene {
-        let sticks: Vec<truth::Stick> = (0..self.world.sticks.len()).map(|i| self.truth_stick(i)).collect();
+        let sticks: Vec<truth::Stick> = (0..self.world.sticks.len())
+            .map(|i| self.truth_stick(i))
+            .collect();
         let mut scene = Scene::debris_on_wall(self.world.wall_x(), &sticks);
         for (a, b, radius) in self.world.arm_capsules() {
-            scene.push(Shape::Capsule { p0: a, p1: b, radius });
+            scene.push(Shape::Capsule {
+                p0: a,
+                p1: b,
+                radius,
+            });
         }
         scene
     }

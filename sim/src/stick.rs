@@ -45,7 +45,8 @@ impl Stick {
                 for _ in 0..60 {
                     let mid = 0.5 * (lo + hi);
                     let u = lean_direction(mid, spec.yaw_deg);
-                    let reach = stick.support(&u, &Vector3::x()).x - stick.support(&u, &-Vector3::z()).x;
+                    let reach =
+                        stick.support(&u, &Vector3::x()).x - stick.support(&u, &-Vector3::z()).x;
                     if reach < span {
                         lo = mid;
                     } else {
@@ -60,7 +61,8 @@ impl Stick {
         let centre = Vector3::new(spec.foot[0], spec.foot[1], 0.0) - lowest;
         stick.pose = Isometry3::from_parts(
             Translation3::from(centre),
-            UnitQuaternion::rotation_between(&Vector3::z(), &axis).unwrap_or_else(UnitQuaternion::identity),
+            UnitQuaternion::rotation_between(&Vector3::z(), &axis)
+                .unwrap_or_else(UnitQuaternion::identity),
         );
         stick
     }
@@ -107,14 +109,25 @@ impl Stick {
     }
 
     pub fn point_velocity(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        self.velocity + self.angular_velocity.cross(&(p - self.pose.translation.vector))
+        self.velocity
+            + self
+                .angular_velocity
+                .cross(&(p - self.pose.translation.vector))
     }
 
     /// Semi-implicit Euler under the summed contact force and torque (about the centre of mass).
-    pub fn integrate(&mut self, dt: f64, gravity: &Vector3<f64>, force: &Vector3<f64>, torque: &Vector3<f64>) {
+    pub fn integrate(
+        &mut self,
+        dt: f64,
+        gravity: &Vector3<f64>,
+        force: &Vector3<f64>,
+        torque: &Vector3<f64>,
+    ) {
         self.velocity += (force / self.mass + gravity) * dt;
         let inertia = self.inertia_world();
-        let gyroscopic = self.angular_velocity.cross(&(inertia * self.angular_velocity));
+        let gyroscopic = self
+            .angular_velocity
+            .cross(&(inertia * self.angular_velocity));
         if let Some(inv) = inertia.try_inverse() {
             self.angular_velocity += inv * (torque - gyroscopic) * dt;
         }
@@ -126,7 +139,10 @@ impl Stick {
 
     pub fn kinetic_energy(&self) -> f64 {
         0.5 * self.mass * self.velocity.norm_squared()
-            + 0.5 * self.angular_velocity.dot(&(self.inertia_world() * self.angular_velocity))
+            + 0.5
+                * self
+                    .angular_velocity
+                    .dot(&(self.inertia_world() * self.angular_velocity))
     }
 }
 
@@ -157,7 +173,10 @@ mod tests {
             let c = s.pose.translation.vector;
             let low = c + s.support(&axis, &-Vector3::z());
             let wall = c + s.support(&axis, &Vector3::x());
-            assert!(low.z.abs() < 1e-9 && (low.x - 0.55).abs() < 1e-9, "{shape:?} {low}");
+            assert!(
+                low.z.abs() < 1e-9 && (low.x - 0.55).abs() < 1e-9,
+                "{shape:?} {low}"
+            );
             assert!((wall.x - 0.8).abs() < 1e-6, "{shape:?} {wall}");
             let top = s.axis_points().1;
             assert!(top.z > 0.9 && top.z < 1.1, "{shape:?} top {top}");

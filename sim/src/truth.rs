@@ -93,7 +93,11 @@ pub fn stick_target(
     grasp_height: f64,
 ) -> Result<Target, TruthError> {
     let length = stick.length();
-    let finite = stick.bottom.iter().chain(stick.top.iter()).all(|v| v.is_finite());
+    let finite = stick
+        .bottom
+        .iter()
+        .chain(stick.top.iter())
+        .all(|v| v.is_finite());
     if !(finite && length > 0.0 && stick.radius > 0.0 && stick.radius.is_finite()) {
         return Err(TruthError::DegenerateStick);
     }
@@ -305,7 +309,10 @@ mod tests {
         let set = target_set(&sticks, &Plane::wall(0.8), &RIGHT, 0.55, 42).unwrap();
         let ys: Vec<f64> = set.targets.iter().map(|t| t.grasp.position[1]).collect();
         assert!(ys[0] < ys[1] && ys[1] < ys[2], "{ys:?}");
-        assert_eq!((set.frame_stamp_ns, set.source.as_str()), (42, "ground-truth"));
+        assert_eq!(
+            (set.frame_stamp_ns, set.source.as_str()),
+            (42, "ground-truth")
+        );
         let left = Hand {
             handedness: Handedness::Left,
             ..RIGHT

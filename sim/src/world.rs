@@ -36,10 +36,14 @@ impl Body {
 /// Things that happened in a substep, for the run log.
 #[derive(Debug, Clone, PartialEq)]
 pub enum WorldEvent {
-    Grasped { stick: usize },
+    Grasped {
+        stick: usize,
+    },
     /// The hand closed with nothing within reach.
     ClosedEmpty,
-    Released { stick: usize },
+    Released {
+        stick: usize,
+    },
 }
 
 /// One substep's outcome at the joints.
@@ -67,7 +71,10 @@ impl StickGeometry {
             ),
             // parry's cylinders stand along y; turn y onto the stick's z.
             StickShape::Cylinder => (
-                StickGeometry::Cylinder(Cylinder::new((stick.length / 2.0) as f32, stick.radius as f32)),
+                StickGeometry::Cylinder(Cylinder::new(
+                    (stick.length / 2.0) as f32,
+                    stick.radius as f32,
+                )),
                 Isometry3::rotation(Vector3::x() * std::f64::consts::FRAC_PI_2),
             ),
         }
@@ -101,7 +108,13 @@ pub struct World {
 }
 
 impl World {
-    pub fn new(arm: Arm, sticks: Vec<Stick>, hand: SoftHand, contact: ContactConfig, wall_x: f64) -> Self {
+    pub fn new(
+        arm: Arm,
+        sticks: Vec<Stick>,
+        hand: SoftHand,
+        contact: ContactConfig,
+        wall_x: f64,
+    ) -> Self {
         let gravity = arm.model().gravity();
         let flange_from_tcp = *arm.model().flange_from_tcp();
         let geometry = sticks.iter().map(StickGeometry::new).collect();
@@ -195,8 +208,12 @@ impl World {
     pub fn substep(&mut self, dt: f64, actuation: &Actuation, push: &[f64; 6]) -> SubstepResult {
         self.link_force = [Vector3::zeros(); DOF + 1];
         self.link_moment = [Vector3::zeros(); DOF + 1];
-        self.stick_force.iter_mut().for_each(|f| *f = Vector3::zeros());
-        self.stick_torque.iter_mut().for_each(|t| *t = Vector3::zeros());
+        self.stick_force
+            .iter_mut()
+            .for_each(|f| *f = Vector3::zeros());
+        self.stick_torque
+            .iter_mut()
+            .for_each(|t| *t = Vector3::zeros());
 
         self.collide_all(dt);
 
@@ -215,7 +232,12 @@ impl World {
         let held = self.grasped();
         for (i, s) in self.sticks.iter_mut().enumerate() {
             if held != Some(i) {
-                s.integrate(dt, &self.gravity, &self.stick_force[i], &self.stick_torque[i]);
+                s.integrate(
+                    dt,
+                    &self.gravity,
+                    &self.stick_force[i],
+                    &self.stick_torque[i],
+                );
             }
         }
 
@@ -232,10 +254,16 @@ impl World {
 
     fn collide_all(&mut self, dt: f64) {
         let capsules = self.arm_capsules();
-        let capsule_shapes: [Capsule; DOF + 1] =
-            std::array::from_fn(|i| Capsule::new(to_pvec(&capsules[i].0.coords), to_pvec(&capsules[i].1.coords), capsules[i].2 as f32));
-        let capsule_bounds: [Bounds; DOF + 1] =
-            std::array::from_fn(|i| Bounds::of_segment(&capsules[i].0, &capsules[i].1, capsules[i].2));
+        let capsule_shapes: [Capsule; DOF + 1] = std::array::from_fn(|i| {
+            Capsule::new(
+                to_pvec(&capsules[i].0.coords),
+                to_pvec(&capsules[i].1.coords),
+                capsules[i].2 as f32,
+            )
+        });
+        let capsule_bounds: [Bounds; DOF + 1] = std::array::from_fn(|i| {
+            Bounds::of_segment(&capsules[i].0, &capsules[i].1, capsules[i].2)
+        });
         let capsule_body = |i: usize| Body::Link((i + 1).min(DOF));
         let identity = Pose::identity();
         let floor = HalfSpace::new(PVec::Z);
@@ -249,17 +277,42 @@ impl World {
         for i in 0..=DOF {
             let b = &capsule_bounds[i];
             if b.reaches_plane(&Vector3::z(), 0.0) {
-                self.pair(Body::Static, capsule_body(i), i as u64, &identity, &floor, &identity, &capsule_shapes[i], cfg.floor_friction.min(cfg.arm_friction), dt);
+                self.pair(
+                    Body::Static,
+                    capsule_body(i),
+                    i as u64,
+                    &identity,
+                    &floor,
+                    &identity,
+                    &capsule_shapes[i],
+                    cfg.floor_friction.min(cfg.arm_friction),
+                    dt,
+                );
             }
             if b.reaches_plane(&-Vector3::x(), -self.wall_x) {
-                self.pair(Body::Static, capsule_body(i), 10 + i as u64, &wall_pose, &wall, &identity, &capsule_shapes[i], cfg.wall_friction.min(cfg.arm_friction), dt);
+                self.pair(
+                    Body::Static,
+                    capsule_body(i),
+                    10 + i as u64,
+                    &wall_pose,
+                    &wall,
+                    &identity,
+                    &capsule_shapes[i],
+                    cfg.wall_friction.min(cfg.arm_friction),
+                    dt,
+                );
             }
         }
-        let poses: Vec<Isometry3<f64>> = (0..self.sticks.len()).map(|i| self.stick_pose(i)).collect();
+        let poses: Vec<Isometry3<f64>> =
+            (0..self.sticks.len()).map(|i| self.stick_pose(i)).collect();
         // Taken out for the loop so the pairs can update the world's accumulators.
         let geometry = std::mem::take(&mut self.geometry);
         for i in 0..self.sticks.len() {
-            let body = if held == Some(i) { Body::Link(DOF) } else { Body::Stick(i) };
+            let body = if held == Some(i) {
+                Body::Link(DOF)
+            } else {
+                Body::Stick(i)
+            };
             let parry_pose = to_pose(&(poses[i] * geometry[i].1));
             let bounds = Bounds {
                 centre: Point3::from(poses[i].translation.vector),
@@ -268,16 +321,50 @@ impl World {
             let mu = self.sticks[i].friction;
             let shape = geometry[i].0.shape();
             if bounds.reaches_plane(&Vector3::z(), 0.0) {
-                self.pair(Body::Static, body, 0, &identity, &floor, &parry_pose, shape, (mu * cfg.floor_friction).sqrt(), dt);
+                self.pair(
+                    Body::Static,
+                    body,
+                    0,
+                    &identity,
+                    &floor,
+                    &parry_pose,
+                    shape,
+                    (mu * cfg.floor_friction).sqrt(),
+                    dt,
+                );
             }
             if bounds.reaches_plane(&-Vector3::x(), -self.wall_x) {
-                self.pair(Body::Static, body, 1, &wall_pose, &wall, &parry_pose, shape, (mu * cfg.wall_friction).sqrt(), dt);
+                self.pair(
+                    Body::Static,
+                    body,
+                    1,
+                    &wall_pose,
+                    &wall,
+                    &parry_pose,
+                    shape,
+                    (mu * cfg.wall_friction).sqrt(),
+                    dt,
+                );
             }
             if held != Some(i) {
                 for c in 0..=DOF {
                     if capsule_bounds[c].overlaps(&bounds) {
-                        let friction = if c == DOF { cfg.hand_friction } else { cfg.arm_friction };
-                        self.pair(capsule_body(c), body, 20 + c as u64, &identity, &capsule_shapes[c], &parry_pose, shape, (mu * friction).sqrt(), dt);
+                        let friction = if c == DOF {
+                            cfg.hand_friction
+                        } else {
+                            cfg.arm_friction
+                        };
+                        self.pair(
+                            capsule_body(c),
+                            body,
+                            20 + c as u64,
+                            &identity,
+                            &capsule_shapes[c],
+                            &parry_pose,
+                            shape,
+                            (mu * friction).sqrt(),
+                            dt,
+                        );
                     }
                 }
             }
@@ -289,11 +376,25 @@ impl World {
                 if !other.overlaps(&bounds) {
                     continue;
                 }
-                let body_j = if held == Some(j) { Body::Link(DOF) } else { Body::Stick(j) };
+                let body_j = if held == Some(j) {
+                    Body::Link(DOF)
+                } else {
+                    Body::Stick(j)
+                };
                 let pose_j = to_pose(&(poses[j] * geometry[j].1));
                 let shape_j = geometry[j].0.shape();
                 let mu_j = (mu * self.sticks[j].friction).sqrt();
-                self.pair(body, body_j, 40, &parry_pose, shape, &pose_j, shape_j, mu_j, dt);
+                self.pair(
+                    body,
+                    body_j,
+                    40,
+                    &parry_pose,
+                    shape,
+                    &pose_j,
+                    shape_j,
+                    mu_j,
+                    dt,
+                );
             }
         }
         self.contacts.end();
@@ -367,7 +468,8 @@ impl World {
             Body::Static => {}
             Body::Stick(i) => {
                 self.stick_force[i] += force;
-                self.stick_torque[i] += (point - self.sticks[i].pose.translation.vector).cross(force);
+                self.stick_torque[i] +=
+                    (point - self.sticks[i].pose.translation.vector).cross(force);
             }
             Body::Link(l) => {
                 self.link_force[l] += force;
@@ -410,7 +512,10 @@ impl World {
         let k = self.arm.kinematics();
         let pose = k.flange * g.flange_from_stick;
         let s = &mut self.sticks[g.stick];
-        s.pose = Isometry3::from_parts(Translation3::from(pose.translation.vector), UnitQuaternion::from(pose.rotation));
+        s.pose = Isometry3::from_parts(
+            Translation3::from(pose.translation.vector),
+            UnitQuaternion::from(pose.rotation),
+        );
         s.velocity = k.point_velocity(DOF, &pose.translation.vector);
         s.angular_velocity = k.omega[DOF];
         self.update_payload();

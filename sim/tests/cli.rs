@@ -52,9 +52,20 @@ fn the_paper_scenario_runs_to_its_end_with_a_trivial_client() {
     assert_eq!(final_state["stop"], "finished");
     assert_eq!(final_state["counters"]["bad_datagrams"], 0);
     let log = std::fs::read_to_string(out.join("run.jsonl")).unwrap();
-    let lines: Vec<serde_json::Value> = log.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
-    assert!(lines.iter().any(|l| l["kind"] == "push" && l["event"] == "started"));
-    assert!(lines.iter().any(|l| l["kind"] == "session" && l["to"] == "CommandingActive"));
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(
+        lines
+            .iter()
+            .any(|l| l["kind"] == "push" && l["event"] == "started")
+    );
+    assert!(
+        lines
+            .iter()
+            .any(|l| l["kind"] == "session" && l["to"] == "CommandingActive")
+    );
     let states = lines.iter().filter(|l| l["kind"] == "state").count();
     assert!(states > 1000, "{states} state lines at 20 Hz over 60 s");
     // Nobody touched the stick: it leans where it started.
@@ -84,7 +95,13 @@ fn generate_writes_a_scenario_that_loads() {
 
 #[test]
 fn help_shows_examples() {
-    let out = Command::new(env!("CARGO_BIN_EXE_sim")).arg("--help").output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_sim"))
+        .arg("--help")
+        .output()
+        .unwrap();
     let text = String::from_utf8(out.stdout).unwrap();
-    assert!(text.contains("Examples:") && text.contains("--speed max"), "{text}");
+    assert!(
+        text.contains("Examples:") && text.contains("--speed max"),
+        "{text}"
+    );
 }

@@ -20,14 +20,19 @@ fn sim_toml_and_every_scenario_parse() {
     }
     names.sort();
     for expected in ["paper-2kg", "paper-0.7kg", "two-debris", "smoke-heavy"] {
-        assert!(names.iter().any(|n| n == expected), "{expected} missing from {names:?}");
+        assert!(
+            names.iter().any(|n| n == expected),
+            "{expected} missing from {names:?}"
+        );
     }
 }
 
 #[test]
 fn an_unknown_field_is_rejected_with_its_name() {
     let dir = support::config_dir();
-    let text = std::fs::read_to_string(dir.join("scenarios/paper-2kg.toml")).unwrap() + "\nbogus = 1\n";
-    let err = common::config::parse::<Scenario>(&text, std::path::Path::new("paper-2kg.toml")).unwrap_err();
+    let text =
+        std::fs::read_to_string(dir.join("scenarios/paper-2kg.toml")).unwrap() + "\nbogus = 1\n";
+    let err = common::config::parse::<Scenario>(&text, std::path::Path::new("paper-2kg.toml"))
+        .unwrap_err();
     assert!(err.to_string().contains("bogus"), "{err}");
 }

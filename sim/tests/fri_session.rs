@@ -43,13 +43,22 @@ fn a_codec_client_walks_the_session_to_commanding_active_and_silence_ends_it() {
     let sim = support::simulation(&cfg, "paper-2kg.toml");
     let mut probe = Probe::bind().unwrap();
     let stop = Arc::new(AtomicBool::new(false));
-    let handle = spawn(sim, &cfg, probe.local_addr().unwrap(), Speed::Max, stop.clone());
+    let handle = spawn(
+        sim,
+        &cfg,
+        probe.local_addr().unwrap(),
+        Speed::Max,
+        stop.clone(),
+    );
 
     let mut seen = vec![SessionState::Idle];
     let deadline = Instant::now() + Duration::from_secs(10);
     let mut active_at_ns = None;
     while Instant::now() < deadline {
-        let m = probe.serve_one(Duration::from_millis(200)).unwrap().expect("monitoring messages keep coming");
+        let m = probe
+            .serve_one(Duration::from_millis(200))
+            .unwrap()
+            .expect("monitoring messages keep coming");
         let state = m.session_state().unwrap();
         if seen.last() != Some(&state) {
             seen.push(state);
@@ -72,13 +81,19 @@ fn a_codec_client_walks_the_session_to_commanding_active_and_silence_ends_it() {
     let active_at_ns = active_at_ns.expect("reached COMMANDING_ACTIVE");
     // Keep commanding a little, then fall silent and watch the state.
     for _ in 0..100 {
-        probe.serve_one(Duration::from_millis(200)).unwrap().expect("messages");
+        probe
+            .serve_one(Duration::from_millis(200))
+            .unwrap()
+            .expect("messages");
     }
     let mut silent_from_ns = None;
     let mut left_after_ms = None;
     let deadline = Instant::now() + Duration::from_secs(5);
     while Instant::now() < deadline {
-        let m = probe.receive(Duration::from_millis(200)).unwrap().expect("messages");
+        let m = probe
+            .receive(Duration::from_millis(200))
+            .unwrap()
+            .expect("messages");
         let t = m.timestamp_ns().unwrap();
         let from = *silent_from_ns.get_or_insert(t);
         if m.session_state() != Some(SessionState::CommandingActive) {
@@ -90,8 +105,14 @@ fn a_codec_client_walks_the_session_to_commanding_active_and_silence_ends_it() {
     let (sim, stopped) = handle.join().unwrap();
     assert_eq!(stopped, Stop::Interrupted);
     let left_after_ms = left_after_ms.expect("left COMMANDING_ACTIVE");
-    eprintln!("active at {:.3} s; left {left_after_ms:.1} ms after the client fell silent", active_at_ns as f64 * 1e-9);
-    assert!(left_after_ms <= cfg.fri.timeout_ms, "left after {left_after_ms} ms");
+    eprintln!(
+        "active at {:.3} s; left {left_after_ms:.1} ms after the client fell silent",
+        active_at_ns as f64 * 1e-9
+    );
+    assert!(
+        left_after_ms <= cfg.fri.timeout_ms,
+        "left after {left_after_ms} ms"
+    );
     assert_eq!(sim.counters.bad_datagrams, 0);
 }
 
@@ -103,10 +124,19 @@ fn bad_datagrams_are_counted_and_dropped() {
     sim.counters = Default::default();
     let mut probe = Probe::bind().unwrap();
     let stop = Arc::new(AtomicBool::new(false));
-    let handle = spawn(sim, &cfg, probe.local_addr().unwrap(), Speed::Max, stop.clone());
+    let handle = spawn(
+        sim,
+        &cfg,
+        probe.local_addr().unwrap(),
+        Speed::Max,
+        stop.clone(),
+    );
     let mut reached = false;
     for i in 0..2000 {
-        let m = probe.receive(Duration::from_millis(500)).unwrap().expect("messages");
+        let m = probe
+            .receive(Duration::from_millis(500))
+            .unwrap()
+            .expect("messages");
         if i % 10 == 0 {
             probe.send_raw(&[0xde, 0xad, 0xbe, 0xef, 1, 2, 3]).unwrap();
             probe.send_raw(&[0u8; 40]).unwrap();
@@ -119,7 +149,10 @@ fn bad_datagrams_are_counted_and_dropped() {
     }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let (sim, _) = handle.join().unwrap();
-    assert!(reached, "garbage between commands does not stop the session");
+    assert!(
+        reached,
+        "garbage between commands does not stop the session"
+    );
     assert!(sim.counters.bad_datagrams >= 20, "{:?}", sim.counters);
 }
 
@@ -131,11 +164,20 @@ fn in_real_time_a_prompt_client_reaches_commanding_active_on_the_wall_clock() {
     let sim = support::simulation(&cfg, "paper-2kg.toml");
     let mut probe = Probe::bind().unwrap();
     let stop = Arc::new(AtomicBool::new(false));
-    let handle = spawn(sim, &cfg, probe.local_addr().unwrap(), Speed::Realtime, stop.clone());
+    let handle = spawn(
+        sim,
+        &cfg,
+        probe.local_addr().unwrap(),
+        Speed::Realtime,
+        stop.clone(),
+    );
     let started = Instant::now();
     let mut active = None;
     while started.elapsed() < Duration::from_secs(10) {
-        let m = probe.serve_one(Duration::from_millis(200)).unwrap().expect("messages");
+        let m = probe
+            .serve_one(Duration::from_millis(200))
+            .unwrap()
+            .expect("messages");
         if m.session_state() == Some(SessionState::CommandingActive) {
             active = Some((started.elapsed(), m.timestamp_ns().unwrap()));
             break;
@@ -143,8 +185,20 @@ fn in_real_time_a_prompt_client_reaches_commanding_active_on_the_wall_clock() {
     }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let (sim, _) = handle.join().unwrap();
-    let (wall, robot_ns) = active.unwrap_or_else(|| panic!("not active; {:?} {:?}", sim.session().quality(), sim.session()));
+    let (wall, robot_ns) = active.unwrap_or_else(|| {
+        panic!(
+            "not active; {:?} {:?}",
+            sim.session().quality(),
+            sim.session()
+        )
+    });
     let robot = robot_ns as f64 * 1e-9;
-    eprintln!("active after {:.3} s wall, {robot:.3} s robot time", wall.as_secs_f64());
-    assert!((wall.as_secs_f64() - robot).abs() < 0.2 + 0.1 * robot, "paced by the wall clock");
+    eprintln!(
+        "active after {:.3} s wall, {robot:.3} s robot time",
+        wall.as_secs_f64()
+    );
+    assert!(
+        (wall.as_secs_f64() - robot).abs() < 0.2 + 0.1 * robot,
+        "paced by the wall clock"
+    );
 }

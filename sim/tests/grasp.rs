@@ -32,16 +32,19 @@ fn closing_on_a_stick_carries_it_as_payload_and_opening_drops_it() {
     }
     // Put the stick upright in the palm: its axis through the grasp point.
     let grasp_point = sim.world.tcp_pose() * Point3::from(cfg.hand.grasp_point);
-    sim.world.sticks[0].pose = Isometry3::from_parts(
-        grasp_point.coords.into(),
-        UnitQuaternion::identity(),
-    );
+    sim.world.sticks[0].pose =
+        Isometry3::from_parts(grasp_point.coords.into(), UnitQuaternion::identity());
     let mut events = Vec::new();
     for _ in 0..20 {
         cycle(&mut sim, 1.0);
         events.extend(sim.drain_events().map(|(_, e)| e));
     }
-    assert!(events.contains(&SimEvent::Grasped { object: "stick-2kg".into() }), "{events:?}");
+    assert!(
+        events.contains(&SimEvent::Grasped {
+            object: "stick-2kg".into()
+        }),
+        "{events:?}"
+    );
     assert_eq!(sim.world.grasped(), Some(0));
     // Unanswered, the controller holds the arm where it is; once it has stopped
     // sagging, the estimate is static. It compensates arm and hand only, so the
@@ -60,7 +63,10 @@ fn closing_on_a_stick_carries_it_as_payload_and_opening_drops_it() {
     let j = sim.world.arm.model().point_jacobian(&q, DOF, &p_link7);
     let expected = j.transpose() * Vector3::new(0.0, 0.0, -2.0 * 9.81);
     let error = (nalgebra::SVector::<f64, 7>::from(*tau) - expected).norm();
-    eprintln!("external torque {tau:?}\nexpected {:?}\nerror {error:.3} N m", expected.as_slice());
+    eprintln!(
+        "external torque {tau:?}\nexpected {:?}\nerror {error:.3} N m",
+        expected.as_slice()
+    );
     assert!(error < 0.05 * expected.norm(), "error {error}");
     while !sim.session().is_commanding() {
         cycle(&mut sim, 1.0);
@@ -71,14 +77,27 @@ fn closing_on_a_stick_carries_it_as_payload_and_opening_drops_it() {
         cycle(&mut sim, 0.0);
         events.extend(sim.drain_events().map(|(_, e)| e));
     }
-    assert!(events.contains(&SimEvent::Released { object: "stick-2kg".into() }), "{events:?}");
+    assert!(
+        events.contains(&SimEvent::Released {
+            object: "stick-2kg".into()
+        }),
+        "{events:?}"
+    );
     assert_eq!(sim.world.grasped(), None);
     for _ in 0..2500 {
         cycle(&mut sim, 0.0);
     }
     let s = &sim.world.sticks[0];
     let (a, b) = s.axis_points();
-    eprintln!("after release: ends at z {:.3} / {:.3} m, speed {:.2e} m/s", a.z, b.z, s.velocity.norm());
-    assert!(a.z.min(b.z) > 0.0 && a.z.min(b.z) < 0.05, "it rests on the floor");
+    eprintln!(
+        "after release: ends at z {:.3} / {:.3} m, speed {:.2e} m/s",
+        a.z,
+        b.z,
+        s.velocity.norm()
+    );
+    assert!(
+        a.z.min(b.z) > 0.0 && a.z.min(b.z) < 0.05,
+        "it rests on the floor"
+    );
     assert!(s.velocity.norm() < 0.01, "it has settled");
 }

@@ -21,7 +21,8 @@ fn activate(sim: &mut Simulation) {
         if m.session_state() == Some(SessionState::CommandingActive) {
             return;
         }
-        let cmd = common::fri::ClientCommand::torque(1, m.header.sequence_counter, [0.0; 7], [0.0; 7]);
+        let cmd =
+            common::fri::ClientCommand::torque(1, m.header.sequence_counter, [0.0; 7], [0.0; 7]);
         sim.handle_command(cmd.message());
         sim.finish_cycle(Answer::OnTime);
     }
@@ -38,7 +39,8 @@ fn zero_overlay_holds_the_arm_still_within_a_millimetre_for_ten_seconds() {
     let mut worst: f64 = 0.0;
     while sim.time() < t0 + 10.0 {
         let m = sim.monitoring_message();
-        let cmd = common::fri::ClientCommand::torque(1, m.header.sequence_counter, [0.0; 7], [0.0; 7]);
+        let cmd =
+            common::fri::ClientCommand::torque(1, m.header.sequence_counter, [0.0; 7], [0.0; 7]);
         sim.handle_command(cmd.message());
         sim.finish_cycle(Answer::OnTime);
         worst = worst.max((sim.world.tcp_pose().translation.vector - start).norm());
@@ -57,7 +59,8 @@ fn without_gravity_compensation_the_arm_sags() {
     let z0 = sim.world.tcp_pose().translation.z;
     for _ in 0..100 {
         let m = sim.monitoring_message();
-        let cmd = common::fri::ClientCommand::torque(1, m.header.sequence_counter, [0.0; 7], [0.0; 7]);
+        let cmd =
+            common::fri::ClientCommand::torque(1, m.header.sequence_counter, [0.0; 7], [0.0; 7]);
         sim.handle_command(cmd.message());
         sim.finish_cycle(Answer::OnTime);
     }
@@ -72,7 +75,13 @@ fn free_world(stick: Stick) -> World {
     let model = RobotModel::from_config(&robot).unwrap();
     let q = support::scenario("paper-2kg.toml").initial_joint_position();
     let arm = Arm::new(model, cfg.physics.clone(), q);
-    World::new(arm, vec![stick], SoftHand::new(cfg.hand.clone()), cfg.contact.clone(), 0.8)
+    World::new(
+        arm,
+        vec![stick],
+        SoftHand::new(cfg.hand.clone()),
+        cfg.contact.clone(),
+        0.8,
+    )
 }
 
 #[test]
@@ -122,14 +131,28 @@ fn a_stick_dropped_from_thirty_centimetres_comes_to_rest_on_the_floor() {
             .fold(0.0, f64::max);
         eprintln!(
             "{shape:?}: axis ends at z {:.4} / {:.4} m, speed {:.2e} m/s, deepest overlap {:.2e} m, motion in the last 0.5 s {:.2e} m",
-            a.z, b.z, s.velocity.norm(), world.max_depth, spread
+            a.z,
+            b.z,
+            s.velocity.norm(),
+            world.max_depth,
+            spread
         );
-        assert!((a.z - radius).abs() < 2e-3 && (b.z - radius).abs() < 2e-3, "{shape:?} lies flat on the floor");
+        assert!(
+            (a.z - radius).abs() < 2e-3 && (b.z - radius).abs() < 2e-3,
+            "{shape:?} lies flat on the floor"
+        );
         // The impact compresses the penalty spring by about v·sqrt(m/k); the axis
         // itself never reaches the floor.
         assert!(lowest > 0.0, "{shape:?} tunnelled to {lowest}");
-        assert!(world.max_depth < radius, "{shape:?} overlap {}", world.max_depth);
-        assert!(s.velocity.norm() < 1e-3 && s.angular_velocity.norm() < 1e-2, "{shape:?} still moving");
+        assert!(
+            world.max_depth < radius,
+            "{shape:?} overlap {}",
+            world.max_depth
+        );
+        assert!(
+            s.velocity.norm() < 1e-3 && s.angular_velocity.norm() < 1e-2,
+            "{shape:?} still moving"
+        );
         assert!(spread < 2e-4, "{shape:?} jitters by {spread} m");
     }
 }

@@ -59,6 +59,7 @@ pub struct Gains<'a> {
     pub damping_ratio: f64,
     pub nullspace_stiffness: f64,
     pub nullspace_damping: f64,
+    pub nullspace_max_error: f64,
     pub preferred: &'a JointVector,
 }
 
@@ -95,6 +96,7 @@ pub fn torque(
         gains.preferred,
         gains.nullspace_stiffness,
         gains.nullspace_damping,
+        gains.nullspace_max_error,
         jacobian,
         &op.inertia,
         &op.mass_cholesky,

@@ -92,7 +92,13 @@ impl Default for SmokeModel {
 
 impl Validate for SmokeModel {
     fn validate(&self, v: &mut Validator) {
-        v.range("early_return_fraction", self.early_return_fraction, 0.0, 1.0, "");
+        v.range(
+            "early_return_fraction",
+            self.early_return_fraction,
+            0.0,
+            1.0,
+            "",
+        );
         v.range("range_bias", self.range_bias, 0.0, 0.5, "");
     }
 }
@@ -171,12 +177,27 @@ impl Validate for CameraConfig {
         v.range_each("mount.rpy", &self.mount.rpy, -tau, tau, "rad");
         v.range("rate_hz", self.rate_hz, 1.0, 120.0, "Hz");
         v.nested("noise", &self.noise);
-        v.range("grazing_limit_deg", self.grazing_limit_deg, 1.0, 90.0, "deg");
-        v.range("edge_jump_fraction", self.edge_jump_fraction, 0.001, 1.0, "");
+        v.range(
+            "grazing_limit_deg",
+            self.grazing_limit_deg,
+            1.0,
+            90.0,
+            "deg",
+        );
+        v.range(
+            "edge_jump_fraction",
+            self.edge_jump_fraction,
+            0.001,
+            1.0,
+            "",
+        );
         v.range("min_depth_m", self.min_depth_m, 0.05, 10.0, "m");
         v.range("max_depth_m", self.max_depth_m, 0.1, 20.0, "m");
         if self.min_depth_m >= self.max_depth_m {
-            v.error("max_depth_m", format!("must exceed min_depth_m ({})", self.min_depth_m));
+            v.error(
+                "max_depth_m",
+                format!("must exceed min_depth_m ({})", self.min_depth_m),
+            );
         }
         v.nested("smoke", &self.smoke);
         v.range("threads", f64::from(self.threads), 1.0, 16.0, "");
@@ -216,8 +237,8 @@ impl Smoke {
         }
     }
 
-    /// The stretch [s0, s1] of the camera ray `rd` inside the smoke before range
-    /// `end`; `base` maps camera-frame rays into the base frame.
+    /// The stretch [s0, s1] of the camera ray `s rd` inside the smoke before
+    /// `s = end`; `base` maps camera-frame rays into the base frame.
     #[inline(always)]
     fn segment(&self, base: &BaseRays, rd: &V3, end: f64) -> Option<(f64, f64)> {
         let (mut s0, mut s1) = (0.0_f64, end);
@@ -350,8 +371,8 @@ impl Prepass {
     }
 }
 
-/// Unit ray directions, one image row at a time: the unnormalised ray through
-/// (u, v) is (xs[u], y_v, 1).
+/// Ray directions (x, y, 1), one image row at a time: a hit's distance along
+/// such a ray is its depth.
 struct Rays {
     xs: Vec<f64>,
 }
@@ -367,29 +388,37 @@ impl Rays {
         (v as f64 - k.cy) / k.fy
     }
 
+    /// The ray through column `u` of the row at `y`, and its squared length.
     #[inline(always)]
-    fn at(&self, u: usize, y: f64) -> V3 {
+    fn at(&self, u: usize, y: f64) -> (V3, f64) {
         let x = self.xs[u];
-        let inv = 1.0 / (x * x + y * y + 1.0).sqrt();
-        [x * inv, y * inv, inv]
+        ([x, y, 1.0], x * x + y * y + 1.0)
     }
 }
 
-fn trace_row(pre: &Prepass, rays: &Rays, k: &Intrinsics, cos_limit: f64, v: usize, out: &mut [Trace]) {
+fn trace_row(
+    pre: &Prepass,
+    rays: &Rays,
+    k: &Intrinsics,
+    cos_limit: f64,
+    v: usize,
+    out: &mut [Trace],
+) {
     let row: Vec<&Candidate> = pre
         .bounded
         .iter()
         .filter(|c| (c.v.0..=c.v.1).contains(&(v as i32)))
         .collect();
     let y = Rays::row_y(k, v);
+    let cos2 = cos_limit * cos_limit;
     for (u, px) in out.iter_mut().enumerate() {
-        let rd = rays.at(u, y);
+        let (rd, rdrd) = rays.at(u, y);
         let mut best = scene::Hit {
             t: f64::INFINITY,
-            cos: 0.0,
+            ndot: 0.0,
         };
         for plane in &pre.planes {
-            if let Some(hit) = plane.intersect(&rd)
+            if let Some(hit) = plane.intersect(&rd, rdrd)
                 && hit.t < best.t
             {
                 best = hit;
@@ -399,15 +428,16 @@ fn trace_row(pre: &Prepass, rays: &Rays, k: &Intrinsics, cos_limit: f64, v: usiz
         for c in &row {
             if ui >= c.u.0
                 && ui <= c.u.1
-                && let Some(hit) = c.shape.intersect(&rd)
+                && let Some(hit) = c.shape.intersect(&rd, rdrd)
                 && hit.t < best.t
             {
                 best = hit;
             }
         }
+        // cos θ = ndot / |rd|, compared squared.
         *px = Trace {
-            z: (best.t * rd[2]) as f32,
-            returns: best.t.is_finite() && best.cos >= cos_limit,
+            z: best.t as f32,
+            returns: best.t.is_finite() && best.ndot * best.ndot >= cos2 * rdrd,
         };
     }
 }
@@ -512,31 +542,31 @@ impl Sensor<'_> {
         let y = Rays::row_y(k, v);
         for (u, px) in out.iter_mut().enumerate() {
             let trace = self.traces[v * w + u];
-            let rd = self.rays.at(u, y);
+            let (rd, rdrd) = self.rays.at(u, y);
             let surface =
                 (trace.returns && !self.behind_edge(u, v, trace.z)).then_some(f64::from(trace.z));
             let mut z = surface;
             if sigma > 0.0 {
-                let end_z = if trace.z.is_finite() {
+                let end = if trace.z.is_finite() {
                     f64::from(trace.z)
                 } else {
                     cfg.max_depth_m
                 };
-                let end = end_z / rd[2];
-                if let Some((s0, s1)) = self.smoke.segment(&self.base, &rd, end) {
-                    let transmission = (-2.0 * sigma * (s1 - s0)).exp();
+                // In depth units along rd; metres of path are depth × |rd|.
+                if let Some((z0, z1)) = self.smoke.segment(&self.base, &rd, end) {
+                    let extinction = 2.0 * sigma * rdrd.sqrt();
+                    let transmission = (-extinction * (z1 - z0)).exp();
                     if draws.uniform() < transmission {
                         let pull = 1.0 - cfg.smoke.range_bias * (1.0 - transmission);
                         z = surface.map(|z| z * pull);
                     } else if draws.uniform() < cfg.smoke.early_return_fraction {
-                        let s = match cfg.smoke.scatter {
-                            Scatter::Uniform => s0 + draws.uniform() * (s1 - s0),
+                        z = Some(match cfg.smoke.scatter {
+                            Scatter::Uniform => z0 + draws.uniform() * (z1 - z0),
                             Scatter::Exponential => {
-                                let span = 1.0 - (-2.0 * sigma * (s1 - s0)).exp();
-                                s0 - (1.0 - draws.uniform() * span).ln() / (2.0 * sigma)
+                                let lost = 1.0 - transmission;
+                                z0 - (1.0 - draws.uniform() * lost).ln() / extinction
                             }
-                        };
-                        z = Some(s * rd[2]);
+                        });
                     } else {
                         z = None;
                     }
@@ -597,9 +627,12 @@ fn trace(
         };
         k.pixel_count()
     ];
-    for_each_row(&mut traces, k.width as usize, config.threads as usize, |v, row| {
-        trace_row(&pre, rays, &k, cos_limit, v, row)
-    });
+    for_each_row(
+        &mut traces,
+        k.width as usize,
+        config.threads as usize,
+        |v, row| trace_row(&pre, rays, &k, cos_limit, v, row),
+    );
     traces
 }
 
@@ -611,7 +644,14 @@ pub fn render(
     stamp_ns: u64,
     seed: u64,
 ) -> DepthFrame {
-    render_from(config, &config.base_from_camera(), scene, smoke, stamp_ns, seed)
+    render_from(
+        config,
+        &config.base_from_camera(),
+        scene,
+        smoke,
+        stamp_ns,
+        seed,
+    )
 }
 
 /// Renders one depth frame from an explicit optical-frame pose (a camera that

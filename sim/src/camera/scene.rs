@@ -124,12 +124,12 @@ fn v3(v: &Vector3<f64>) -> V3 {
     [v.x, v.y, v.z]
 }
 
-/// A hit: distance along a unit ray and |cos| of the angle between ray and surface
-/// normal.
+/// A hit along the ray `rd` = (x, y, 1): `t` is the hit's camera z, `ndot` the
+/// unit surface normal's dot product with `rd` (sign depends on the side).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) struct Hit {
     pub t: f64,
-    pub cos: f64,
+    pub ndot: f64,
 }
 
 /// A shape in the camera frame with everything that does not depend on the ray
@@ -261,30 +261,32 @@ impl Prepared {
     pub fn contains_camera(&self) -> bool {
         match *self {
             Prepared::Plane { .. } => false,
-            Prepared::Cylinder {
-                baba, baoa, k0, ..
-            } => k0 < 0.0 && baoa > 0.0 && baoa < baba,
+            Prepared::Cylinder { baba, baoa, k0, .. } => k0 < 0.0 && baoa > 0.0 && baoa < baba,
             Prepared::Capsule {
-                oa, ba, baba, baoa, radius, ..
+                oa,
+                ba,
+                baba,
+                baoa,
+                radius,
+                ..
             } => {
                 let s = (baoa / baba).clamp(0.0, 1.0);
                 let closest = axpy(&oa, -s, &ba);
                 dot(&closest, &closest) < radius * radius
             }
-            Prepared::Cuboid { origin, half, .. } => {
-                (0..3).all(|i| origin[i].abs() < half[i])
-            }
+            Prepared::Cuboid { origin, half, .. } => (0..3).all(|i| origin[i].abs() < half[i]),
         }
     }
 
-    /// First intersection in front of the camera along the unit ray `rd`.
+    /// First intersection in front of the camera along `rd` (any length; `rdrd`
+    /// is rd·rd), t in units of rd.
     #[inline(always)]
-    pub fn intersect(&self, rd: &V3) -> Option<Hit> {
+    pub fn intersect(&self, rd: &V3, rdrd: f64) -> Option<Hit> {
         match self {
             Prepared::Plane { n, d } => {
-                let cos = dot(n, rd);
-                let t = -d / cos;
-                (t > 0.0 && t.is_finite()).then_some(Hit { t, cos: cos.abs() })
+                let ndot = dot(n, rd);
+                let t = -d / ndot;
+                (t > 0.0 && t.is_finite()).then_some(Hit { t, ndot })
             }
             &Prepared::Cylinder {
                 oa,
@@ -295,13 +297,13 @@ impl Prepared {
                 radius,
             } => {
                 let bard = dot(&ba, rd);
-                let cap_cos = (bard / baba.sqrt()).abs();
-                let k2 = baba - bard * bard;
-                if k2 <= f64::EPSILON * baba * baba {
+                let cap_ndot = bard / baba.sqrt();
+                let k2 = baba * rdrd - bard * bard;
+                if k2 <= PARALLEL * baba * rdrd {
                     // Along the axis: only the nearer cap, if the ray is inside the rim.
                     let cap = if bard > 0.0 { 0.0 } else { baba };
                     let t = (cap - baoa) / bard;
-                    return (k0 < 0.0 && t > 0.0).then_some(Hit { t, cos: cap_cos });
+                    return (k0 < 0.0 && t > 0.0).then_some(Hit { t, ndot: cap_ndot });
                 }
                 let k1 = baba * dot(&oa, rd) - baoa * bard;
                 let h = k1 * k1 - k2 * k0;
@@ -314,12 +316,12 @@ impl Prepared {
                 if y > 0.0 && y < baba {
                     return (t > 0.0).then(|| Hit {
                         t,
-                        cos: side_cos(&oa, &ba, baba, radius, rd, t, y),
+                        ndot: side_ndot(&oa, &ba, baba, radius, rd, t, y),
                     });
                 }
                 let cap = if y < 0.0 { 0.0 } else { baba };
                 let t = (cap - baoa) / bard;
-                ((k1 + k2 * t).abs() < h && t > 0.0).then_some(Hit { t, cos: cap_cos })
+                ((k1 + k2 * t).abs() < h && t > 0.0).then_some(Hit { t, ndot: cap_ndot })
             }
             &Prepared::Capsule {
                 oa,
@@ -333,8 +335,8 @@ impl Prepared {
                 radius,
             } => {
                 let bard = dot(&ba, rd);
-                let a = baba - bard * bard;
-                let (oc, cc) = if a <= f64::EPSILON * baba * baba {
+                let a = baba * rdrd - bard * bard;
+                let (oc, cc) = if a <= PARALLEL * baba * rdrd {
                     // Along the axis: the body is edge-on, the nearer tip decides.
                     if bard > 0.0 { (oa, cap_a) } else { (ob, cap_b) }
                 } else {
@@ -348,19 +350,20 @@ impl Prepared {
                     if y > 0.0 && y < baba {
                         return (t > 0.0).then(|| Hit {
                             t,
-                            cos: side_cos(&oa, &ba, baba, radius, rd, t, y),
+                            ndot: side_ndot(&oa, &ba, baba, radius, rd, t, y),
                         });
                     }
                     if y <= 0.0 { (oa, cap_a) } else { (ob, cap_b) }
                 };
+                // The tip sphere: rdrd t² + 2 b t + cc = 0.
                 let b = dot(rd, &oc);
-                let h = b * b - cc;
+                let h = b * b - rdrd * cc;
                 if h > 0.0 {
-                    let t = -b - h.sqrt();
-                    // Normal (oc + t rd) / r, so cos = (b + t) / r.
+                    let t = (-b - h.sqrt()) / rdrd;
+                    // Normal (oc + t rd) / r.
                     return (t > 0.0).then_some(Hit {
                         t,
-                        cos: ((b + t) / radius).abs(),
+                        ndot: (b + t * rdrd) / radius,
                     });
                 }
                 None
@@ -383,20 +386,23 @@ impl Prepared {
                 }
                 (near <= far && near > 0.0 && near.is_finite()).then_some(Hit {
                     t: near,
-                    cos: d[axis].abs(),
+                    ndot: d[axis],
                 })
             }
         }
     }
 }
 
-/// |cos| between the ray and the normal of a cylinder's side at the hit t, axial
-/// coordinate y (scaled by |ba|²).
+/// sin² of the angle between ray and axis below which the ray counts as parallel.
+const PARALLEL: f64 = 1e-12;
+
+/// The side normal's dot product with the ray at the hit t, axial coordinate y
+/// (scaled by |ba|²).
 #[inline(always)]
-fn side_cos(oa: &V3, ba: &V3, baba: f64, radius: f64, rd: &V3, t: f64, y: f64) -> f64 {
+fn side_ndot(oa: &V3, ba: &V3, baba: f64, radius: f64, rd: &V3, t: f64, y: f64) -> f64 {
     let p = axpy(oa, t, rd);
     let normal = axpy(&p, -y / baba, ba);
-    (dot(&normal, rd) / radius).abs()
+    dot(&normal, rd) / radius
 }
 
 #[cfg(test)]
@@ -405,7 +411,7 @@ mod tests {
     use nalgebra::{Translation3, UnitQuaternion};
 
     fn hit(shape: Shape, rd: Vector3<f64>) -> Option<Hit> {
-        Prepared::new(&shape, &Isometry3::identity()).intersect(&v3(&rd.normalize()))
+        Prepared::new(&shape, &Isometry3::identity()).intersect(&v3(&rd.normalize()), 1.0)
     }
 
     #[test]
@@ -431,7 +437,7 @@ mod tests {
         };
         let h = hit(cyl, Vector3::z()).unwrap();
         assert!((h.t - 1.9).abs() < 1e-12);
-        assert!((h.cos - 1.0).abs() < 1e-12);
+        assert!((h.ndot.abs() - 1.0).abs() < 1e-12);
         // A ray that passes beyond the end misses; the cap faces +y.
         assert_eq!(hit(cyl, Vector3::new(0.0, 0.6, 2.0)), None);
         let end_on = Shape::Cylinder {
@@ -441,7 +447,7 @@ mod tests {
         };
         let h = hit(end_on, Vector3::new(0.01, 0.0, 1.0)).unwrap();
         assert!((h.t - 1.0001f64.sqrt() * 2.0).abs() < 1e-12);
-        assert!((h.cos - 1.0 / 1.0001f64.sqrt()).abs() < 1e-12);
+        assert!((h.ndot.abs() - 1.0 / 1.0001f64.sqrt()).abs() < 1e-12);
     }
 
     #[test]
@@ -460,7 +466,7 @@ mod tests {
         };
         let h = hit(side, Vector3::z()).unwrap();
         assert!((h.t - 1.8).abs() < 1e-12);
-        assert!((h.cos - 1.0).abs() < 1e-12);
+        assert!((h.ndot.abs() - 1.0).abs() < 1e-12);
         assert_eq!(hit(side, Vector3::new(0.0, 0.2, 1.0)), None);
     }
 
@@ -475,8 +481,39 @@ mod tests {
         };
         let h = hit(cuboid, Vector3::z()).unwrap();
         assert!((h.t - 1.7).abs() < 1e-12);
-        assert!((h.cos - 1.0).abs() < 1e-12);
+        assert!((h.ndot.abs() - 1.0).abs() < 1e-12);
         assert_eq!(hit(cuboid, Vector3::new(0.0, 0.5, 2.0)), None);
+    }
+
+    #[test]
+    fn ray_length_only_scales_t() {
+        let shapes = [
+            Shape::Plane(Plane::wall(2.0)),
+            Shape::Cylinder {
+                p0: Point3::new(0.3, 0.2, 1.0),
+                p1: Point3::new(0.6, 0.1, 1.5),
+                radius: 0.1,
+            },
+            Shape::Capsule {
+                p0: Point3::new(0.3, 0.2, 1.0),
+                p1: Point3::new(0.6, 0.1, 1.5),
+                radius: 0.1,
+            },
+            Shape::Cuboid {
+                base_from_box: Isometry3::translation(0.45, 0.15, 1.25),
+                half_extents: Vector3::new(0.1, 0.2, 0.3),
+            },
+        ];
+        let rd = [0.36, 0.12, 1.0];
+        let norm = dot(&rd, &rd).sqrt();
+        let unit = rd.map(|c| c / norm);
+        for shape in shapes {
+            let prepared = Prepared::new(&shape, &Isometry3::identity());
+            let long = prepared.intersect(&rd, norm * norm).unwrap();
+            let short = prepared.intersect(&unit, 1.0).unwrap();
+            assert!((long.t * norm - short.t).abs() < 1e-12, "{shape:?}");
+            assert!((long.ndot / norm - short.ndot).abs() < 1e-12, "{shape:?}");
+        }
     }
 
     #[test]

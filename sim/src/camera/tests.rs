@@ -40,7 +40,9 @@ fn ray_z(k: &Intrinsics, u: u32, v: u32) -> f64 {
 
 fn same(a: &[f32], b: &[f32]) -> bool {
     a.len() == b.len()
-        && a.iter().zip(b).all(|(x, y)| (x.is_nan() && y.is_nan()) || x == y)
+        && a.iter()
+            .zip(b)
+            .all(|(x, y)| (x.is_nan() && y.is_nan()) || x == y)
 }
 
 #[test]
@@ -99,7 +101,11 @@ fn noise_follows_the_axial_model() {
             .sum::<f64>()
             / n;
         assert!((mean - wall).abs() < 0.05 * sigma, "mean {mean}");
-        assert!((var.sqrt() / sigma - 1.0).abs() < 0.02, "σ {} vs {sigma}", var.sqrt());
+        assert!(
+            (var.sqrt() / sigma - 1.0).abs() < 0.02,
+            "σ {} vs {sigma}",
+            var.sqrt()
+        );
     }
 }
 
@@ -206,9 +212,18 @@ fn smoke_loses_returns_with_probability_one_minus_transmission() {
     }
     expected /= k.pixel_count() as f64;
     let lost = frame.depth_m.iter().filter(|z| z.is_nan()).count() as f64 / k.pixel_count() as f64;
-    assert!((lost - expected).abs() < 0.005, "lost {lost}, expected {expected}");
+    assert!(
+        (lost - expected).abs() < 0.005,
+        "lost {lost}, expected {expected}"
+    );
     // Survivors keep their true depth when there is no bias.
-    assert!(frame.depth_m.iter().filter(|z| !z.is_nan()).all(|z| (z - 1.0).abs() < 1e-6));
+    assert!(
+        frame
+            .depth_m
+            .iter()
+            .filter(|z| !z.is_nan())
+            .all(|z| (z - 1.0).abs() < 1e-6)
+    );
 }
 
 #[test]
@@ -279,14 +294,27 @@ fn early_returns_come_from_inside_the_smoke_and_bias_short() {
     let n = k.pixel_count() as f64;
 
     let uniform = frame_with(Scatter::Uniform);
-    assert!(uniform.depth_m.iter().all(|z| z.is_finite() && *z <= wall as f32 + 1e-6));
+    assert!(
+        uniform
+            .depth_m
+            .iter()
+            .all(|z| z.is_finite() && *z <= wall as f32 + 1e-6)
+    );
     let (share, mean) = early(&uniform);
     assert!((share - lost / n).abs() < 0.005, "{share} vs {}", lost / n);
-    assert!((mean - uniform_z / lost).abs() < 0.005, "{mean} vs {}", uniform_z / lost);
+    assert!(
+        (mean - uniform_z / lost).abs() < 0.005,
+        "{mean} vs {}",
+        uniform_z / lost
+    );
 
     let (share, mean) = early(&frame_with(Scatter::Exponential));
     assert!((share - lost / n).abs() < 0.005, "{share}");
-    assert!((mean - exponential_z / lost).abs() < 0.005, "{mean} vs {}", exponential_z / lost);
+    assert!(
+        (mean - exponential_z / lost).abs() < 0.005,
+        "{mean} vs {}",
+        exponential_z / lost
+    );
     assert!(mean < 0.75 * uniform_z / lost);
 }
 
@@ -305,7 +333,12 @@ fn surviving_returns_in_smoke_come_back_short() {
     let z = at(&frame, 320, 240);
     let expected = 1.0 - 0.1 * (1.0 - (-1.0f64).exp());
     assert!(z.is_nan() || (f64::from(z) - expected).abs() < 1e-4, "{z}");
-    let survivors: Vec<f32> = frame.depth_m.iter().copied().filter(|z| !z.is_nan()).collect();
+    let survivors: Vec<f32> = frame
+        .depth_m
+        .iter()
+        .copied()
+        .filter(|z| !z.is_nan())
+        .collect();
     assert!(!survivors.is_empty() && survivors.iter().all(|&z| z < 0.97));
 }
 
@@ -366,7 +399,10 @@ fn the_paper_scene_shows_the_stick_in_front_of_the_wall() {
         let off_axis = (rel - along * rel.dot(&along)).norm();
         let stick_hit = (off_axis - 0.02).abs() < 1e-3;
         on_stick += usize::from(stick_hit);
-        assert!(q.z.abs() < 1e-3 || (q.x - 0.8).abs() < 1e-3 || stick_hit, "{q:?}");
+        assert!(
+            q.z.abs() < 1e-3 || (q.x - 0.8).abs() < 1e-3 || stick_hit,
+            "{q:?}"
+        );
     }
     assert!(on_stick > 2000, "{on_stick}");
 }
@@ -420,17 +456,17 @@ fn culling_finds_the_same_surfaces_as_testing_every_shape() {
     for v in 0..k.height as usize {
         let y = Rays::row_y(&k, v);
         for u in 0..k.width as usize {
-            let rd = rays.at(u, y);
+            let (rd, rdrd) = rays.at(u, y);
             let nearest = all
                 .iter()
                 .enumerate()
-                .filter_map(|(i, s)| s.intersect(&rd).map(|h| (i, h.t)))
+                .filter_map(|(i, s)| s.intersect(&rd, rdrd).map(|h| (i, h.t)))
                 .min_by(|a, b| a.1.total_cmp(&b.1));
             let z = traces[v * k.width as usize + u].z;
             match nearest {
                 Some((i, t)) => {
                     seen[i] += 1;
-                    assert!((f64::from(z) - t * rd[2]).abs() < 1e-6, "({u}, {v})");
+                    assert!((f64::from(z) - t).abs() < 1e-6, "({u}, {v})");
                 }
                 None => assert!(z.is_infinite(), "({u}, {v})"),
             }
