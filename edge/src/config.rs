@@ -92,7 +92,8 @@ pub struct SelfTuneConfig {
     /// Cut-off of the first-order low-pass on F_ext before the difference of eq. 4,
     /// Hz; 0 turns it off.
     pub filter_hz: f64,
-    /// |F| below this reads as 0 before the difference, N; 0 turns it off.
+    /// Width of the backlash after the low-pass: changes of F_ext smaller than
+    /// this do not reach the difference of eq. 4, N; 0 turns it off.
     pub deadband_force: f64,
     /// Same for the moments, Nm.
     pub deadband_torque: f64,
@@ -213,6 +214,10 @@ pub struct PickConfig {
     pub lift: f64,
     /// Pull back from the wall against the palm normal (horizontal part), m.
     pub pull_back: f64,
+    /// Mean speed of the Pick segment, m/s: slower than other motions, so the
+    /// payload loads the hand quasi-statically and the law sees its weight rather
+    /// than the transient of lift-off.
+    pub speed: f64,
     /// Extra time in Pick after the segment ends, so K can settle, s.
     pub settle_s: f64,
     /// The grasp is checked once X_d has risen this far, m.
@@ -518,6 +523,7 @@ impl Validate for FsmConfig {
         let p = &self.pick;
         v.range("pick.lift", p.lift, 0.0, 0.8, "m");
         v.range("pick.pull_back", p.pull_back, 0.0, 0.8, "m");
+        v.range("pick.speed", p.speed, 0.005, 1.0, "m/s");
         v.range("pick.settle_s", p.settle_s, 0.0, 60.0, "s");
         v.range("pick.confirm_lift", p.confirm_lift, 0.0, 0.8, "m");
         if p.confirm_lift > p.lift {

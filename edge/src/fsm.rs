@@ -601,6 +601,10 @@ impl Fsm {
             Vector3::zeros()
         };
         let end = Isometry3::translation(back.x, back.y, back.z + p.lift) * start;
+        let motion = MotionConfig {
+            linear_speed: p.speed,
+            ..self.cfg.motion
+        };
         self.enter(
             Stage::Pick {
                 confirmed: false,
@@ -610,7 +614,7 @@ impl Fsm {
             inp.robot_ns,
             events,
         );
-        self.segment = PoseSegment::timed(start, end, t, &self.cfg.motion);
+        self.segment = PoseSegment::timed(start, end, t, &motion);
         self.pending_field = FieldOp::Attach;
     }
 
@@ -628,10 +632,11 @@ impl Fsm {
         self.segment = PoseSegment::timed(start, end, t, &self.cfg.motion);
     }
 
+    /// X_d jumps to where the hand actually is: the spring no longer loads the
+    /// hand against what it holds, so letting go releases no stored wrench.
     fn enter_ungrasp(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
         let t = inp.task_ns;
-        let here = self.segment.sample(t).pose;
-        self.segment = PoseSegment::hold(here, t);
+        self.segment = PoseSegment::hold(*inp.x_a, t);
         self.hand_command = 0.0;
         self.pending_field = FieldOp::Release;
         self.enter(Stage::UngraspOpen, t, inp.robot_ns, events);

@@ -32,8 +32,8 @@ fn paper_scene() -> Scene {
 fn frame(c: &mut Criterion) {
     let scene = paper_scene();
     let config = CameraConfig::default();
-    let single = CameraConfig {
-        threads: 1,
+    let both = CameraConfig {
+        threads: 2,
         ..config.clone()
     };
     let mut seed = 0;
@@ -45,16 +45,16 @@ fn frame(c: &mut Criterion) {
             })
         });
     };
-    bench("frame 640x480, 2 threads", &config, Smoke::NONE);
+    bench("frame 640x480, 1 thread", &config, Smoke::NONE);
     bench(
-        "frame 640x480, 2 threads, smoke 0.5/m",
+        "frame 640x480, 1 thread, smoke 0.5/m",
         &config,
         Smoke::everywhere(0.5),
     );
-    bench("frame 640x480, 1 thread", &single, Smoke::NONE);
+    bench("frame 640x480, 2 threads", &both, Smoke::NONE);
     bench(
-        "frame 640x480, 1 thread, smoke 0.5/m",
-        &single,
+        "frame 640x480, 2 threads, smoke 0.5/m",
+        &both,
         Smoke::everywhere(0.5),
     );
 }

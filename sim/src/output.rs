@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
-use common::cloud::DepthFrame;
+use common::cloud::{Cloud, DepthFrame, write_ply};
 use serde_json::{Value, json};
 
 use crate::server::{Observer, Stop};
@@ -84,9 +84,26 @@ impl FrameSink for FrameFiles {
         writeln!(self.lines, "{line}")?;
         if !self.written_image {
             self.written_image = true;
-            let path = self.dir.join("depth-first.pgm");
-            std::fs::write(&path, pgm_millimetres(frame))
-                .with_context(|| format!("writing {}", path.display()))?;
+            // The first frame three ways: an image to look at, the organised cloud
+            // perception reads, and the camera pose and stamp that go with it.
+            let pgm = self.dir.join("depth-first.pgm");
+            std::fs::write(&pgm, pgm_millimetres(frame))
+                .with_context(|| format!("writing {}", pgm.display()))?;
+            let ply = self.dir.join("depth-first.ply");
+            std::fs::write(&ply, write_ply(&Cloud::Organized(frame.to_cloud()), true))
+                .with_context(|| format!("writing {}", ply.display()))?;
+            let meta = self.dir.join("depth-first.json");
+            let pose = &frame.base_from_camera;
+            let camera = json!({
+                "stamp_ns": frame.stamp_ns,
+                "intrinsics": frame.intrinsics,
+                "base_from_camera": [
+                    pose.position[0], pose.position[1], pose.position[2],
+                    pose.orientation[0], pose.orientation[1], pose.orientation[2], pose.orientation[3],
+                ],
+            });
+            std::fs::write(&meta, format!("{camera:#}\n"))
+                .with_context(|| format!("writing {}", meta.display()))?;
         }
         Ok(())
     }

@@ -26,7 +26,8 @@ enum Command {
 #[command(after_help = "\
 Examples:
   station perceive --cloud frame.ply
-  station perceive --cloud frame.ply --json > targets.json
+  station perceive --cloud frame.ply --json > perception.json
+  station perceive --cloud frame.ply --targets-out targets.json   # for edge --targets
   station perceive --cloud frame.ply --hand left --grasp-height 0.6
   station perceive --cloud frame.ply --camera-pose 0.05,0,0.30,0.5,-0.5,0.5,-0.5 --config my-station.toml")]
 struct PerceiveArgs {
@@ -53,6 +54,14 @@ struct PerceiveArgs {
     /// Print one JSON object instead of a summary.
     #[arg(long)]
     json: bool,
+
+    /// Also write the targets as a target set (the file `edge --targets` reads).
+    #[arg(long, value_name = "FILE")]
+    targets_out: Option<PathBuf>,
+
+    /// Robot time of the frame the cloud comes from, ns (stamped on --targets-out).
+    #[arg(long, value_name = "NS", default_value_t = 0)]
+    frame_stamp_ns: u64,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -74,6 +83,11 @@ fn main() -> anyhow::Result<()> {
         grasp_height: args.grasp_height,
     };
     let result = perceive::run(&opts).context("station perceive failed")?;
+    if let Some(path) = &args.targets_out {
+        let set = perceive::target_set(&result, args.frame_stamp_ns);
+        std::fs::write(path, serde_json::to_string_pretty(&set)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     if args.json {
         println!("{}", serde_json::to_string(&result)?);
     } else {

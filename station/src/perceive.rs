@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use common::cloud::{Cloud as PlyCloud, PlyError, read_ply};
 use common::config::ConfigError;
+use common::geometry::TargetSet;
 use common::robot::{Handedness, RobotConfig};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
@@ -46,6 +47,15 @@ pub enum PerceiveError {
         #[source]
         source: PerceptionError,
     },
+}
+
+/// The targets of one perception as the target set the edge takes.
+pub fn target_set(result: &Perception, frame_stamp_ns: u64) -> TargetSet {
+    TargetSet {
+        frame_stamp_ns,
+        source: "perception".to_owned(),
+        targets: result.targets.clone(),
+    }
 }
 
 /// Reads the config, the robot's hand and the cloud, and runs the pipeline.

@@ -24,17 +24,21 @@ pub fn config_dir() -> PathBuf {
     workspace().join("config")
 }
 
-/// The test binary's profile folder (`target/debug` or `target/release`).
+/// The running binary's profile folder (`target/debug` or `target/release`):
+/// tests run from `target/<profile>/deps/`, the demo from `target/<profile>/`.
 fn profile_dir() -> Result<PathBuf> {
-    let exe = std::env::current_exe().context("locating the test binary")?;
-    // target/<profile>/deps/<test binary>
-    exe.parent()
-        .and_then(Path::parent)
-        .map(Path::to_path_buf)
-        .context("the test binary is not inside a cargo target folder")
+    let exe = std::env::current_exe().context("locating the running binary")?;
+    let dir = exe
+        .parent()
+        .context("the running binary is not inside a cargo target folder")?;
+    Ok(if dir.file_name().is_some_and(|n| n == "deps") {
+        dir.parent().unwrap_or(dir).to_path_buf()
+    } else {
+        dir.to_path_buf()
+    })
 }
 
-/// Builds `sim` and `edge` once per test process, with the profile the tests
+/// Builds `sim`, `edge` and `station` once per process, with the profile the tests
 /// were built with, into the same target folder, and returns that folder.
 /// Building from here (rather than trusting whatever binaries lie around) means a
 /// test never runs a stale binary.
@@ -55,6 +59,8 @@ fn built() -> Result<&'static Path> {
                     "sim",
                     "-p",
                     "edge",
+                    "-p",
+                    "station",
                     "--target-dir",
                 ])
                 .arg(target);
@@ -63,7 +69,7 @@ fn built() -> Result<&'static Path> {
             }
             let status = cmd.status().context("running cargo build")?;
             if !status.success() {
-                bail!("cargo build -p sim -p edge failed: {status}");
+                bail!("cargo build -p sim -p edge -p station failed: {status}");
             }
             Ok(profile_dir)
         };
@@ -116,6 +122,13 @@ impl Process {
             name: name.to_string(),
             child,
         })
+    }
+
+    /// Asks the process to stop as Ctrl-C would, so it finishes its files.
+    pub fn interrupt(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-INT", &self.child.id().to_string()])
+            .status();
     }
 
     /// Waits for the process to exit, at most `timeout`.

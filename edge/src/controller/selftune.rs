@@ -96,21 +96,28 @@ impl SelfTuner {
         }
     }
 
+    /// Low-pass, then a backlash of the dead-band's width: the conditioned value
+    /// moves only once the filtered force has left the band around it. Noise and
+    /// small wobbles then give ΔF = 0 at any load, not only near zero force.
     fn condition(&mut self, f_ext: &Vector6<f64>, dt: f64) -> Vector6<f64> {
-        let mut f = *f_ext;
-        for i in 0..6 {
-            if f[i].abs() < self.deadband[i] {
-                f[i] = 0.0;
-            }
-        }
-        if self.filter_hz > 0.0 && self.current.is_some() && dt > 0.0 {
+        let Some(mut held) = self.current else {
+            self.filtered = *f_ext;
+            return self.filtered;
+        };
+        if self.filter_hz > 0.0 && dt > 0.0 {
             let tau = 1.0 / (std::f64::consts::TAU * self.filter_hz);
             let a = dt / (dt + tau);
-            self.filtered += (f - self.filtered) * a;
+            self.filtered += (f_ext - self.filtered) * a;
         } else {
-            self.filtered = f;
+            self.filtered = *f_ext;
         }
-        self.filtered
+        for i in 0..6 {
+            let gap = self.filtered[i] - held[i];
+            if gap.abs() > self.deadband[i] {
+                held[i] = self.filtered[i] - self.deadband[i].copysign(gap);
+            }
+        }
+        held
     }
 }
 
@@ -248,9 +255,9 @@ mod tests {
         cfg.deadband_force = 0.5;
         cfg.filter_hz = 5.0;
         let mut t = SelfTuner::new(&cfg, k0());
+        let noise = |i: i32| if i % 2 == 0 { 0.3 } else { -0.3 };
         for i in 0..1000 {
-            let noise = if i % 2 == 0 { 0.3 } else { -0.3 };
-            t.update(&z(noise), &z(0.01), DT, true);
+            t.update(&z(noise(i)), &z(0.01), DT, true);
         }
         assert_eq!(
             t.stiffness()[2],
@@ -262,5 +269,46 @@ mod tests {
         }
         assert!(t.stiffness()[2] > 150.0);
         assert!(t.conditioned_force()[2] < -19.0);
+    }
+
+    #[test]
+    fn dead_band_keeps_noise_on_a_held_load_from_moving_k() {
+        let mut cfg = paper_law();
+        cfg.deadband_force = 0.5;
+        let mut t = SelfTuner::new(&cfg, k0());
+        let noise = |i: i32| if i % 2 == 0 { 0.2 } else { -0.2 };
+        t.update(&z(0.0), &z(0.0), DT, true);
+        t.update(&z(-19.6), &z(0.1), DT, true);
+        assert!(t.stiffness()[2] > 100.0, "the load step stiffens");
+        // The band settles on the noise's extent within its first swing...
+        for i in 0..2 {
+            t.update(&z(-19.6 + noise(i)), &z(0.1), DT, true);
+        }
+        let loaded = t.stiffness()[2];
+        // ...and from then on the noise moves nothing.
+        for i in 0..1000 {
+            t.update(&z(-19.6 + noise(i)), &z(0.1), DT, true);
+        }
+        assert_eq!(
+            t.stiffness()[2],
+            loaded,
+            "noise on a held load is no load change"
+        );
+    }
+
+    #[test]
+    fn dead_band_passes_changes_beyond_its_width_one_to_one() {
+        let mut cfg = paper_law();
+        cfg.deadband_force = 0.5;
+        let mut t = SelfTuner::new(&cfg, k0());
+        t.observe(&z(-10.0), DT);
+        t.observe(&z(-10.4), DT);
+        assert_eq!(t.conditioned_force()[2], -10.0);
+        t.observe(&z(-12.0), DT);
+        assert_eq!(t.conditioned_force()[2], -11.5);
+        t.observe(&z(-11.2), DT);
+        assert_eq!(t.conditioned_force()[2], -11.5);
+        t.observe(&z(-9.0), DT);
+        assert_eq!(t.conditioned_force()[2], -9.5);
     }
 }

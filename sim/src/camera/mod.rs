@@ -11,7 +11,7 @@ pub use scene::{Plane, Scene, Shape};
 use common::cloud::{DepthFrame, Intrinsics, Pose};
 use common::config::{Validate, Validator};
 use common::robot::PoseConfig;
-use nalgebra::{Isometry3, Point3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, UnitQuaternion};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use serde::Deserialize;
@@ -142,7 +142,8 @@ impl Default for CameraConfig {
             min_depth_m: 0.3,
             max_depth_m: 4.0,
             smoke: SmokeModel::default(),
-            threads: 2,
+            // A second thread only pays on an otherwise idle machine.
+            threads: 1,
         }
     }
 }
@@ -466,7 +467,7 @@ fn inverse_normal_cdf(p: f64) -> f64 {
         -3.969683028665376e1,
         2.209460984245205e2,
         -2.759285104469687e2,
-        1.383577518672690e2,
+        1.38357751867269e2,
         -3.066479806614716e1,
         2.506628277459239,
     ];

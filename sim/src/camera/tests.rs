@@ -1,6 +1,7 @@
 use super::*;
 use crate::truth::Stick;
 use common::config::Validator;
+use nalgebra::Vector3;
 
 /// A camera at the base origin looking along +x, no pitch, noise off.
 fn level() -> CameraConfig {
@@ -350,7 +351,7 @@ fn frames_repeat_for_a_seed_whatever_the_thread_count() {
     let a = render(&noisy, &scene, &smoke, 0, 11);
     let b = render(
         &CameraConfig {
-            threads: 1,
+            threads: 2,
             ..noisy.clone()
         },
         &scene,
