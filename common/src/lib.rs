@@ -2,6 +2,7 @@
 //! the FRI codec, configuration with validation, and the shared command line.
 //! No sockets, threads or clocks live here.
 
+pub mod alloc_count;
 pub mod cli;
 pub mod cloud;
 pub mod config;

@@ -1,44 +1,23 @@
 //! Evaluating the model must not touch the heap: the edge calls it from its
 //! real-time thread. A counting global allocator watches every model query.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
+use common::alloc_count::{CountingAllocator, allocations, count_allocations, counter_installed};
 use common::model::{
     Frame, JointVector, RobotModel, Terms, cartesian_inertia, jacobian_transpose_pinv,
 };
 use nalgebra::{Point3, Vector3};
 
-struct Counting;
-
-thread_local! {
-    // Per thread, so allocations by the test harness on other threads don't count.
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.with(|n| n.set(n.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.with(|n| n.set(n.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
-fn allocations_during(f: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.with(Cell::get);
-    f();
-    ALLOCATIONS.with(Cell::get) - before
+fn allocations_during(f: impl FnOnce()) -> u64 {
+    assert!(
+        counter_installed(),
+        "the counting allocator must be installed"
+    );
+    let before = allocations();
+    count_allocations(f);
+    allocations() - before
 }
 
 #[test]

@@ -20,10 +20,10 @@ use common::fri::{
 use common::model::JointVector;
 
 use crate::cycle::{CycleInput, CycleOutput, Edge, Event, EventSink};
-use crate::runtime::alloc_count::{allocations, count_allocations};
 use crate::runtime::channels::{CycleLog, Inbound, LogItem, StatusCell};
 use crate::runtime::histogram::Histogram;
 use crate::summary::LoopCounters;
+use common::alloc_count::{allocations, count_allocations};
 
 /// How long one `recv_from` waits before the loop checks for a stop request.
 const RECV_TIMEOUT: Duration = Duration::from_millis(50);

@@ -4,8 +4,8 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use common::alloc_count::CountingAllocator;
 use common::cli::CommonArgs;
-use edge::runtime::alloc_count::CountingAllocator;
 use edge::runtime::cli::RunArgs;
 
 // Counts allocations inside the control step for the run summary.

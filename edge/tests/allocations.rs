@@ -3,10 +3,8 @@
 
 mod support;
 
+use common::alloc_count::{CountingAllocator, allocations, count_allocations, counter_installed};
 use edge::cycle::{CycleOutput, FsmState};
-use edge::runtime::alloc_count::{
-    CountingAllocator, allocations, count_allocations, counter_installed,
-};
 
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;

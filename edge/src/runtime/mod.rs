@@ -2,7 +2,6 @@
 //! running the FRI loop, the sink thread feeding the recorder and the summary,
 //! and the queues between them and the caller.
 
-pub mod alloc_count;
 pub mod channels;
 pub mod cli;
 pub mod histogram;
@@ -109,7 +108,7 @@ impl Running {
             None => None,
         };
         // Probe before the RT thread counts, so the probe's own count is not mixed in.
-        let counter_installed = alloc_count::counter_installed();
+        let counter_installed = common::alloc_count::counter_installed();
         let edge = Edge::new(&settings.config, settings.model)?;
         let (log_tx, log_rx) = rtrb::RingBuffer::new(LOG_RING_CAPACITY);
         let (inbound_tx, inbound_rx) = rtrb::RingBuffer::new(INBOUND_RING_CAPACITY);

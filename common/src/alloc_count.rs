@@ -1,6 +1,7 @@
 //! A global allocator that counts allocations made while the current thread is
 //! inside [`count_allocations`]: the edge binary installs it so the run summary can
-//! report how many allocations the control step made (it should be none).
+//! report how many allocations the control step made (it should be none), and the
+//! allocation tests of the hot-path code use it the same way.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
