@@ -1005,7 +1005,7 @@ mod tests {
     fn an_object_lost_in_pick_goes_home_with_an_event() {
         let r = run(
             World {
-                drop_after_s: Some(2.5),
+                drop_after_s: Some(5.0),
                 ..World::default()
             },
             200.0,
