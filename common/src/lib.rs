@@ -1,6 +1,7 @@
 //! Everything the edge, the station and the simulator agree on: the robot model,
-//! the FRI codec, configuration with validation, and the shared command line.
-//! No sockets, threads or clocks live here.
+//! the FRI codec, the wire contract, configuration with validation, and the
+//! shared command line. No sockets, threads or clocks live here; the `zenoh`
+//! feature adds the session configuration, not the session.
 
 pub mod alloc_count;
 pub mod cli;
@@ -8,5 +9,8 @@ pub mod cloud;
 pub mod config;
 pub mod fri;
 pub mod geometry;
+#[cfg(feature = "zenoh")]
+pub mod link;
 pub mod model;
 pub mod robot;
+pub mod wire;

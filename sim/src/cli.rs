@@ -13,7 +13,10 @@ use clap::{Parser, Subcommand};
 use common::cli::CommonArgs;
 
 use crate::config::SimConfig;
-use crate::output::{CameraDriver, FrameFiles, Outputs, RunLog, Status, final_json};
+use crate::output::{
+    CameraDriver, FrameFiles, FrameSink, FrameSinks, Outputs, RunLog, Status, final_json,
+};
+use crate::publish;
 use crate::scenario::{self, Scenario};
 use crate::server::{Server, Speed, Stop};
 use crate::simulation::Simulation;
@@ -26,6 +29,10 @@ Examples:
   # As fast as the client answers, with ground truth and a run log for a test
   sim --scenario config/scenarios/paper-0.7kg.toml --speed max \\
       --fri-client 127.0.0.1:30201 --ground-truth-targets targets.json --out run/
+
+  # Depth frames and ground truth on Zenoh for subscribers that connect to port 7450
+  # (by default the simulator connects to the edge on tcp/127.0.0.1:7447)
+  sim --scenario config/scenarios/two-debris.toml --listen tcp/127.0.0.1:7450
 
   # A random scenario, then run it with a 1 ms send period
   sim generate --seed 7 --out random-7.toml
@@ -90,6 +97,7 @@ pub struct RunArgs {
     pub out: Option<PathBuf>,
 
     /// Do not render camera frames into --out (rendering dominates a `--speed max` run).
+    /// Frames on Zenoh are rendered only while someone subscribes, whatever this says.
     #[arg(long)]
     pub no_camera: bool,
 
@@ -133,6 +141,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         write_json(path, &serde_json::to_value(sim.ground_truth(&robot.tool)?)?)?;
     }
     let mut outputs = Outputs::default();
+    let mut frame_sinks: Vec<Box<dyn FrameSink>> = Vec::new();
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         write_json(
@@ -141,12 +150,16 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         )?;
         outputs.log = Some(RunLog::create(dir, cfg.output.log_rate_hz, &sim)?);
         if !args.no_camera {
-            outputs.camera = Some(CameraDriver::new(
-                cfg.camera.period_ns(),
-                Box::new(FrameFiles::create(dir)?),
-            ));
+            frame_sinks.push(Box::new(FrameFiles::create(dir)?));
         }
     }
+    let (camera, truth) = publish::open(&args.common, &robot.tool, cfg.camera.period_ns())?;
+    frame_sinks.push(Box::new(camera));
+    outputs.camera = Some(CameraDriver::new(
+        cfg.camera.period_ns(),
+        Box::new(FrameSinks(frame_sinks)),
+    ));
+    outputs.truth = Some(truth);
     if std::io::stderr().is_terminal() {
         outputs.status = Some(Status::new());
     }

@@ -13,6 +13,7 @@ pub mod controller;
 pub mod hand;
 pub mod output;
 pub mod probe;
+pub mod publish;
 pub mod scenario;
 pub mod server;
 pub mod session;

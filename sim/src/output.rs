@@ -13,17 +13,43 @@ use serde_json::{Value, json};
 use crate::server::{Observer, Stop};
 use crate::simulation::{SimEvent, Simulation};
 
-/// Where rendered depth frames go (a file summary now, Zenoh later).
+/// Where rendered depth frames go: files, Zenoh.
 pub trait FrameSink {
+    /// Whether the frame of this camera instant should be rendered at all.
+    fn wants_frame(&self) -> bool {
+        true
+    }
     fn frame(&mut self, frame: &DepthFrame) -> anyhow::Result<()>;
 }
 
-/// Renders a frame whenever robot time passes the next camera instant.
+/// Several sinks; a frame is rendered when one of them wants it.
+pub struct FrameSinks(pub Vec<Box<dyn FrameSink>>);
+
+impl FrameSink for FrameSinks {
+    fn wants_frame(&self) -> bool {
+        self.0.iter().any(|s| s.wants_frame())
+    }
+
+    fn frame(&mut self, frame: &DepthFrame) -> anyhow::Result<()> {
+        for sink in &mut self.0 {
+            if sink.wants_frame() {
+                sink.frame(frame)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Renders a frame whenever robot time passes the next camera instant and the
+/// sink wants it.
 pub struct CameraDriver {
     sink: Box<dyn FrameSink>,
     next_ns: u64,
     period_ns: u64,
-    index: u64,
+    /// Camera instants so far, rendered or not: the frame's noise seed, so a
+    /// frame does not depend on whether earlier ones were watched.
+    instant: u64,
+    rendered: u64,
 }
 
 impl CameraDriver {
@@ -32,21 +58,25 @@ impl CameraDriver {
             sink,
             next_ns: 0,
             period_ns,
-            index: 0,
+            instant: 0,
+            rendered: 0,
         }
     }
 
     pub fn frames(&self) -> u64 {
-        self.index
+        self.rendered
     }
 
     fn after_cycle(&mut self, sim: &Simulation) -> anyhow::Result<()> {
         if sim.time_ns() < self.next_ns {
             return Ok(());
         }
-        let frame = sim.render_frame(self.index);
-        self.sink.frame(&frame)?;
-        self.index += 1;
+        if self.sink.wants_frame() {
+            let frame = sim.render_frame(self.instant);
+            self.sink.frame(&frame)?;
+            self.rendered += 1;
+        }
+        self.instant += 1;
         self.next_ns += self.period_ns;
         Ok(())
     }
@@ -309,6 +339,7 @@ impl Default for Status {
 pub struct Outputs {
     pub log: Option<RunLog>,
     pub camera: Option<CameraDriver>,
+    pub truth: Option<crate::publish::TruthPublisher>,
     pub status: Option<Status>,
 }
 
@@ -330,6 +361,9 @@ impl Observer for Outputs {
         }
         if let Some(camera) = &mut self.camera {
             camera.after_cycle(sim)?;
+        }
+        if let Some(truth) = &mut self.truth {
+            truth.after_cycle(sim)?;
         }
         if let Some(status) = &mut self.status {
             status.after_cycle(sim);

@@ -1,6 +1,8 @@
 //! The operator station: perception of debris in depth clouds (the paper's
-//! Method B), and the `station` command line built on it.
+//! Method B), the paper's figures from an edge flight log, and the `station`
+//! command line built on them.
 
 pub mod config;
 pub mod perceive;
 pub mod perception;
+pub mod plot;

@@ -6,6 +6,7 @@ use common::cli::CommonArgs;
 use common::robot::Handedness;
 use nalgebra::Isometry3;
 use station::perceive::{self, PerceiveOptions};
+use station::plot;
 
 /// The operator station of the debris-removal stack.
 #[derive(Debug, Parser)]
@@ -18,6 +19,7 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     Perceive(PerceiveArgs),
+    Plot(PlotArgs),
 }
 
 /// Finds stick-like debris in front of a wall in one depth cloud and prints the
@@ -64,6 +66,25 @@ struct PerceiveArgs {
     frame_stamp_ns: u64,
 }
 
+/// Draws the paper's figures from an edge flight log: fig5.png (external force,
+/// Cartesian displacement, stiffness, I_m, I_f, I_e over the run, FSM state changes
+/// as dashed lines) and fig6.png (force, displacement and stiffness during the first
+/// Pick).
+#[derive(Debug, clap::Args)]
+#[command(after_help = "\
+Examples:
+  station plot run.mcap --out figures      # writes figures/fig5.png and figures/fig6.png")]
+struct PlotArgs {
+    /// The edge's flight log (`edge --record`); a log cut by a crash plots up to its
+    /// last complete chunk.
+    #[arg(value_name = "LOG.mcap")]
+    log: PathBuf,
+
+    /// Folder for the PNG files; created when missing.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+}
+
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum HandArg {
     Right,
@@ -71,7 +92,17 @@ enum HandArg {
 }
 
 fn main() -> anyhow::Result<()> {
-    let Command::Perceive(args) = Cli::parse().command;
+    match Cli::parse().command {
+        Command::Perceive(args) => perceive(&args),
+        Command::Plot(args) => {
+            let report = plot::plot(&args.log, &args.out).context("station plot failed")?;
+            print!("{}", plot::describe(&report));
+            Ok(())
+        }
+    }
+}
+
+fn perceive(args: &PerceiveArgs) -> anyhow::Result<()> {
     let opts = PerceiveOptions {
         cloud: args.cloud.clone(),
         config: args.common.config_path("station.toml"),

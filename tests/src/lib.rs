@@ -3,7 +3,7 @@
 //! processes that are killed when the test lets go of them. Every wait has a
 //! timeout.
 
-use std::net::UdpSocket;
+use std::net::{TcpListener, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::OnceLock;
@@ -38,38 +38,40 @@ fn profile_dir() -> Result<PathBuf> {
     })
 }
 
-/// Builds `sim`, `edge` and `station` once per process, with the profile the tests
-/// were built with, into the same target folder, and returns that folder.
+/// Builds `sim`, `edge` and `station` once per process, with the profile the caller
+/// was built with, into the same target folder, and returns that folder.
 /// Building from here (rather than trusting whatever binaries lie around) means a
-/// test never runs a stale binary.
+/// test never runs a stale binary. A test harness builds them the way
+/// `cargo test --workspace` does, with the same feature resolution, so the
+/// binaries the outer run already built are fresh and nothing (zenoh above all)
+/// is compiled a second time with other features; the demo builds only binaries.
 fn built() -> Result<&'static Path> {
     static BUILT: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     let result = BUILT.get_or_init(|| {
         let build = || -> Result<PathBuf> {
+            let exe = std::env::current_exe().context("locating the running binary")?;
+            let from_test_harness = exe
+                .parent()
+                .and_then(|d| d.file_name())
+                .is_some_and(|n| n == "deps");
             let profile_dir = profile_dir()?;
             let target = profile_dir.parent().context("no target folder")?;
             let release = profile_dir.file_name().is_some_and(|n| n == "release");
             let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
             let mut cmd = Command::new(cargo);
-            cmd.current_dir(workspace())
-                .args([
-                    "build",
-                    "--quiet",
-                    "-p",
-                    "sim",
-                    "-p",
-                    "edge",
-                    "-p",
-                    "station",
-                    "--target-dir",
-                ])
-                .arg(target);
+            cmd.current_dir(workspace());
+            if from_test_harness {
+                cmd.args(["test", "--workspace", "--no-run"]);
+            } else {
+                cmd.args(["build", "--workspace", "--bins"]);
+            }
+            cmd.args(["--quiet", "--target-dir"]).arg(target);
             if release {
                 cmd.arg("--release");
             }
             let status = cmd.status().context("running cargo build")?;
             if !status.success() {
-                bail!("cargo build -p sim -p edge -p station failed: {status}");
+                bail!("building sim, edge and station failed: {status}");
             }
             Ok(profile_dir)
         };
@@ -96,6 +98,13 @@ pub fn binary(name: &str) -> Result<PathBuf> {
 pub fn free_udp_port() -> Result<u16> {
     let socket = UdpSocket::bind("127.0.0.1:0").context("binding a probe socket")?;
     Ok(socket.local_addr()?.port())
+}
+
+/// A TCP port on loopback nobody holds right now, for a Zenoh endpoint one
+/// process listens on and another connects to.
+pub fn free_tcp_port() -> Result<u16> {
+    let listener = TcpListener::bind("127.0.0.1:0").context("binding a probe listener")?;
+    Ok(listener.local_addr()?.port())
 }
 
 /// A fresh folder under the system's temporary folder.
