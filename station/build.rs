@@ -1,12 +1,41 @@
-//! Compiles the edge's flight-log schema into the station's own message types: one
-//! schema, two readers, and no dependency on the edge crate (the station owns no
-//! control). protox parses the .proto, so no system `protoc` is needed.
+//! Compiles the protobuf schemas into the station's message types; protox parses
+//! the .proto files, so no system `protoc` is needed.
+//!
+//! - The edge's flight-log schema: one schema, two readers, and no dependency on
+//!   the edge crate (the station owns no control).
+//! - Foxglove's well-known schemas for the station's recorder, whose encoded
+//!   FileDescriptorSet the recorder embeds in its MCAP files. The descriptor
+//!   types come along so the recorder can list the messages of the wire schema.
 
-const PROTO_DIR: &str = "../edge/proto";
+const EDGE_PROTO_DIR: &str = "../edge/proto";
+const PROTO_DIR: &str = "proto";
+/// The Foxglove messages the recorder writes; their imports come along.
+const FOXGLOVE_FILES: [&str; 3] = [
+    "foxglove/PointCloud.proto",
+    "foxglove/FrameTransform.proto",
+    "foxglove/SceneUpdate.proto",
+];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    println!("cargo:rerun-if-changed={PROTO_DIR}/flight_log.proto");
-    let descriptors = protox::compile(["flight_log.proto"], [PROTO_DIR])?;
+    println!("cargo:rerun-if-changed={EDGE_PROTO_DIR}/flight_log.proto");
+    println!("cargo:rerun-if-changed={PROTO_DIR}");
+    let descriptors = protox::compile(["flight_log.proto"], [EDGE_PROTO_DIR])?;
     prost_build::Config::new().compile_fds(descriptors)?;
+
+    let schemas = protox::Compiler::new([PROTO_DIR])?
+        .include_imports(true)
+        .open_files(FOXGLOVE_FILES)?
+        .encode_file_descriptor_set();
+    let out_dir = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
+    std::fs::write(out_dir.join("foxglove.fds"), schemas)?;
+
+    let with_descriptor = FOXGLOVE_FILES
+        .iter()
+        .copied()
+        .chain(["google/protobuf/descriptor.proto"]);
+    let descriptors = protox::compile(with_descriptor, [PROTO_DIR])?;
+    prost_build::Config::new()
+        .compile_well_known_types()
+        .compile_fds(descriptors)?;
     Ok(())
 }

@@ -22,6 +22,12 @@ pub struct CommonArgs {
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
 
+    /// Zenoh configuration file (JSON5), e.g. TLS, authentication and access control
+    /// from `config/zenoh/`. `--listen`/`--connect` override its endpoints; relative
+    /// certificate and dictionary paths inside it resolve against its folder.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+
     /// More log output (-v info, -vv debug, -vvv trace).
     #[arg(short, long, action = clap::ArgAction::Count)]
     pub verbose: u8,

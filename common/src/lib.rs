@@ -12,5 +12,6 @@ pub mod geometry;
 #[cfg(feature = "zenoh")]
 pub mod link;
 pub mod model;
+pub mod monitor;
 pub mod robot;
 pub mod wire;

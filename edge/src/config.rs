@@ -40,6 +40,7 @@ pub struct EdgeConfig {
     pub fsm: FsmConfig,
     pub safety: SafetyConfig,
     pub targets: TargetPolicy,
+    pub link: crate::link::config::LinkConfig,
 }
 
 impl EdgeConfig {
@@ -116,6 +117,9 @@ pub struct AxisLaw {
     pub f_max: f64,
     /// δx_max of eq. 7: no softening while the error on the axis reaches it, m.
     pub dx_max: f64,
+    /// Once K_c lies outside [k_min, k_max] (the bounds were retuned), it moves
+    /// toward them at most this fast rather than jumping, N/(m s).
+    pub bound_rate: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -271,7 +275,8 @@ pub struct UngraspConfig {
     pub retreat: f64,
 }
 
-/// The last word before the torque leaves, independent of the task.
+/// The last word before the torque leaves, independent of the task. Not remotely
+/// tunable: limits change only with this file and a restart.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SafetyConfig {
@@ -317,11 +322,16 @@ pub struct TargetPolicy {
 
 impl Validate for EdgeConfig {
     fn validate(&self, v: &mut Validator) {
+        // The remotely tunable parameters' ranges live in their registry only, so
+        // what a remote set may choose and what the file may say cannot differ.
+        for p in crate::params::PARAMS {
+            v.range(p.key, p.value(self), p.min, p.max, p.unit);
+        }
         v.nested("controller", &self.controller);
         v.nested("selftune", &self.selftune);
         v.nested("fsm", &self.fsm);
         v.nested("safety", &self.safety);
-        v.nested("targets", &self.targets);
+        v.nested("link", &self.link);
         let c = &self.controller;
         for (name, law, k) in [
             (
@@ -373,21 +383,6 @@ impl Validate for EdgeConfig {
 impl Validate for ControllerConfig {
     fn validate(&self, v: &mut Validator) {
         v.range(
-            "stiffness_translational",
-            self.stiffness_translational,
-            0.0,
-            5000.0,
-            "N/m",
-        );
-        v.range(
-            "stiffness_rotational",
-            self.stiffness_rotational,
-            0.0,
-            500.0,
-            "Nm/rad",
-        );
-        v.range("damping_ratio", self.damping_ratio, 0.0, 2.0, "");
-        v.range(
             "velocity_filter_hz",
             self.velocity_filter_hz,
             1.0,
@@ -396,15 +391,6 @@ impl Validate for ControllerConfig {
         );
         v.range("fext_pinv_damping", self.fext_pinv_damping, 0.0, 1.0, "");
         v.range("max_cycle_gap_s", self.max_cycle_gap_s, 0.001, 1.0, "s");
-        v.nested("nullspace", &self.nullspace);
-    }
-}
-
-impl Validate for NullspaceConfig {
-    fn validate(&self, v: &mut Validator) {
-        v.range("stiffness", self.stiffness, 0.0, 200.0, "Nm/rad");
-        v.range("damping", self.damping, 0.0, 50.0, "Nm s/rad");
-        v.range("max_error", self.max_error, 0.01, 3.2, "rad");
     }
 }
 
@@ -412,20 +398,11 @@ impl Validate for SelfTuneConfig {
     fn validate(&self, v: &mut Validator) {
         v.nested("translation", &self.translation);
         v.nested("rotation", &self.rotation);
-        v.range("filter_hz", self.filter_hz, 0.0, 500.0, "Hz");
-        v.range("deadband_force", self.deadband_force, 0.0, 50.0, "N");
-        v.range("deadband_torque", self.deadband_torque, 0.0, 10.0, "Nm");
     }
 }
 
 impl Validate for AxisLaw {
     fn validate(&self, v: &mut Validator) {
-        v.range("alpha", self.alpha, 0.0, 1e9, "");
-        v.range("beta", self.beta, 0.0, 1e9, "");
-        v.range("k_min", self.k_min, 0.0, 5000.0, "");
-        v.range("k_max", self.k_max, 0.0, 5000.0, "");
-        v.range("f_max", self.f_max, 0.0, 1000.0, "");
-        v.range("dx_max", self.dx_max, 0.0, 1.0, "");
         if self.k_min > self.k_max {
             v.error(
                 "k_min",
@@ -437,57 +414,9 @@ impl Validate for AxisLaw {
 
 impl Validate for FsmConfig {
     fn validate(&self, v: &mut Validator) {
-        let m = &self.motion;
-        v.range("motion.linear_speed", m.linear_speed, 0.01, 1.0, "m/s");
-        v.range("motion.angular_speed", m.angular_speed, 0.01, 2.0, "rad/s");
-        v.range("motion.min_duration_s", m.min_duration_s, 0.1, 60.0, "s");
-        v.range(
-            "motion.position_tolerance",
-            m.position_tolerance,
-            0.001,
-            0.2,
-            "m",
-        );
-        v.range(
-            "motion.orientation_tolerance",
-            m.orientation_tolerance,
-            0.001,
-            1.0,
-            "rad",
-        );
-        v.range(
-            "motion.resume_tolerance",
-            m.resume_tolerance,
-            0.001,
-            0.5,
-            "m",
-        );
-        let h = &self.homing;
-        v.range(
-            "homing.settle_timeout_s",
-            h.settle_timeout_s,
-            0.0,
-            120.0,
-            "s",
-        );
-        let r = &self.reach;
-        v.range(
-            "reach.pre_grasp_distance",
-            r.pre_grasp_distance,
-            0.0,
-            0.5,
-            "m",
-        );
-        v.range(
-            "reach.settle_timeout_s",
-            r.settle_timeout_s,
-            0.0,
-            120.0,
-            "s",
-        );
         v.range_each(
             "reach.grasp_from_tcp_rpy",
-            &r.grasp_from_tcp_rpy,
+            &self.reach.grasp_from_tcp_rpy,
             -std::f64::consts::TAU,
             std::f64::consts::TAU,
             "rad",
@@ -502,63 +431,23 @@ impl Validate for FsmConfig {
                 v.error(&format!("adjust.axes[{i}]"), "must be a unit vector");
             }
         }
-        v.range("adjust.speed", a.speed, 0.001, 0.1, "m/s");
-        v.range("adjust.stiffness", a.stiffness, 0.0, 5000.0, "N/m");
-        v.range("adjust.contact_force", a.contact_force, 0.1, 50.0, "N");
-        v.range("adjust.sigmas", a.sigmas, 0.0, 10.0, "");
-        v.range("adjust.margin", a.margin, 0.0, 0.2, "m");
-        v.range("adjust.min_travel", a.min_travel, 0.0, 0.5, "m");
-        v.range("adjust.max_travel", a.max_travel, 0.0, 0.5, "m");
         if a.min_travel > a.max_travel {
             v.error("adjust.min_travel", "exceeds adjust.max_travel");
         }
-        v.range(
-            "grasp.closed_threshold",
-            self.grasp.closed_threshold,
-            0.05,
-            1.0,
-            "",
-        );
-        v.range("grasp.timeout_s", self.grasp.timeout_s, 0.1, 60.0, "s");
         let p = &self.pick;
-        v.range("pick.lift", p.lift, 0.0, 0.8, "m");
-        v.range("pick.pull_back", p.pull_back, 0.0, 0.8, "m");
-        v.range("pick.speed", p.speed, 0.005, 1.0, "m/s");
-        v.range("pick.settle_s", p.settle_s, 0.0, 60.0, "s");
-        v.range("pick.confirm_lift", p.confirm_lift, 0.0, 0.8, "m");
         if p.confirm_lift > p.lift {
             v.error("pick.confirm_lift", "exceeds pick.lift");
         }
-        v.range(
-            "pick.payload_min_force",
-            p.payload_min_force,
-            0.1,
-            200.0,
-            "N",
-        );
-        v.range("pick.lost_force", p.lost_force, 0.0, 200.0, "N");
         if p.lost_force >= p.payload_min_force {
             v.error("pick.lost_force", "must be below pick.payload_min_force");
         }
-        v.range("pick.lost_time_s", p.lost_time_s, 0.0, 10.0, "s");
-        v.range("hold.duration_s", self.hold.duration_s, 0.0, 600.0, "s");
         v.range_each("move_away.offset", &self.move_away.offset, -1.0, 1.0, "m");
-        let d = &self.place_down;
-        v.range("place_down.tilt", d.tilt, 0.0, 1.6, "rad");
-        v.range("place_down.lower_speed", d.lower_speed, 0.005, 0.5, "m/s");
-        v.range("place_down.max_lower", d.max_lower, 0.0, 1.5, "m");
-        v.range("place_down.contact_force", d.contact_force, 0.1, 100.0, "N");
-        v.range("place_down.settle_s", d.settle_s, 0.0, 60.0, "s");
-        let u = &self.ungrasp;
-        v.range("ungrasp.open_threshold", u.open_threshold, 0.0, 0.95, "");
-        if u.open_threshold >= self.grasp.closed_threshold {
+        if self.ungrasp.open_threshold >= self.grasp.closed_threshold {
             v.error(
                 "ungrasp.open_threshold",
                 "must be below grasp.closed_threshold",
             );
         }
-        v.range("ungrasp.timeout_s", u.timeout_s, 0.1, 60.0, "s");
-        v.range("ungrasp.retreat", u.retreat, 0.0, 0.5, "m");
     }
 }
 
@@ -639,14 +528,6 @@ impl Validate for SafetyConfig {
         );
         v.range("hold_stiffness", self.hold_stiffness, 0.0, 500.0, "Nm/rad");
         v.range("hold_damping", self.hold_damping, 0.0, 100.0, "Nm s/rad");
-    }
-}
-
-impl Validate for TargetPolicy {
-    fn validate(&self, v: &mut Validator) {
-        v.range("max_age_s", self.max_age_s, 0.0, 3600.0, "s");
-        v.range("max_future_s", self.max_future_s, 0.0, 10.0, "s");
-        v.range("min_confidence", self.min_confidence, 0.0, 1.0, "");
     }
 }
 

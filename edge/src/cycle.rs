@@ -13,13 +13,51 @@ use common::fri::{ConnectionQuality, SessionState};
 use common::geometry::{GeometryError, TargetSet};
 use common::model::{Frame, JointVector, RobotModel, Terms};
 
-use crate::config::EdgeConfig;
+use crate::config::{EdgeConfig, TargetPolicy};
 use crate::controller::selftune::SelfTuner;
 use crate::controller::{self, Gains, Operational};
 use crate::expectancy::{FieldTracker, interaction_expectancy};
+pub use common::monitor::LinkState;
+
 pub use crate::fsm::FsmState;
+use crate::link::config::OnLoss;
 use crate::fsm::{FieldOp, Fsm, FsmInput, Outcome, TaskTarget};
 use crate::safety::{FaultSource, LimitCause, Safety, SafetyInput, TripCause};
+
+/// Whether a target set may be used at robot time `now_ns`: not stale by its
+/// camera frame's stamp, not from the future, every target valid, at least one
+/// confident enough. What [`Edge::set_targets`] checks, for callers that answer
+/// the sender before the RT thread sees the set.
+pub fn validate_targets(
+    p: &TargetPolicy,
+    set: &TargetSet,
+    now_ns: u64,
+) -> Result<(), TargetRejected> {
+    if now_ns >= set.frame_stamp_ns {
+        let age_s = (now_ns - set.frame_stamp_ns) as f64 * 1e-9;
+        if age_s > p.max_age_s {
+            return Err(TargetRejected::Stale {
+                age_s,
+                limit_s: p.max_age_s,
+            });
+        }
+    } else {
+        let ahead_s = (set.frame_stamp_ns - now_ns) as f64 * 1e-9;
+        if ahead_s > p.max_future_s {
+            return Err(TargetRejected::FromFuture { ahead_s });
+        }
+    }
+    for (index, target) in set.targets.iter().enumerate() {
+        target.check().map_err(|e| TargetRejected::Invalid {
+            index,
+            what: describe(&e),
+        })?;
+    }
+    if !set.targets.is_empty() && !set.targets.iter().any(|t| t.confidence >= p.min_confidence) {
+        return Err(TargetRejected::LowConfidence);
+    }
+    Ok(())
+}
 
 /// Targets kept from one set; later ones are dropped.
 pub const MAX_TARGETS: usize = 8;
@@ -142,6 +180,24 @@ pub enum Event {
         t_ns: u64,
         count: u8,
     },
+    /// The link monitor's judgement of the station link changed.
+    LinkChanged {
+        t_ns: u64,
+        state: LinkState,
+    },
+    /// The link-loss policy paused (`hold`) or ended (`home`) the task, or
+    /// resumed it when the link returned.
+    LinkPolicy {
+        t_ns: u64,
+        action: LinkAction,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkAction {
+    Paused,
+    Resumed,
+    Homing,
 }
 
 pub trait EventSink {
@@ -184,6 +240,13 @@ pub struct Edge {
     fsm: Fsm,
     field: FieldTracker,
     targets: [Option<TaskTarget>; MAX_TARGETS],
+    /// Robot time of the camera frame the held targets come from.
+    targets_frame_ns: Option<u64>,
+    link: LinkState,
+    /// A link change not yet reported (it arrives between steps).
+    link_changed: bool,
+    /// The link-loss policy paused the task (not the operator).
+    link_paused: bool,
     pending: [Option<TaskCommand>; 4],
     k_default: Vector6<f64>,
     q_home: JointVector,
@@ -216,6 +279,12 @@ impl Edge {
             fsm: Fsm::new(&cfg.fsm, home, k_default, home),
             field: FieldTracker::new(),
             targets: [None; MAX_TARGETS],
+            targets_frame_ns: None,
+            // Until a link monitor says otherwise (an edge run without Zenoh has
+            // no station to lose).
+            link: LinkState::Up,
+            link_changed: false,
+            link_paused: false,
             pending: [None; 4],
             k_default,
             q_home,
@@ -234,6 +303,23 @@ impl Edge {
         })
     }
 
+    /// Takes the remotely tunable parameters of `cfg` ([`crate::params::PARAMS`],
+    /// validated by [`crate::params::Params::set`]) between two steps; the rest,
+    /// the safety limits above all, stays as the edge was built. Allocates and
+    /// frees nothing, for the RT thread. A new default K_c applies at the next
+    /// state that resets K; K outside new bounds moves in at the bound rate.
+    pub fn apply_config(&mut self, cfg: &EdgeConfig) {
+        crate::params::copy_tunable(cfg, &mut self.cfg);
+        let c = &self.cfg.controller;
+        let (kt, kr) = (c.stiffness_translational, c.stiffness_rotational);
+        self.k_default = Vector6::new(kt, kt, kt, kr, kr, kr);
+        self.tuner.set_laws(&self.cfg.selftune);
+        // The FSM keeps its own copy: ours goes in, its old one comes back and is
+        // brought up to date like ours was.
+        self.fsm.swap_config(&mut self.cfg.fsm, self.k_default);
+        crate::params::copy_tunable(cfg, &mut self.cfg);
+    }
+
     pub fn state(&self) -> FsmState {
         self.fsm.state()
     }
@@ -250,50 +336,40 @@ impl Edge {
     /// Validates and keeps a target set (copied into fixed storage). A running
     /// task keeps the target it started with.
     pub fn set_targets(&mut self, set: &TargetSet, now_ns: u64) -> Result<(), TargetRejected> {
+        validate_targets(&self.cfg.targets, set, now_ns)?;
         let p = &self.cfg.targets;
-        if now_ns >= set.frame_stamp_ns {
-            let age_s = (now_ns - set.frame_stamp_ns) as f64 * 1e-9;
-            if age_s > p.max_age_s {
-                return Err(TargetRejected::Stale {
-                    age_s,
-                    limit_s: p.max_age_s,
-                });
-            }
-        } else {
-            let ahead_s = (set.frame_stamp_ns - now_ns) as f64 * 1e-9;
-            if ahead_s > p.max_future_s {
-                return Err(TargetRejected::FromFuture { ahead_s });
-            }
-        }
-        for (index, target) in set.targets.iter().enumerate() {
-            target.check().map_err(|e| TargetRejected::Invalid {
-                index,
-                what: describe(&e),
-            })?;
-        }
         let mut kept = [None; MAX_TARGETS];
         let usable = set
             .targets
             .iter()
             .filter(|t| t.confidence >= p.min_confidence)
             .take(MAX_TARGETS);
-        let mut count = 0;
         for (slot, t) in kept.iter_mut().zip(usable) {
             *slot = Some(TaskTarget {
                 grasp: t.grasp.isometry(),
                 field: t.field,
                 uncertainty_m: t.uncertainty_m,
             });
-            count += 1;
-        }
-        if count == 0 && !set.targets.is_empty() {
-            return Err(TargetRejected::LowConfidence);
         }
         self.targets = kept;
+        self.targets_frame_ns = Some(set.frame_stamp_ns);
         if !self.fsm.is_running() {
             self.field.set(self.targets[0].as_ref().map(|t| &t.field));
         }
         Ok(())
+    }
+
+    /// Targets held for the next task.
+    pub fn target_count(&self) -> u8 {
+        self.targets.iter().filter(|t| t.is_some()).count() as u8
+    }
+
+    /// The link monitor's judgement; acted on at the next step.
+    pub fn set_link(&mut self, state: LinkState) {
+        if state != self.link {
+            self.link = state;
+            self.link_changed = true;
+        }
     }
 
     /// Queues a command; it takes effect at the next step.
@@ -348,6 +424,7 @@ impl Edge {
             self.task_ns += (dt * 1e9).round() as u64;
         }
         self.run_commands(&x_a, t, events);
+        self.supervise_link(t, events);
         if !commanding {
             self.fsm.track(x_a, self.task_ns);
         }
@@ -377,7 +454,11 @@ impl Edge {
         let i_e = interaction_expectancy(i_m, i_f);
         let desired = fsm_out.desired;
         let error = controller::impedance::pose_error(&desired.pose, &x_a);
+        let before = *self.tuner.stiffness();
         self.tuner.adapt(&error, dt, i_e);
+        if fsm_out.soften_only {
+            self.tuner.set_stiffness(before.inf(self.tuner.stiffness()));
+        }
 
         let stiffness = *self.tuner.stiffness();
         let cmd = controller::torque(
@@ -541,15 +622,81 @@ impl Edge {
                 TaskCommand::Abort if running => {
                     self.paused = false;
                     self.suspended = false;
+                    self.link_paused = false;
                     let here = self.fsm.desired(self.task_ns).pose;
                     let hold = if self.commanding { here } else { *x_a };
-                    self.fsm
-                        .stop(Outcome::Aborted, hold, self.task_ns, t, events);
+                    self.fsm.abort(hold, self.task_ns, t, events);
                 }
                 _ => events.push(Event::CommandIgnored {
                     t_ns: t,
                     command: cmd,
                 }),
+            }
+        }
+    }
+
+    /// The link-loss policy of `[link.policy]`, and never moving into contact on
+    /// targets older than `link.target_valid_s`.
+    fn supervise_link(&mut self, t: u64, events: &mut impl EventSink) {
+        if std::mem::take(&mut self.link_changed) {
+            events.push(Event::LinkChanged {
+                t_ns: t,
+                state: self.link,
+            });
+        }
+        let state = self.fsm.state();
+        let approaching = matches!(state, FsmState::Reach | FsmState::Adjust);
+        let link = &self.cfg.link;
+        if self.link == LinkState::Lost && self.fsm.is_running() && !self.paused {
+            let grasped = matches!(
+                state,
+                FsmState::Grasp
+                    | FsmState::Pick
+                    | FsmState::Hold
+                    | FsmState::MoveAway
+                    | FsmState::PlaceDown
+            );
+            let policy = if approaching {
+                link.policy.approach
+            } else if grasped {
+                link.policy.grasped
+            } else {
+                OnLoss::Continue
+            };
+            match policy {
+                OnLoss::Continue => {}
+                OnLoss::Hold => {
+                    self.paused = true;
+                    self.link_paused = true;
+                    events.push(Event::LinkPolicy {
+                        t_ns: t,
+                        action: LinkAction::Paused,
+                    });
+                }
+                OnLoss::Home => {
+                    let here = self.fsm.desired(self.task_ns).pose;
+                    self.fsm.abort(here, self.task_ns, t, events);
+                    events.push(Event::LinkPolicy {
+                        t_ns: t,
+                        action: LinkAction::Homing,
+                    });
+                }
+            }
+        }
+        if self.link != LinkState::Lost && self.link_paused {
+            self.link_paused = false;
+            self.paused = false;
+            events.push(Event::LinkPolicy {
+                t_ns: t,
+                action: LinkAction::Resumed,
+            });
+        }
+        if approaching && !self.paused {
+            let age_s = self
+                .targets_frame_ns
+                .map_or(f64::INFINITY, |f| t.saturating_sub(f) as f64 * 1e-9);
+            if age_s > link.target_valid_s {
+                self.fsm.reperceive(self.task_ns, t, events);
             }
         }
     }

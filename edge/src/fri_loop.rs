@@ -5,7 +5,8 @@
 //!
 //! It blocks only in `recv_from` (with a timeout, so it notices a stop request)
 //! and allocates nothing after [`FriLoop::new`]: the rings, buffers and histograms
-//! are all sized up front, and targets arrive boxed and leave boxed.
+//! are all sized up front, and targets and configurations arrive boxed and leave
+//! boxed.
 
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
@@ -225,8 +226,9 @@ impl FriLoop {
         self.last_monitoring_sequence = Some(sequence);
     }
 
-    /// Applies queued targets and commands with this cycle's robot time, and logs
-    /// them with the cycle they precede so a replay applies them at the same step.
+    /// Applies queued targets, commands and configurations between two steps
+    /// with this cycle's robot time, and logs them with the cycle they precede so
+    /// a replay applies them at the same step.
     fn apply_inbound(&mut self, t_ns: u64) {
         while let Ok(item) = self.channels.inbound.pop() {
             let logged = match item {
@@ -245,6 +247,23 @@ impl FriLoop {
                         cycle: self.cycle,
                         t_ns,
                         command,
+                    }
+                }
+                Inbound::Link(state) => {
+                    self.edge.set_link(state);
+                    LogItem::Link {
+                        cycle: self.cycle,
+                        t_ns,
+                        state,
+                    }
+                }
+                Inbound::Config { config, version } => {
+                    self.edge.apply_config(&config);
+                    LogItem::Config {
+                        cycle: self.cycle,
+                        t_ns,
+                        version,
+                        config,
                     }
                 }
             };
@@ -351,6 +370,8 @@ impl FriLoop {
         status.outcome = self.edge.outcome().map(|o| o.name());
         status.commanding = self.output.commanding;
         status.counters = self.counters;
+        status.record = self.output.record;
+        status.targets = self.edge.target_count();
         if self.cycle.is_multiple_of(STATS_EVERY) {
             status.step_p50_ns = self.step_time.percentile(0.5);
             status.step_p99_ns = self.step_time.percentile(0.99);

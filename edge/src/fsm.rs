@@ -17,6 +17,10 @@ use crate::controller::trajectory::{PoseSample, PoseSegment};
 use crate::cycle::{Event, EventSink};
 use crate::safety::TripCause;
 
+/// How long an abort holds still before Homing, s: long enough for the arm to
+/// come to rest and the operator to see it stop.
+pub const SAFE_HOLD_S: f64 = 1.0;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum FsmState {
     /// No task: holding the pose.
@@ -31,6 +35,8 @@ pub enum FsmState {
     MoveAway,
     PlaceDown,
     Ungrasp,
+    /// After an abort: still, compliant, before Homing.
+    SafeHold,
 }
 
 impl FsmState {
@@ -46,6 +52,7 @@ impl FsmState {
             FsmState::MoveAway => "MoveAway",
             FsmState::PlaceDown => "PlaceDown",
             FsmState::Ungrasp => "Ungrasp",
+            FsmState::SafeHold => "SafeHold",
         }
     }
 
@@ -73,6 +80,8 @@ pub enum Outcome {
     SafetyStop(TripCause),
     /// FRI stopped commanding mid-task and the arm moved away from X_d meanwhile.
     CommandingLost,
+    /// The targets grew too old to move into contact on (the link was down).
+    TargetStale,
 }
 
 impl Outcome {
@@ -90,6 +99,7 @@ impl Outcome {
             Outcome::HandNotOpened => "hand_not_opened",
             Outcome::SafetyStop(_) => "safety_stop",
             Outcome::CommandingLost => "commanding_lost",
+            Outcome::TargetStale => "target_stale",
         }
     }
 }
@@ -136,6 +146,9 @@ pub struct FsmOutput {
     /// Set K_c to this (state entry); `None` leaves it to the law.
     pub stiffness: Option<Vector6<f64>>,
     pub field: FieldOp,
+    /// The ground has the object: a falling force is its rebound, not a load, so
+    /// the law may only soften (the paper's Place Down ends here).
+    pub soften_only: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -166,6 +179,7 @@ enum Stage {
     },
     UngraspOpen,
     UngraspRetreat,
+    SafeHold,
 }
 
 impl Stage {
@@ -183,6 +197,7 @@ impl Stage {
                 FsmState::PlaceDown
             }
             Stage::UngraspOpen | Stage::UngraspRetreat => FsmState::Ungrasp,
+            Stage::SafeHold => FsmState::SafeHold,
         }
     }
 }
@@ -250,6 +265,19 @@ impl Fsm {
             f_grasp: Vector6::zeros(),
             pending_stiffness: None,
             pending_field: FieldOp::Keep,
+        }
+    }
+
+    /// Live retuning at a cycle boundary: exchanges the task parameters with
+    /// `cfg` (the caller keeps the old ones, so nothing is allocated or freed
+    /// here) and takes a new default K_c. The Adjust axes and the grasp
+    /// orientation stay as built; a segment under way keeps its timing.
+    pub fn swap_config(&mut self, cfg: &mut FsmConfig, k_default: Vector6<f64>) {
+        std::mem::swap(&mut self.cfg, cfg);
+        self.k_default = k_default;
+        self.k_adjust = k_default;
+        for i in 0..3 {
+            self.k_adjust[i] = self.cfg.adjust.stiffness;
         }
     }
 
@@ -326,6 +354,30 @@ impl Fsm {
         self.finish(outcome, task_ns, robot_ns, events);
     }
 
+    /// Abort: hold still where X_d is for [`SAFE_HOLD_S`], then Homing; the task
+    /// ends `aborted`.
+    pub fn abort(&mut self, hold_at: Isometry3<f64>, task_ns: u64, robot_ns: u64, events: &mut impl EventSink) {
+        if !self.is_running() || self.stage == Stage::SafeHold {
+            return;
+        }
+        self.ending = Some(Outcome::Aborted);
+        self.segment = PoseSegment::hold(hold_at, task_ns);
+        self.pending_stiffness = Some(self.k_default);
+        self.enter(Stage::SafeHold, task_ns, robot_ns, events);
+    }
+
+    /// The targets are too old to move into contact on: ask for fresh ones and go
+    /// home (Reach and Adjust only; later phases no longer use them).
+    pub fn reperceive(&mut self, task_ns: u64, robot_ns: u64, events: &mut impl EventSink) {
+        if matches!(self.state(), FsmState::Reach | FsmState::Adjust | FsmState::Homing)
+            && self.ending.is_none()
+        {
+            events.push(Event::ReperceiveRequested { t_ns: robot_ns });
+            self.ending = Some(Outcome::TargetStale);
+            self.enter_homing(task_ns, robot_ns, events);
+        }
+    }
+
     pub fn step(&mut self, inp: &FsmInput, events: &mut impl EventSink) -> FsmOutput {
         self.advance(inp, events);
         let state = self.state();
@@ -335,6 +387,7 @@ impl Fsm {
             hand_command: self.hand_command,
             stiffness: self.pending_stiffness.take(),
             field: std::mem::replace(&mut self.pending_field, FieldOp::Keep),
+            soften_only: matches!(self.stage, Stage::PlaceSettle { .. }),
         }
     }
 
@@ -496,6 +549,11 @@ impl Fsm {
                     let end = start * Translation3::new(0.0, 0.0, -self.cfg.ungrasp.retreat);
                     self.segment = PoseSegment::timed(start, end, t, &m);
                     self.stage = Stage::UngraspRetreat;
+                }
+            }
+            Stage::SafeHold => {
+                if since(self.entered_ns) >= SAFE_HOLD_S {
+                    self.enter_homing(t, inp.robot_ns, events);
                 }
             }
             Stage::UngraspRetreat => {

@@ -5,6 +5,8 @@ pub mod expectancy;
 pub mod fri_loop;
 pub mod fsm;
 pub mod inspect;
+pub mod link;
+pub mod params;
 pub mod recorder;
 pub mod replay;
 pub mod runtime;

@@ -17,7 +17,7 @@ use common::fri::{ConnectionQuality, SessionState};
 use common::model::JointVector;
 use mcap::{Compression, McapError, WriteOptions, records::MessageHeader};
 
-use crate::cycle::{CycleInput, Event, TaskCommand};
+use crate::cycle::{CycleInput, Event, LinkState, TaskCommand};
 use crate::runtime::channels::CycleLog;
 
 /// The flight-log messages, generated from `proto/flight_log.proto`.
@@ -54,17 +54,19 @@ pub enum Topic {
     Targets,
     Command,
     Config,
+    Params,
     Stats,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 7] = [
+    pub const ALL: [Topic; 8] = [
         Topic::Cycle,
         Topic::Input,
         Topic::Event,
         Topic::Targets,
         Topic::Command,
         Topic::Config,
+        Topic::Params,
         Topic::Stats,
     ];
 
@@ -76,6 +78,7 @@ impl Topic {
             Topic::Targets => "/edge/targets",
             Topic::Command => "/edge/command",
             Topic::Config => "/edge/config",
+            Topic::Params => "/edge/params",
             Topic::Stats => "/edge/stats",
         }
     }
@@ -93,6 +96,7 @@ impl Topic {
             Topic::Targets => "edge.log.Targets",
             Topic::Command => "edge.log.Command",
             Topic::Config => "edge.log.Config",
+            Topic::Params => "edge.log.ParamChange",
             Topic::Stats => "edge.log.Stats",
         }
     }
@@ -288,6 +292,16 @@ pub fn command_name(command: TaskCommand) -> &'static str {
         TaskCommand::Resume => "resume",
         TaskCommand::Abort => "abort",
     }
+}
+
+/// Link changes travel in the command topic ("link:LOST"): they steer the task
+/// like commands do, and replay applies them at the same cycle.
+pub fn link_command_name(state: LinkState) -> String {
+    format!("link:{}", state.name())
+}
+
+pub fn parse_link_command(name: &str) -> Option<LinkState> {
+    name.strip_prefix("link:").and_then(LinkState::from_name)
 }
 
 pub fn parse_command(name: &str) -> Option<TaskCommand> {

@@ -1,6 +1,6 @@
 //! Offline replay of a flight log: a fresh [`Edge`] built from the recorded
-//! configuration gets the recorded inputs, targets and commands at the cycles
-//! they were applied at, and its torques are compared with the recorded ones.
+//! configuration gets the recorded inputs, targets, commands and parameter
+//! changes at the cycles they were applied at, and its torques are compared with the recorded ones.
 //! The step is deterministic, so the difference must be exactly zero.
 
 use std::path::Path;
@@ -14,6 +14,7 @@ use serde::Serialize;
 
 use crate::config::EdgeConfig;
 use crate::cycle::{CycleOutput, Edge, EdgeError, Event, EventSink};
+use crate::params::{self, OverlayError, Params};
 use crate::recorder::{self, Topic, proto};
 
 #[derive(Debug, thiserror::Error)]
@@ -34,6 +35,10 @@ pub enum ReplayError {
     },
     #[error("recorded configuration: {0}")]
     Config(#[from] ConfigError),
+    #[error("recorded parameter overlay: {0}")]
+    Overlay(#[from] OverlayError),
+    #[error("unknown parameter {0:?} in the log")]
+    Param(String),
     #[error("recorded robot model: {0}")]
     Model(#[from] ModelError),
     #[error("recorded targets: {0}")]
@@ -51,6 +56,7 @@ pub struct ReplayReport {
     pub cycles: u64,
     pub targets: u64,
     pub commands: u64,
+    pub param_changes: u64,
     /// Largest |τ_replayed − τ_recorded| over every joint and cycle, Nm.
     pub max_torque_difference: f64,
     /// Cycles whose replayed FSM state differs from the recorded one.
@@ -103,15 +109,23 @@ pub fn replay(mcap: &[u8]) -> Result<ReplayReport, ReplayError> {
         .find(|m| m.topic == Topic::Config)
         .ok_or(ReplayError::NoConfig)?;
     let config: proto::Config = decode(Topic::Config, &config.data)?;
-    let edge_config = EdgeConfig::parse(&config.edge_toml, Path::new("recorded edge config"))?;
+    let mut start = Params::new(EdgeConfig::parse(
+        &config.edge_toml,
+        Path::new("recorded edge config"),
+    )?);
+    if !config.params_toml.is_empty() {
+        start.apply_overlay(&config.params_toml, Path::new("recorded parameter overlay"))?;
+    }
+    let mut tuned = start.config().clone();
     let model = recorded_model(&config.robot_toml, &config.urdf)?;
-    let mut edge = Edge::new(&edge_config, model)?;
+    let mut edge = Edge::new(&tuned, model)?;
     let mut output = CycleOutput::default();
     let mut stepped: Option<u64> = None;
     let mut report = ReplayReport {
         cycles: 0,
         targets: 0,
         commands: 0,
+        param_changes: 0,
         max_torque_difference: 0.0,
         state_mismatches: 0,
         truncated: log.truncated.is_some(),
@@ -126,10 +140,24 @@ pub fn replay(mcap: &[u8]) -> Result<ReplayReport, ReplayError> {
             }
             Topic::Command => {
                 let m: proto::Command = decode(message.topic, &message.data)?;
-                let command = recorder::parse_command(&m.command)
-                    .ok_or_else(|| ReplayError::Command(m.command.clone()))?;
-                edge.command(command, m.t_ns);
-                report.commands += 1;
+                if let Some(state) = recorder::parse_link_command(&m.command) {
+                    edge.set_link(state);
+                } else {
+                    let command = recorder::parse_command(&m.command)
+                        .ok_or_else(|| ReplayError::Command(m.command.clone()))?;
+                    edge.command(command, m.t_ns);
+                    report.commands += 1;
+                }
+            }
+            Topic::Params => {
+                let m: proto::ParamChange = decode(message.topic, &message.data)?;
+                for change in &m.changes {
+                    params::find(&change.key)
+                        .ok_or_else(|| ReplayError::Param(change.key.clone()))?
+                        .set_value(&mut tuned, change.new);
+                }
+                edge.apply_config(&tuned);
+                report.param_changes += 1;
             }
             Topic::Input => {
                 let m: proto::CycleInput = decode(message.topic, &message.data)?;

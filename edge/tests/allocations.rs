@@ -5,6 +5,7 @@ mod support;
 
 use common::alloc_count::{CountingAllocator, allocations, count_allocations, counter_installed};
 use edge::cycle::{CycleOutput, FsmState};
+use edge::params::Params;
 
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;
@@ -43,4 +44,50 @@ fn step_allocates_nothing_after_warm_up() {
     });
     assert_eq!(allocations() - before, 0, "allocations inside 20 000 steps");
     assert!(task_cycles > 1000, "the task ran only {task_cycles} cycles");
+}
+
+#[test]
+fn a_config_applied_between_steps_takes_effect_without_allocating() {
+    assert!(
+        counter_installed(),
+        "the counting allocator is not the global allocator"
+    );
+    let mut params = Params::new(support::edge_config());
+    let (tuned_config, _) = params
+        .set(&[("controller.nullspace.stiffness".into(), 40.0)], Some(0))
+        .expect("in range");
+    let mut tuned = support::started_edge();
+    let mut reference = support::started_edge();
+    let (mut out, mut out_ref) = (CycleOutput::default(), CycleOutput::default());
+    let mut events = support::CountEvents::default();
+    let q = support::HOME_Q;
+    let mut t_ns = 1_000_000_000u64;
+    for _ in 0..200 {
+        t_ns += 1_000_000;
+        tuned.step(&support::input(t_ns, &q), &mut out, &mut events);
+        reference.step(&support::input(t_ns, &q), &mut out_ref, &mut events);
+    }
+    assert_eq!(out.tau_command, out_ref.tau_command, "the twins agree");
+    let before = allocations();
+    let first_step_difference = count_allocations(|| {
+        tuned.apply_config(&tuned_config);
+        let mut first = None;
+        for _ in 0..100 {
+            t_ns += 1_000_000;
+            tuned.step(&support::input(t_ns, &q), &mut out, &mut events);
+            reference.step(&support::input(t_ns, &q), &mut out_ref, &mut events);
+            first.get_or_insert((out.tau_command - out_ref.tau_command).norm());
+        }
+        first
+    });
+    assert_eq!(
+        allocations() - before,
+        0,
+        "allocations applying and stepping"
+    );
+    let pull = first_step_difference.expect("stepped");
+    assert!(
+        pull > 0.1,
+        "from the next step on, the stiffer nullspace pulls harder toward the home posture: {pull} Nm"
+    );
 }

@@ -28,6 +28,8 @@ fn run_args() -> RunArgs {
         record: None,
         robot: None,
         timeout: None,
+        params_file: None,
+        no_link: true,
     }
 }
 
@@ -37,6 +39,7 @@ fn common_args() -> CommonArgs {
         robot_id: "test".into(),
         connect: Vec::new(),
         listen: Vec::new(),
+        zenoh_config: None,
         verbose: 0,
     }
 }
@@ -140,7 +143,7 @@ fn a_killed_edge_loses_at_most_the_last_second_of_its_log() {
     let mut child = Command::new(env!("CARGO_BIN_EXE_edge"))
         .arg("--config")
         .arg(support::config_dir().join("edge.toml"))
-        .args(["run", "--fri-port", "0", "--record"])
+        .args(["run", "--no-link", "--fri-port", "0", "--record"])
         .arg(&log)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -201,4 +204,69 @@ fn a_killed_edge_loses_at_most_the_last_second_of_its_log() {
     assert_eq!(replay.max_torque_difference, 0.0);
     assert_eq!(replay.state_mismatches, 0);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_parameter_change_persists_is_recorded_and_replays_exactly() {
+    let dir = support::scratch("params");
+    let log = dir.join("run.mcap");
+    let overlay = dir.join("params.toml");
+    std::fs::write(
+        &overlay,
+        "version = 3\n[controller.nullspace]\nstiffness = 20.0\n",
+    )
+    .expect("write the overlay");
+    let mut args = run_args();
+    args.record = Some(log.clone());
+    args.params_file = Some(overlay.clone());
+    let settings = settings(&common_args(), &args).expect("settings load");
+    assert_eq!(settings.params.version(), 3);
+    assert_eq!(
+        settings.params.config().controller.nullspace.stiffness,
+        20.0
+    );
+    let mut params = settings.params.clone();
+    let mut running = Running::start(settings).expect("the edge starts");
+    let mut controller = FakeController::new(running.port());
+    let t0 = 1_000_000_000u64;
+    for i in 0..100u64 {
+        if i == 50 {
+            let (config, version) = params
+                .set(&[("controller.nullspace.stiffness".into(), 40.0)], Some(3))
+                .expect("in range");
+            params.save_overlay(&overlay).expect("persisted");
+            running.send_config(config, version).expect("queued");
+        }
+        controller.send(t0 + i * 1_000_000, SessionState::CommandingActive);
+        controller.answer().expect("an answer");
+    }
+    running.finish().expect("the edge stops");
+
+    let bytes = std::fs::read(&log).expect("the flight log exists");
+    let back = edge::recorder::read_messages(&bytes).expect("the log opens");
+    let changes: Vec<proto::ParamChange> = back
+        .messages
+        .iter()
+        .filter(|m| m.topic == Topic::Params)
+        .map(|m| proto::ParamChange::decode(&m.data[..]).expect("decodes"))
+        .collect();
+    assert_eq!(changes.len(), 1);
+    assert_eq!((changes[0].cycle, changes[0].version), (50, 4));
+    assert_eq!(
+        changes[0].changes,
+        [proto::ParamValue {
+            key: "controller.nullspace.stiffness".into(),
+            old: 20.0,
+            new: 40.0,
+        }]
+    );
+    let replay = edge::replay::replay(&bytes).expect("the log replays");
+    assert_eq!(replay.param_changes, 1);
+    assert_eq!(replay.max_torque_difference, 0.0);
+    assert_eq!(replay.state_mismatches, 0);
+
+    let mut restarted = edge::params::Params::new(support::edge_config());
+    restarted.load_overlay(&overlay).expect("the overlay loads");
+    assert_eq!(restarted.version(), 4);
+    assert_eq!(restarted.config().controller.nullspace.stiffness, 40.0);
 }

@@ -1,8 +1,10 @@
 //! `config/station.toml`.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use common::config::{self, ConfigError, Validate, Validator};
+use common::monitor::MonitorConfig;
 use common::robot::PoseConfig;
 use serde::Deserialize;
 
@@ -18,6 +20,46 @@ pub struct StationConfig {
     /// base_from_camera of the optical frame.
     pub camera: PoseConfig,
     pub perception: PerceptionConfig,
+    pub link: LinkConfig,
+}
+
+/// How the station talks to the edge over Zenoh.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkConfig {
+    /// How long one attempt of a request waits for the edge's answer, s.
+    pub request_timeout_s: f64,
+    /// Attempts after the first when a request times out; each reuses the
+    /// request id, so the edge applies it once.
+    pub retries: u32,
+    /// Heartbeats per second; the edge's link monitor expects this rate.
+    pub heartbeat_hz: f64,
+    /// How the station judges the link from the edge's state messages.
+    pub monitor: MonitorConfig,
+}
+
+impl LinkConfig {
+    pub fn request_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.request_timeout_s)
+    }
+
+    pub fn heartbeat_period(&self) -> Duration {
+        Duration::from_secs_f64(1.0 / self.heartbeat_hz)
+    }
+}
+
+impl Validate for LinkConfig {
+    fn validate(&self, v: &mut Validator) {
+        v.range("request_timeout_s", self.request_timeout_s, 0.05, 60.0, "s");
+        if self.retries > 20 {
+            v.error(
+                "retries",
+                format!("{} is outside the allowed range [0, 20]", self.retries),
+            );
+        }
+        v.range("heartbeat_hz", self.heartbeat_hz, 1.0, 100.0, "Hz");
+        v.nested("monitor", &self.monitor);
+    }
 }
 
 impl StationConfig {
@@ -36,6 +78,7 @@ impl Validate for StationConfig {
         let tau = std::f64::consts::TAU;
         v.range_each("camera.rpy", &self.camera.rpy, -tau, tau, "rad");
         v.nested("perception", &self.perception);
+        v.nested("link", &self.link);
     }
 }
 
@@ -88,6 +131,20 @@ mod tests {
             msg.contains("perception.confidence.residual") && msg.contains("increasing"),
             "{msg}"
         );
+    }
+
+    #[test]
+    fn the_shipped_link_section_judges_the_state_rate() {
+        let cfg = StationConfig::load(&shipped()).unwrap();
+        assert_eq!(cfg.link.monitor.expected_period_s, 0.01);
+        assert_eq!(cfg.link.heartbeat_period(), Duration::from_millis(100));
+        let text = std::fs::read_to_string(shipped())
+            .unwrap()
+            .replace("retries = 3", "retries = 99")
+            .replace("lost_after_s = 1.0", "lost_after_s = 0.1");
+        let err = config::parse::<StationConfig>(&text, Path::new("station.toml")).unwrap_err();
+        let fields: Vec<_> = err.field_errors().iter().map(|e| e.field.as_str()).collect();
+        assert_eq!(fields, ["link.retries", "link.monitor.lost_after_s"], "{err}");
     }
 
     #[test]

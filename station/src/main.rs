@@ -1,4 +1,6 @@
 use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand, ValueEnum};
@@ -7,6 +9,8 @@ use common::robot::Handedness;
 use nalgebra::Isometry3;
 use station::perceive::{self, PerceiveOptions};
 use station::plot;
+use station::run::{self as live, RunOptions, StartMode};
+use station::view;
 
 /// The operator station of the debris-removal stack.
 #[derive(Debug, Parser)]
@@ -18,8 +22,120 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    Status(StatusArgs),
+    Params(ParamsArgs),
+    Run(RunArgs),
     Perceive(PerceiveArgs),
     Plot(PlotArgs),
+}
+
+/// Connects to the edge, waits for one state message and prints what the
+/// operator sees: FSM state, interaction flags, gains, wrench, link, targets and
+/// the parameter version. A read-only look: no heartbeat, no token.
+#[derive(Debug, clap::Args)]
+#[command(after_help = "\
+Examples:
+  station status
+  station status --json | jq .link
+  station status --connect tcp/10.0.0.2:7447 --robot-id cell3 --timeout-s 10")]
+struct StatusArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+
+    /// Print the snapshot as one JSON object.
+    #[arg(long)]
+    json: bool,
+
+    /// Give up (exit 1) when no state arrives within this long, s.
+    #[arg(long, value_name = "S", default_value_t = 5.0)]
+    timeout_s: f64,
+}
+
+/// Prints every tunable parameter of the edge (value, unit, allowed range) and
+/// the parameter set's version, or sets some of them (`set`): all or nothing,
+/// exit code 2 with each offending key and its allowed range when refused.
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, after_help = "\
+Examples:
+  station params
+  station params --json
+  station params set stiffness.k_max_z=2500 damping.xi=0.8
+  station params set stiffness.k_max_z=2500 --if-version 7 --json")]
+struct ParamsArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+
+    /// `{\"version\": N, \"params\": {\"KEY\": {\"value\", \"unit\", \"min\", \"max\"}}}`.
+    #[arg(long)]
+    json: bool,
+
+    #[command(subcommand)]
+    action: Option<ParamsAction>,
+}
+
+#[derive(Debug, Subcommand)]
+enum ParamsAction {
+    Set(ParamsSetArgs),
+}
+
+/// Sets parameters on the edge, all or none; prints the new version.
+#[derive(Debug, clap::Args)]
+struct ParamsSetArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+
+    /// What to set.
+    #[arg(value_name = "KEY=VALUE", required = true, value_parser = live::parse_assignment)]
+    assignments: Vec<(String, f64)>,
+
+    /// Apply only if the edge's parameter version is still N (compare-and-set).
+    #[arg(long, value_name = "N")]
+    if_version: Option<u64>,
+
+    /// Print the answer as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Supervises one debris removal: takes a frame from the edge's camera,
+/// perceives the sticks, publishes the targets, starts the task (at once, on
+/// confirmation, or on `s` in the live view) and shows the edge's state, events
+/// and the link until the operator quits (`q`) or, with --once, the task ends.
+/// The live view needs a terminal; otherwise one line a second and one per event.
+#[derive(Debug, clap::Args)]
+#[command(after_help = "\
+Examples:
+  station run                                         # live view; s starts, p/r/a pause, resume, abort
+  station run --auto-start --once --record run.mcap --summary-json summary.json
+  station run --confirm > log.txt                     # Enter on stdin starts the task
+  station run --auto-start --once --timeout-s 300 --connect tcp/10.0.0.2:7447")]
+struct RunArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+
+    /// Start the task as soon as the edge holds the targets.
+    #[arg(long, conflicts_with = "confirm")]
+    auto_start: bool,
+
+    /// Start the task after Enter on stdin (`s` in the live view).
+    #[arg(long)]
+    confirm: bool,
+
+    /// Record everything received and sent to an MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
+
+    /// Exit once the task has an outcome: 0 if done, 1 otherwise.
+    #[arg(long)]
+    once: bool,
+
+    /// Write the run's outcome, time per state, link and camera figures as JSON.
+    #[arg(long, value_name = "FILE")]
+    summary_json: Option<PathBuf>,
+
+    /// Give up (exit 1) after this long, s.
+    #[arg(long, value_name = "S")]
+    timeout_s: Option<f64>,
 }
 
 /// Finds stick-like debris in front of a wall in one depth cloud and prints the
@@ -91,15 +207,94 @@ enum HandArg {
     Left,
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> anyhow::Result<ExitCode> {
     match Cli::parse().command {
-        Command::Perceive(args) => perceive(&args),
+        Command::Status(args) => status(&args),
+        Command::Params(args) => params(&args),
+        Command::Run(args) => run(&args),
+        Command::Perceive(args) => perceive(&args).map(|()| ExitCode::SUCCESS),
         Command::Plot(args) => {
             let report = plot::plot(&args.log, &args.out).context("station plot failed")?;
             print!("{}", plot::describe(&report));
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn seconds(s: f64, flag: &str) -> anyhow::Result<Duration> {
+    Duration::try_from_secs_f64(s).map_err(|_| anyhow::anyhow!("{flag} {s}: not a duration"))
+}
+
+fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {
+    let timeout = seconds(args.timeout_s, "--timeout-s")?;
+    let snap = live::status(&args.common, timeout).context("station status failed")?;
+    if args.json {
+        println!("{}", serde_json::to_string(&snap)?);
+    } else {
+        print!("{}", view::status_text(&snap));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Exit code of a refused `params set`: nothing was applied.
+const REFUSED: u8 = 2;
+
+fn params(args: &ParamsArgs) -> anyhow::Result<ExitCode> {
+    let Some(ParamsAction::Set(set)) = &args.action else {
+        let ack = live::params_get(&args.common).context("station params failed")?;
+        if args.json {
+            println!("{}", live::params_json(&ack));
+        } else {
+            print!("{}", live::params_text(&ack));
+        }
+        return Ok(ExitCode::SUCCESS);
+    };
+    let ack = live::params_set(&set.common, &set.assignments, set.if_version)
+        .context("station params set failed")?;
+    if !ack.accepted {
+        if set.json {
+            println!("{}", live::refusal_json(&ack));
+        } else {
+            eprint!("{}", live::refusal_text(&ack));
+        }
+        return Ok(ExitCode::from(REFUSED));
+    }
+    if set.json {
+        println!("{}", live::params_json(&ack));
+    } else {
+        println!("applied, params version {}", ack.params_version);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
+    let opts = RunOptions {
+        start: if args.auto_start {
+            StartMode::Auto
+        } else if args.confirm {
+            StartMode::Confirm
+        } else {
+            StartMode::Key
+        },
+        record: args.record.clone(),
+        once: args.once,
+        summary_json: args.summary_json.clone(),
+        timeout: args
+            .timeout_s
+            .map(|s| seconds(s, "--timeout-s"))
+            .transpose()?,
+        tui: view::is_terminal(),
+    };
+    let summary = live::run(&args.common, &opts).context("station run failed")?;
+    if summary.timed_out {
+        eprintln!("station run: no outcome within the timeout");
+        return Ok(ExitCode::FAILURE);
+    }
+    Ok(if args.once {
+        ExitCode::from(summary.exit_code())
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 fn perceive(args: &PerceiveArgs) -> anyhow::Result<()> {

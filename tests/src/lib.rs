@@ -229,6 +229,8 @@ pub fn paper_run(name: &str, scenario: &str, edge_config: Option<&str>) -> Resul
             .arg("--targets")
             .arg(&targets)
             .arg("--once")
+            // Many runs share the machine: the FRI loop alone, no Zenoh port each.
+            .arg("--no-link")
             .arg("--fri-port")
             .arg(port.to_string())
             .arg("--summary-json")

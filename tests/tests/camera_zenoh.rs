@@ -57,6 +57,7 @@ fn sim_publishes_depth_frames_and_ground_truth() -> Result<()> {
         robot_id: robot_id.clone(),
         connect: vec![endpoint],
         listen: Vec::new(),
+        zenoh_config: None,
         verbose: 0,
     };
     let session = zenoh::open(peer_config(&args, Role::Spoke)?)

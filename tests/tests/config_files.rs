@@ -4,6 +4,8 @@
 
 use std::path::{Path, PathBuf};
 
+use common::cli::CommonArgs;
+use common::link::{self, Role};
 use common::model::RobotModel;
 use common::robot::RobotConfig;
 use system_tests::workspace;
@@ -45,8 +47,66 @@ fn check(path: &Path, relative: &str) -> Result<&'static str, String> {
             // Loaded through the robot configs that name it.
             Ok("urdf")
         }
+        r if r.starts_with("zenoh/") && r.ends_with(".json5") => zenoh_config(path),
+        "zenoh/usrpwd-dictionary.txt" => usrpwd_dictionary(path),
+        "zenoh/make-test-certs.sh" => {
+            // Run by common's link_security tests.
+            let mode = std::fs::metadata(path).map_err(|e| fail(&e))?.permissions();
+            if std::os::unix::fs::PermissionsExt::mode(&mode) & 0o111 == 0 {
+                return Err("not executable".to_owned());
+            }
+            Ok("script")
+        }
+        r if r.starts_with("zenoh/certs/") && r.ends_with(".pem") => {
+            // Made by make-test-certs.sh for local trials, never committed.
+            Ok("certs")
+        }
         other => Err(format!("no component reads config/{other}")),
     }
+}
+
+/// A Zenoh configuration as the binaries load it with `--zenoh-config`: Zenoh
+/// accepts it, and every file it names exists, except the test certificates
+/// `make-test-certs.sh` makes into `zenoh/certs/`.
+fn zenoh_config(path: &Path) -> Result<&'static str, String> {
+    let args = CommonArgs {
+        config: None,
+        robot_id: "config-check".to_owned(),
+        connect: Vec::new(),
+        listen: Vec::new(),
+        zenoh_config: Some(path.to_owned()),
+        verbose: 0,
+    };
+    let config = link::peer_config(&args, Role::Hub).map_err(|e| e.to_string())?;
+    let certs = path.with_file_name("certs");
+    for key in link::FILE_SETTINGS {
+        let value = config.get_json(key).map_err(|e| format!("{key}: {e}"))?;
+        let Some(file) =
+            serde_json::from_str::<Option<PathBuf>>(&value).map_err(|e| format!("{key}: {e}"))?
+        else {
+            continue;
+        };
+        if !file.starts_with(&certs) && !file.is_file() {
+            return Err(format!("{key}: {} does not exist", file.display()));
+        }
+    }
+    Ok("zenoh")
+}
+
+/// Zenoh's user/password dictionary: one `user:password` a line, neither empty.
+fn usrpwd_dictionary(path: &Path) -> Result<&'static str, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
+    for (n, line) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        match line.split_once(':') {
+            Some((user, password)) if !user.trim().is_empty() && !password.trim().is_empty() => {}
+            _ => return Err(format!("line {}: not user:password", n + 1)),
+        }
+    }
+    Ok("usrpwd")
 }
 
 #[test]
@@ -69,7 +129,9 @@ fn every_file_in_config_is_valid_for_its_component() {
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
-    for kind in ["edge", "sim", "station", "scenario", "robot", "urdf"] {
+    for kind in [
+        "edge", "sim", "station", "scenario", "robot", "urdf", "zenoh", "usrpwd", "script",
+    ] {
         assert!(kinds.contains(&kind), "no {kind} file in config/");
     }
 }

@@ -85,7 +85,6 @@ fn ensure_python_reads(run: &PaperRun) -> Result<()> {
 }
 
 #[test]
-#[ignore = "open: in paper-0.7kg the contact rebound re-stiffens K_z to about 146 N/m by the end of Place Down; run with --ignored"]
 fn both_paper_scenarios_complete_with_the_papers_figures() -> Result<()> {
     let heavy = run("paper-2kg", "paper-2kg.toml", None)?;
     ensure_done("2 kg", &heavy)?;

@@ -1,12 +1,19 @@
 //! Depth frames and point clouds as the camera, the edge and perception exchange
-//! them, plus the PLY format PCL writes.
+//! them, the PLY format PCL writes, and the reduced clouds (with their rate
+//! governor) that fit a depth stream into the link to the station.
 //!
 //! Camera frames follow the optical convention: z forward, x right, y down.
 //! Depth is the z coordinate of the point, not the range along the ray.
 
+mod budget;
 mod ply;
+mod reduced;
 
+pub use budget::{BudgetParams, Governor};
 pub use ply::{PlyError, read_ply, write_ply};
+pub use reduced::{
+    ExpandError, InvalidParams, MAX_VOXEL_M, MIN_VOXEL_M, ReduceParams, expand, reduce,
+};
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};

@@ -4,9 +4,12 @@
 //! | key (after `debris/<robot-id>/`) | from → to | how | QoS |
 //! |---|---|---|---|
 //! | `state` | edge → station | put, 100 Hz by default (configurable) | `InteractiveHigh`, drop on congestion: only the latest state matters |
-//! | `events` | edge → station | put through a zenoh-ext advanced publisher with a cache, so a station that reconnects recovers what it missed | `DataHigh`, block on congestion (reliable) |
+//! | `events` | edge → station | put, one [`EdgeEvent`](super::EdgeEvent) with a gap-free sequence number | `DataHigh`, block on congestion (reliable) |
+//! | `history/events` | station → edge | query with `after=SEQ`: the edge's cache of recent events, so a station that reconnects recovers what it missed | `DataHigh`, block |
+//! | `heartbeat` | station → edge | put, 10 Hz; echoed in `state` for the round-trip time | `RealTime`, drop on congestion |
 //! | `camera/depth` | camera driver (the sim) → edge, robot site only | put, 30 Hz, one full [`DepthFrame`](super::DepthFrame) (≈ 600 kB) | `Background`, drop on congestion: dropped before anything else |
 //! | `camera/reduced` | edge → station | put, cropped, voxel-reduced, zstd, at a rate fitting the link budget | `DataLow`, drop on congestion |
+//! | `camera/snapshot` | station → edge | query, no payload: one [`ReducedCloud`](super::ReducedCloud) of the latest frame at a fine voxel, for perception | `DataHigh`, block |
 //! | `targets` | station → edge | query to the edge's queryable; acknowledged, idempotent by request id, timeout | `InteractiveHigh`, block |
 //! | `command` | station → edge | query (start, pause, resume, abort); acknowledged, idempotent by request id, timeout | `RealTime`, block |
 //! | `params` | station ↔ edge | query: get all, or set with compare-and-set on the version | `InteractiveLow`, block |
@@ -69,9 +72,65 @@ pub fn camera_depth(robot: &RobotId) -> String {
     format!("{ROOT}/{robot}/camera/depth")
 }
 
+/// `debris/<robot-id>/camera/reduced`: reduced clouds from the edge to the station.
+pub fn camera_reduced(robot: &RobotId) -> String {
+    format!("{ROOT}/{robot}/camera/reduced")
+}
+
+/// `debris/<robot-id>/camera/snapshot`: the edge's queryable of the latest frame,
+/// reduced finely enough for perception.
+pub fn camera_snapshot(robot: &RobotId) -> String {
+    format!("{ROOT}/{robot}/camera/snapshot")
+}
+
 /// `debris/<robot-id>/ground_truth`: what the simulator knows to be true.
 pub fn ground_truth(robot: &RobotId) -> String {
     format!("{ROOT}/{robot}/ground_truth")
+}
+
+/// `debris/<robot-id>/state`: the edge's state at the state rate.
+pub fn state(robot: &RobotId) -> String {
+    format!("{ROOT}/{robot}/state")
+}
+
+/// `debris/<robot-id>/events`: the edge's events as they happen.
+pub fn events(robot: &RobotId) -> String {
+    format!("{ROOT}/{robot}/events")
+}
+
+/// `debris/<robot-id>/history/events`: the edge's queryable of recent events.
+pub fn event_history(robot: &RobotId) -> String {
+    format!("{ROOT}/{robot}/history/events")
+}
+
+/// `debris/<robot-id>/heartbeat`: the station's heartbeat.
+pub fn heartbeat(robot: &RobotId) -> String {
+    format!("{ROOT}/{robot}/heartbeat")
+}
+
+/// `debris/<robot-id>/command`: the edge's queryable of task commands.
+pub fn command(robot: &RobotId) -> String {
+    format!("{ROOT}/{robot}/command")
+}
+
+/// `debris/<robot-id>/params`: the edge's queryable of tunable parameters.
+pub fn params(robot: &RobotId) -> String {
+    format!("{ROOT}/{robot}/params")
+}
+
+/// `debris/<robot-id>/targets`: the edge's queryable of grasp targets.
+pub fn targets(robot: &RobotId) -> String {
+    format!("{ROOT}/{robot}/targets")
+}
+
+/// `debris/<robot-id>/alive/edge`: the edge's liveliness token.
+pub fn edge_alive(robot: &RobotId) -> String {
+    format!("{ROOT}/{robot}/alive/edge")
+}
+
+/// `debris/<robot-id>/alive/station`: the station's liveliness token.
+pub fn station_alive(robot: &RobotId) -> String {
+    format!("{ROOT}/{robot}/alive/station")
 }
 
 #[cfg(test)]
@@ -82,6 +141,8 @@ mod tests {
     fn keys_are_rooted_at_the_robot() {
         let id = RobotId::new("iiwa14-01").unwrap();
         assert_eq!(camera_depth(&id), "debris/iiwa14-01/camera/depth");
+        assert_eq!(camera_reduced(&id), "debris/iiwa14-01/camera/reduced");
+        assert_eq!(camera_snapshot(&id), "debris/iiwa14-01/camera/snapshot");
         assert_eq!(ground_truth(&id), "debris/iiwa14-01/ground_truth");
     }
 

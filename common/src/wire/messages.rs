@@ -169,7 +169,7 @@ impl From<&cloud::Pose> for Pose {
 
 /// A present, finite pose with a non-zero quaternion (its length is not
 /// checked: [`cloud::Pose::isometry`] normalises).
-fn pose(
+pub(super) fn pose(
     message: &'static str,
     field: &'static str,
     pose: Option<&Pose>,
@@ -353,4 +353,105 @@ fn target(t: &Target) -> Result<geometry::Target, WireError> {
         uncertainty_m: t.uncertainty_m,
         points: t.points,
     })
+}
+
+const REDUCED_CLOUD: &str = "reduced cloud";
+/// A reduced point once decompressed: three u16 millimetres.
+pub const REDUCED_POINT_BYTES: u64 = 6;
+/// The widest box side u16 millimetres span, m.
+pub const MAX_REDUCED_BOX_SIDE_M: f64 = 65.535;
+/// Every standard zstd frame starts with it; legacy and skippable frames do not.
+const ZSTD_MAGIC: [u8; 4] = [0x28, 0xB5, 0x2F, 0xFD];
+
+/// Checks what the header says, without decompressing: the payload is one zstd
+/// frame declaring exactly `point_count` points, so a receiver can bound the
+/// decompression by that size (see [`cloud::expand`]).
+impl WireMessage for ReducedCloud {
+    const NAME: &'static str = REDUCED_CLOUD;
+    const SCHEMA_VERSION: u32 = 1;
+
+    fn schema_version(&self) -> u32 {
+        self.schema_version
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        let out_of_range = |field, reason| WireError::OutOfRange {
+            message: REDUCED_CLOUD,
+            field,
+            reason,
+        };
+        let min = vector(REDUCED_CLOUD, "box_min", self.box_min.as_ref())?;
+        let max = vector(REDUCED_CLOUD, "box_max", self.box_max.as_ref())?;
+        if (0..3).any(|i| max[i] <= min[i]) {
+            return Err(out_of_range(
+                "box_max",
+                "is not above box_min on every axis",
+            ));
+        }
+        if (0..3).any(|i| max[i] - min[i] > MAX_REDUCED_BOX_SIDE_M) {
+            return Err(out_of_range(
+                "box_max",
+                "is more than 65.535 m from box_min, which u16 millimetres cannot span",
+            ));
+        }
+        if !self.voxel_m.is_finite() {
+            return Err(WireError::NonFinite {
+                message: REDUCED_CLOUD,
+                field: "voxel_m",
+            });
+        }
+        if self.voxel_m <= 0.0 {
+            return Err(out_of_range("voxel_m", "is not positive"));
+        }
+        if self.source_frame_bytes > 2 * u64::from(MAX_SIDE) * u64::from(MAX_SIDE) {
+            return Err(out_of_range(
+                "source_frame_bytes",
+                "is more than a 16384 × 16384 depth frame",
+            ));
+        }
+        if u64::from(self.point_count) > self.source_frame_bytes / 2 {
+            return Err(out_of_range(
+                "point_count",
+                "is more than the source frame has pixels",
+            ));
+        }
+        if zstd_content_size(&self.points_zstd)?
+            != u64::from(self.point_count) * REDUCED_POINT_BYTES
+        {
+            return Err(out_of_range(
+                "points_zstd",
+                "does not declare point_count × 6 bytes",
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl ReducedCloud {
+    /// How many times smaller than its source depth frame this message is on the wire.
+    pub fn ratio_to_source(&self) -> f64 {
+        self.source_frame_bytes as f64 / prost::Message::encoded_len(self) as f64
+    }
+}
+
+/// The content size the single standard zstd frame `payload` declares.
+fn zstd_content_size(payload: &[u8]) -> Result<u64, WireError> {
+    let refuse = |reason| WireError::OutOfRange {
+        message: REDUCED_CLOUD,
+        field: "points_zstd",
+        reason,
+    };
+    if !payload.starts_with(&ZSTD_MAGIC) {
+        return Err(refuse("is not a zstd frame"));
+    }
+    match zstd::zstd_safe::find_frame_compressed_size(payload) {
+        Ok(len) if len == payload.len() => {}
+        Ok(_) => return Err(refuse("holds bytes after its zstd frame")),
+        Err(_) => return Err(refuse("is a truncated or corrupt zstd frame")),
+    }
+    match zstd::zstd_safe::get_frame_content_size(payload) {
+        Ok(Some(size)) => Ok(size),
+        Ok(None) => Err(refuse("is a zstd frame that does not declare its size")),
+        Err(_) => Err(refuse("is a truncated or corrupt zstd frame")),
+    }
 }

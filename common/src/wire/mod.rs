@@ -35,10 +35,15 @@
 //! schema. Adding fields keeps it; an incompatible change increments it, and a
 //! receiver refuses versions newer than its own.
 
+mod control;
 pub mod keys;
 mod messages;
 
 pub use messages::*;
+
+/// The encoded `FileDescriptorSet` of `proto/wire.proto` and its imports: the
+/// schema a recorder embeds so any reader decodes the recorded messages.
+pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/wire.fds"));
 
 use thiserror::Error;
 

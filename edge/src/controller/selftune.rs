@@ -41,6 +41,17 @@ impl SelfTuner {
         }
     }
 
+    /// New law parameters at a cycle boundary; K_c and the force history stay.
+    /// Should K_c now lie outside the bounds, [`SelfTuner::adapt`] brings it in
+    /// at the bound rate instead of letting it jump.
+    pub fn set_laws(&mut self, cfg: &SelfTuneConfig) {
+        let (t, r) = (cfg.translation, cfg.rotation);
+        let (df, dm) = (cfg.deadband_force, cfg.deadband_torque);
+        self.laws = [t, t, t, r, r, r];
+        self.filter_hz = cfg.filter_hz;
+        self.deadband = [df, df, df, dm, dm, dm];
+    }
+
     /// Diagonal of K_c.
     pub fn stiffness(&self) -> &Vector6<f64> {
         &self.stiffness
@@ -71,20 +82,35 @@ impl SelfTuner {
     }
 
     /// Eqs. 5–7 on the last observed ΔF_ext, with `error` = X_d − X_a, only when
-    /// `expected` (I_e).
+    /// `expected` (I_e). An axis whose K_c lies outside retuned bounds instead
+    /// moves toward them by at most `bound_rate`·dt, whatever I_e says.
     pub fn adapt(&mut self, error: &Vector6<f64>, dt: f64, expected: bool) {
-        let (Some(current), Some(previous)) = (self.current, self.last) else {
-            return;
-        };
-        if !expected || !(dt > 0.0) {
+        if !(dt > 0.0) {
             return;
         }
+        let forces = match (self.current, self.last) {
+            (Some(current), Some(previous)) if expected => Some((current, previous)),
+            _ => None,
+        };
         for i in 0..6 {
             let law = &self.laws[i];
+            let k = self.stiffness[i];
+            let bounded = k.clamp(law.k_min, law.k_max);
+            if bounded != k {
+                let step = law.bound_rate * dt;
+                self.stiffness[i] = if (bounded - k).abs() <= step {
+                    bounded
+                } else {
+                    k + step.copysign(bounded - k)
+                };
+                continue;
+            }
+            let Some((current, previous)) = forces else {
+                continue;
+            };
             let force = current[i];
             let delta_f = force - previous[i];
             let delta_x = error[i].abs();
-            let k = self.stiffness[i];
             let next = if delta_f < 0.0 && force.abs() < law.f_max {
                 k + law.alpha * delta_x * dt
             } else if delta_f > 0.0 && delta_x < law.dx_max {
@@ -143,6 +169,7 @@ mod tests {
                 k_max: 2000.0,
                 f_max: 30.0,
                 dx_max: 0.05,
+                bound_rate: 500.0,
             },
             rotation: AxisLaw {
                 alpha: 100.0,
@@ -151,6 +178,7 @@ mod tests {
                 k_max: 150.0,
                 f_max: 10.0,
                 dx_max: 0.2,
+                bound_rate: 50.0,
             },
             filter_hz: 0.0,
             deadband_force: 0.0,
@@ -221,6 +249,40 @@ mod tests {
         );
         t.update(&z(0.0), &z(0.0), DT, true);
         assert_eq!(t.stiffness()[2], 100.0);
+    }
+
+    #[test]
+    fn retuned_bounds_pull_k_in_at_the_bound_rate() {
+        let mut t = primed(
+            Vector6::new(100.0, 100.0, 1800.0, 20.0, 20.0, 140.0),
+            Vector6::zeros(),
+        );
+        let mut cfg = paper_law();
+        cfg.translation.k_max = 1500.0;
+        cfg.rotation.k_min = 40.0;
+        cfg.rotation.k_max = 100.0;
+        t.set_laws(&cfg);
+        let (rate_t, rate_r) = (cfg.translation.bound_rate, cfg.rotation.bound_rate);
+        let mut k = *t.stiffness();
+        let mut cycles = 0;
+        while *t.stiffness() != Vector6::new(100.0, 100.0, 1500.0, 40.0, 40.0, 100.0) {
+            // The law would stiffen z (falling force, large error): the bound wins.
+            t.update(&z(-1.0 - cycles as f64), &z(0.5), DT, true);
+            let next = *t.stiffness();
+            for i in 0..6 {
+                let rate = if i < 3 { rate_t } else { rate_r };
+                assert!(
+                    (next[i] - k[i]).abs() <= rate * DT + 1e-9,
+                    "axis {i} jumped"
+                );
+            }
+            k = next;
+            cycles += 1;
+            assert!(cycles < 1000, "K never reached the bounds: {k}");
+        }
+        // 300 N/m at 500 N/(m s) takes 0.6 s; 40 Nm/rad at 50 Nm/(rad s) 0.8 s.
+        assert!((799..=801).contains(&cycles), "{cycles} cycles");
+        assert_eq!(t.stiffness()[1], 100.0, "an axis within the bounds stays");
     }
 
     #[test]

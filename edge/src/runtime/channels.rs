@@ -8,13 +8,14 @@ use std::sync::Arc;
 use common::geometry::TargetSet;
 use crossbeam_utils::atomic::AtomicCell;
 
-use crate::cycle::{CycleInput, CycleRecord, Event, TargetRejected, TaskCommand};
+use crate::config::EdgeConfig;
+use crate::cycle::{CycleInput, CycleRecord, Event, LinkState, TargetRejected, TaskCommand};
 use crate::summary::LoopCounters;
 
 /// Records the ring holds: seconds of 1 kHz cycles, so a recorder stalled by a
 /// slow disk catches up without the RT thread ever waiting.
 pub const LOG_RING_CAPACITY: usize = 1 << 14;
-/// Targets and commands waiting for the next cycle.
+/// Targets, commands and configurations waiting for the next cycle.
 pub const INBOUND_RING_CAPACITY: usize = 64;
 
 /// Into the RT thread, applied before the next step.
@@ -23,6 +24,13 @@ pub enum Inbound {
     /// Boxed so the RT thread moves it on to the recorder instead of freeing it.
     Targets(Box<TargetSet>),
     Command(TaskCommand),
+    /// The link monitor's judgement of the station link.
+    Link(LinkState),
+    /// Retuned parameters and their version; boxed like targets.
+    Config {
+        config: Box<EdgeConfig>,
+        version: u64,
+    },
 }
 
 /// One control cycle as the recorder stores it.
@@ -57,6 +65,18 @@ pub enum LogItem {
         t_ns: u64,
         command: TaskCommand,
     },
+    Link {
+        cycle: u64,
+        t_ns: u64,
+        state: LinkState,
+    },
+    /// The configuration applied before `cycle`.
+    Config {
+        cycle: u64,
+        t_ns: u64,
+        version: u64,
+        config: Box<EdgeConfig>,
+    },
     Stats(Status),
 }
 
@@ -76,6 +96,10 @@ pub struct Status {
     pub step_p99_ns: u64,
     pub step_p999_ns: u64,
     pub answer_p99_ns: u64,
+    /// The last cycle, as the recorder keeps it.
+    pub record: CycleRecord,
+    /// Targets held for the next task.
+    pub targets: u8,
 }
 
 pub type StatusCell = Arc<AtomicCell<Status>>;

@@ -14,6 +14,19 @@ use super::channels::Status;
 use super::{ConfigTexts, RunReport, RunSettings, Running, RuntimeError};
 use crate::config::EdgeConfig;
 use crate::cycle::TaskCommand;
+use crate::link::node::{LinkNode, NodeSettings};
+use crate::params::{OverlayError, Params};
+use common::link::{Role, peer_config};
+use common::wire::keys::RobotId;
+use zenoh::Wait;
+
+/// [`NodeSettings`] before the robot id is known to be valid.
+struct NodeSettingsDraft {
+    robot: Result<RobotId, RunError>,
+    link: crate::link::config::LinkConfig,
+    params: Params,
+    params_file: Option<PathBuf>,
+}
 
 /// Robot description used unless `--robot` says otherwise, relative to the edge
 /// configuration's folder.
@@ -25,9 +38,14 @@ pub struct RunArgs {
     #[arg(long, value_name = "FILE")]
     pub targets: Option<PathBuf>,
 
-    /// Start the task by itself, run it once and exit: 0 when it ended done.
-    #[arg(long, requires = "targets")]
+    /// Run one task and exit: 0 when it ended done. With --targets the edge
+    /// starts it by itself; otherwise it waits for the station to.
+    #[arg(long)]
     pub once: bool,
+
+    /// Do not open the Zenoh link to the station (FRI and the flight log only).
+    #[arg(long)]
+    pub no_link: bool,
 
     /// UDP port the FRI client binds; 0 picks a free one (printed at start).
     #[arg(long, value_name = "N", default_value_t = common::fri::DEFAULT_PORT)]
@@ -48,6 +66,12 @@ pub struct RunArgs {
     /// Give up after this many seconds of wall time.
     #[arg(long, value_name = "SECONDS")]
     pub timeout: Option<f64>,
+
+    /// Remotely set parameters persist in this TOML overlay and are applied over
+    /// the configuration on start (a missing file is an empty overlay)
+    /// [default: not persisted].
+    #[arg(long, value_name = "FILE")]
+    pub params_file: Option<PathBuf>,
 }
 
 impl RunArgs {
@@ -60,6 +84,8 @@ impl RunArgs {
             || self.record.is_some()
             || self.robot.is_some()
             || self.timeout.is_some()
+            || self.params_file.is_some()
+            || self.no_link
     }
 }
 
@@ -72,6 +98,8 @@ pub enum RunError {
     },
     #[error(transparent)]
     Config(#[from] ConfigError),
+    #[error("parameter overlay {0}")]
+    Params(#[from] OverlayError),
     #[error("robot model: {0}")]
     Model(#[from] ModelError),
     #[error("targets file {path}: {source}")]
@@ -85,6 +113,8 @@ pub enum RunError {
     },
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
+    #[error("the Zenoh link: {0}")]
+    Link(String),
 }
 
 fn read(path: &Path) -> Result<String, RunError> {
@@ -98,7 +128,10 @@ fn read(path: &Path) -> Result<String, RunError> {
 pub fn settings(common: &CommonArgs, args: &RunArgs) -> Result<RunSettings, RunError> {
     let config_path = common.config_path("edge.toml");
     let edge_toml = read(&config_path)?;
-    let config = EdgeConfig::parse(&edge_toml, &config_path)?;
+    let mut params = Params::new(EdgeConfig::parse(&edge_toml, &config_path)?);
+    if let Some(path) = &args.params_file {
+        params.load_overlay(path)?;
+    }
     let robot_path = args.robot.clone().unwrap_or_else(|| {
         config_path
             .parent()
@@ -113,12 +146,39 @@ pub fn settings(common: &CommonArgs, args: &RunArgs) -> Result<RunSettings, RunE
     };
     let model = RobotModel::from_config(&robot)?;
     Ok(RunSettings {
-        config,
+        params,
+        params_file: args.params_file.clone(),
         texts,
         model,
         fri_port: args.fri_port,
         record: args.record.clone(),
     })
+}
+
+/// How long the link stays up after the run, so the last state and events reach
+/// the station.
+const LINGER: Duration = Duration::from_millis(300);
+
+fn open_link(
+    common: &CommonArgs,
+    settings: NodeSettingsDraft,
+    running: &mut Running,
+) -> Result<LinkNode, RunError> {
+    let settings = NodeSettings {
+        robot: settings.robot?,
+        link: settings.link,
+        params: settings.params,
+        params_file: settings.params_file,
+    };
+    let config = peer_config(common, Role::Hub).map_err(|e| RunError::Link(e.to_string()))?;
+    let session = zenoh::open(config)
+        .wait()
+        .map_err(|e| RunError::Link(format!("cannot open the session: {e}")))?;
+    let events = running
+        .take_events()
+        .ok_or_else(|| RunError::Link("the events were already taken".into()))?;
+    LinkNode::start(session, settings, running.controls(), events)
+        .map_err(|e| RunError::Link(e.to_string()))
 }
 
 pub fn load_targets(path: &Path) -> Result<TargetSet, RunError> {
@@ -144,17 +204,33 @@ pub fn run(
     };
     let settings = settings(common, args)?;
     let targets = args.targets.as_deref().map(load_targets).transpose()?;
+    let node_settings = (!args.no_link).then(|| NodeSettingsDraft {
+        robot: RobotId::new(&common.robot_id).map_err(|e| RunError::Link(e.to_string())),
+        link: settings.params.config().link.clone(),
+        params: settings.params.clone(),
+        params_file: settings.params_file.clone(),
+    });
     let mut running = Running::start(settings)?;
+    let node = match node_settings {
+        Some(node_settings) => Some(open_link(common, node_settings, &mut running)?),
+        None => None,
+    };
     stop(running.stop_flag());
     on_start(running.port());
+    let starts_itself = targets.is_some();
     if let Some(targets) = targets {
         running.send_targets(targets)?;
     }
-    if args.once {
+    if args.once && starts_itself {
         running.send_command(TaskCommand::Start)?;
     }
     running.wait(args.once, timeout, on_state);
     let report = running.finish()?;
+    if let Some(node) = node {
+        // The station hears the outcome in the last states before the link closes.
+        std::thread::sleep(LINGER);
+        node.stop();
+    }
     if let Some(path) = &args.summary_json {
         let json = serde_json::to_string_pretty(&report.summary)
             .expect("the summary has only plain fields");

@@ -9,7 +9,7 @@ pub mod sink;
 
 use std::net::{Ipv4Addr, UdpSocket};
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -19,8 +19,9 @@ use common::model::RobotModel;
 use crossbeam_utils::atomic::AtomicCell;
 
 use crate::config::EdgeConfig;
-use crate::cycle::{Edge, EdgeError, TaskCommand};
+use crate::cycle::{Edge, EdgeError, Event, LinkState, TaskCommand};
 use crate::fri_loop::{FriLoop, LoopChannels, LoopReport};
+use crate::params::Params;
 use crate::recorder::{FlightRecorder, RecorderError, Topic, proto};
 use crate::summary::{Summary, SummaryBuilder};
 use channels::{INBOUND_RING_CAPACITY, Inbound, LOG_RING_CAPACITY, Status, StatusCell};
@@ -53,7 +54,11 @@ pub struct ConfigTexts {
 }
 
 pub struct RunSettings {
-    pub config: EdgeConfig,
+    /// The configuration the edge starts with (the file and the overlay), and
+    /// its version: what a remote set starts from.
+    pub params: Params,
+    /// Where applied sets persist; `None`: they are not persisted.
+    pub params_file: Option<PathBuf>,
     pub texts: ConfigTexts,
     pub model: RobotModel,
     /// 0 picks a free port.
@@ -62,9 +67,57 @@ pub struct RunSettings {
 }
 
 /// A started edge: the RT and sink threads run until [`Running::finish`].
+/// What other threads (the Zenoh link) hold to steer a running edge: cheap to
+/// clone, never blocks the RT thread (the lock guards only the producer end).
+#[derive(Clone)]
+pub struct Controls {
+    inbound: Arc<Mutex<rtrb::Producer<Inbound>>>,
+    status: StatusCell,
+}
+
+impl Controls {
+    pub fn status(&self) -> Status {
+        self.status.load()
+    }
+
+    fn push(&self, item: Inbound) -> Result<(), RuntimeError> {
+        let mut inbound = self.inbound.lock().unwrap_or_else(|p| p.into_inner());
+        inbound.push(item).map_err(|_| RuntimeError::InboundFull)
+    }
+
+    pub fn send_targets(&self, targets: TargetSet) -> Result<(), RuntimeError> {
+        self.push(Inbound::Targets(Box::new(targets)))
+    }
+
+    /// Retuned parameters (from [`Params::set`]): applied between two steps and
+    /// recorded with their version.
+    pub fn send_config(&self, config: EdgeConfig, version: u64) -> Result<(), RuntimeError> {
+        self.push(Inbound::Config {
+            config: Box::new(config),
+            version,
+        })
+    }
+
+    pub fn send_command(&self, command: TaskCommand) -> Result<(), RuntimeError> {
+        self.push(Inbound::Command(command))
+    }
+
+    pub fn send_link(&self, state: LinkState) -> Result<(), RuntimeError> {
+        self.push(Inbound::Link(state))
+    }
+}
+
+/// An event as the sink forwards it: the cycle and robot time it happened at.
+pub type ForwardedEvent = (u64, u64, Event);
+
+/// Events kept for a link that has not attached yet; beyond, they are dropped
+/// (the flight log keeps them all).
+pub const EVENT_FORWARD_CAPACITY: usize = 4096;
+
 pub struct Running {
     port: u16,
-    inbound: rtrb::Producer<Inbound>,
+    controls: Controls,
+    events: Option<std::sync::mpsc::Receiver<ForwardedEvent>>,
     status: StatusCell,
     stop: Arc<AtomicBool>,
     sink_done: Arc<AtomicBool>,
@@ -101,6 +154,7 @@ impl Running {
                         edge_toml: texts.edge_toml.clone(),
                         robot_toml: texts.robot_toml.clone(),
                         urdf: texts.urdf.clone(),
+                        params_toml: settings.params.overlay_toml(),
                     },
                 )?;
                 Some(r)
@@ -109,7 +163,7 @@ impl Running {
         };
         // Probe before the RT thread counts, so the probe's own count is not mixed in.
         let counter_installed = common::alloc_count::counter_installed();
-        let edge = Edge::new(&settings.config, settings.model)?;
+        let edge = Edge::new(settings.params.config(), settings.model)?;
         let (log_tx, log_rx) = rtrb::RingBuffer::new(LOG_RING_CAPACITY);
         let (inbound_tx, inbound_rx) = rtrb::RingBuffer::new(INBOUND_RING_CAPACITY);
         let status: StatusCell = Arc::new(AtomicCell::new(Status::default()));
@@ -127,7 +181,14 @@ impl Running {
         )
         .map_err(RuntimeError::Socket)?;
         let port = fri.port();
-        let sink = Sink::new(log_rx, recorder, SummaryBuilder::default());
+        let (events_tx, events_rx) = std::sync::mpsc::sync_channel(EVENT_FORWARD_CAPACITY);
+        let sink = Sink::new(
+            log_rx,
+            recorder,
+            SummaryBuilder::default(),
+            settings.params.config().clone(),
+            events_tx,
+        );
         let done = sink_done.clone();
         let sink = std::thread::Builder::new()
             .name("edge-recorder".into())
@@ -139,7 +200,11 @@ impl Running {
             .map_err(|e| RuntimeError::Spawn("RT", e))?;
         Ok(Running {
             port,
-            inbound: inbound_tx,
+            controls: Controls {
+                inbound: Arc::new(Mutex::new(inbound_tx)),
+                status: status.clone(),
+            },
+            events: Some(events_rx),
             status,
             stop,
             sink_done,
@@ -163,16 +228,27 @@ impl Running {
         self.stop.clone()
     }
 
+    pub fn controls(&self) -> Controls {
+        self.controls.clone()
+    }
+
+    /// Every event from the start of the run on, once (for the Zenoh link).
+    pub fn take_events(&mut self) -> Option<std::sync::mpsc::Receiver<ForwardedEvent>> {
+        self.events.take()
+    }
+
     pub fn send_targets(&mut self, targets: TargetSet) -> Result<(), RuntimeError> {
-        self.inbound
-            .push(Inbound::Targets(Box::new(targets)))
-            .map_err(|_| RuntimeError::InboundFull)
+        self.controls.send_targets(targets)
+    }
+
+    /// Retuned parameters (from [`Params::set`]): applied between two steps and
+    /// recorded with their version.
+    pub fn send_config(&mut self, config: EdgeConfig, version: u64) -> Result<(), RuntimeError> {
+        self.controls.send_config(config, version)
     }
 
     pub fn send_command(&mut self, command: TaskCommand) -> Result<(), RuntimeError> {
-        self.inbound
-            .push(Inbound::Command(command))
-            .map_err(|_| RuntimeError::InboundFull)
+        self.controls.send_command(command)
     }
 
     /// Waits until the task ends (when `until_outcome`), the stop flag is set, or

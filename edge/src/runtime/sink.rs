@@ -6,6 +6,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use crate::config::EdgeConfig;
 use crate::recorder::{FlightRecorder, RecorderError, Topic, proto};
 use crate::runtime::channels::LogItem;
 use crate::summary::{Observation, SummaryBuilder};
@@ -28,19 +29,28 @@ pub struct Sink {
     recorder: Option<FileRecorder>,
     summary: SummaryBuilder,
     recorder_error: Option<RecorderError>,
+    /// The configuration in force, to record what each change changed.
+    config: EdgeConfig,
+    /// Events on to the Zenoh link.
+    events: std::sync::mpsc::SyncSender<crate::runtime::ForwardedEvent>,
 }
 
 impl Sink {
+    /// `config` is the one the controller starts with.
     pub fn new(
         log: rtrb::Consumer<LogItem>,
         recorder: Option<FileRecorder>,
         summary: SummaryBuilder,
+        config: EdgeConfig,
+        events: std::sync::mpsc::SyncSender<crate::runtime::ForwardedEvent>,
     ) -> Self {
         Sink {
+            events,
             log,
             recorder,
             summary,
             recorder_error: None,
+            config,
         }
     }
 
@@ -95,6 +105,8 @@ impl Sink {
                 });
             }
             LogItem::Event { cycle, t_ns, event } => {
+                // Full or unread: the link gets what it can, the log gets all.
+                let _ = self.events.try_send((cycle, t_ns, event));
                 let message = crate::recorder::event_message(cycle, t_ns, &event);
                 self.with_recorder(|r| r.write(Topic::Event, t_ns, &message));
             }
@@ -123,6 +135,37 @@ impl Sink {
                     command: crate::recorder::command_name(command).to_string(),
                 };
                 self.with_recorder(|r| r.write(Topic::Command, t_ns, &message));
+            }
+            LogItem::Link { cycle, t_ns, state } => {
+                let message = proto::Command {
+                    cycle,
+                    t_ns,
+                    command: crate::recorder::link_command_name(state),
+                };
+                self.with_recorder(|r| r.write(Topic::Command, t_ns, &message));
+            }
+            LogItem::Config {
+                cycle,
+                t_ns,
+                version,
+                config,
+            } => {
+                let changes = crate::params::diff(&self.config, &config)
+                    .into_iter()
+                    .map(|(key, old, new)| proto::ParamValue {
+                        key: key.to_string(),
+                        old,
+                        new,
+                    })
+                    .collect();
+                self.config = *config;
+                let message = proto::ParamChange {
+                    cycle,
+                    t_ns,
+                    version,
+                    changes,
+                };
+                self.with_recorder(|r| r.write(Topic::Params, t_ns, &message));
             }
             LogItem::Stats(status) => {
                 let c = status.counters;

@@ -156,6 +156,7 @@ fn run_experiment(bins: &Binaries, name: &str, speed: &str, dir: &Path) -> Resul
             .arg("--targets")
             .arg(&targets)
             .arg("--once")
+            .arg("--no-link")
             .arg("--fri-port")
             .arg(port.to_string())
             .arg("--summary-json")

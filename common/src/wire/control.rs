@@ -1,0 +1,233 @@
+//! Checks of the supervision messages between edge and station: what a receiver
+//! may rely on once [`decode`](super::decode) accepted one.
+
+use super::{
+    Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, Heartbeat, ParamsRequest,
+    TargetsRequest, TaskCommandKind, WireError, WireMessage,
+};
+
+/// A request id is printable and short, so it can be logged and kept as a key.
+const MAX_REQUEST_ID: usize = 128;
+/// Far more than the edge's table; bounds what one request can make it check.
+const MAX_PARAMS: usize = 256;
+
+fn request_id(message: &'static str, id: &str) -> Result<(), WireError> {
+    if id.is_empty() {
+        return Err(WireError::MissingField {
+            message,
+            field: "request_id",
+        });
+    }
+    if id.len() > MAX_REQUEST_ID || id.chars().any(char::is_control) {
+        return Err(WireError::OutOfRange {
+            message,
+            field: "request_id",
+            reason: "must be 1 to 128 printable characters",
+        });
+    }
+    Ok(())
+}
+
+fn finite(message: &'static str, field: &'static str, values: &[f64]) -> Result<(), WireError> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(WireError::NonFinite { message, field })
+    }
+}
+
+fn length(
+    message: &'static str,
+    field: &'static str,
+    values: &[f64],
+    n: usize,
+    reason: &'static str,
+) -> Result<(), WireError> {
+    if values.len() == n {
+        Ok(())
+    } else {
+        Err(WireError::OutOfRange {
+            message,
+            field,
+            reason,
+        })
+    }
+}
+
+impl WireMessage for EdgeState {
+    const NAME: &'static str = "edge state";
+    const SCHEMA_VERSION: u32 = 1;
+
+    fn schema_version(&self) -> u32 {
+        self.schema_version
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        let m = Self::NAME;
+        length(m, "stiffness", &self.stiffness, 6, "must hold 6 values")?;
+        length(m, "damping", &self.damping, 6, "must hold 6 values")?;
+        length(m, "f_ext", &self.f_ext, 6, "must hold 6 values")?;
+        length(m, "q", &self.q, 7, "must hold 7 values")?;
+        finite(m, "stiffness", &self.stiffness)?;
+        finite(m, "damping", &self.damping)?;
+        finite(m, "f_ext", &self.f_ext)?;
+        finite(m, "q", &self.q)?;
+        for (field, pose) in [("tcp", &self.tcp), ("tcp_desired", &self.tcp_desired)] {
+            super::messages::pose(m, field, pose.as_ref())?;
+        }
+        Ok(())
+    }
+}
+
+impl WireMessage for Heartbeat {
+    const NAME: &'static str = "heartbeat";
+    const SCHEMA_VERSION: u32 = 1;
+
+    fn schema_version(&self) -> u32 {
+        self.schema_version
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        Ok(())
+    }
+}
+
+impl WireMessage for EdgeEvent {
+    const NAME: &'static str = "edge event";
+    const SCHEMA_VERSION: u32 = 1;
+
+    fn schema_version(&self) -> u32 {
+        self.schema_version
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        if self.kind.is_empty() {
+            return Err(WireError::MissingField {
+                message: Self::NAME,
+                field: "kind",
+            });
+        }
+        Ok(())
+    }
+}
+
+impl WireMessage for EventHistory {
+    const NAME: &'static str = "event history";
+    const SCHEMA_VERSION: u32 = 1;
+
+    fn schema_version(&self) -> u32 {
+        self.schema_version
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        for event in &self.events {
+            event.check()?;
+        }
+        if self.events.windows(2).any(|w| w[1].seq <= w[0].seq) {
+            return Err(WireError::OutOfRange {
+                message: Self::NAME,
+                field: "events",
+                reason: "must be in increasing seq order",
+            });
+        }
+        Ok(())
+    }
+}
+
+impl WireMessage for CommandRequest {
+    const NAME: &'static str = "command request";
+    const SCHEMA_VERSION: u32 = 1;
+
+    fn schema_version(&self) -> u32 {
+        self.schema_version
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        request_id(Self::NAME, &self.request_id)?;
+        match TaskCommandKind::try_from(self.command) {
+            Ok(TaskCommandKind::Unspecified) | Err(_) => Err(WireError::OutOfRange {
+                message: Self::NAME,
+                field: "command",
+                reason: "must be start, pause, resume or abort",
+            }),
+            Ok(_) => Ok(()),
+        }
+    }
+}
+
+impl WireMessage for TargetsRequest {
+    const NAME: &'static str = "targets request";
+    const SCHEMA_VERSION: u32 = 1;
+
+    fn schema_version(&self) -> u32 {
+        self.schema_version
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        request_id(Self::NAME, &self.request_id)?;
+        let set = self.targets.as_ref().ok_or(WireError::MissingField {
+            message: Self::NAME,
+            field: "targets",
+        })?;
+        crate::geometry::TargetSet::try_from(set).map(|_| ())
+    }
+}
+
+impl WireMessage for ParamsRequest {
+    const NAME: &'static str = "params request";
+    const SCHEMA_VERSION: u32 = 1;
+
+    fn schema_version(&self) -> u32 {
+        self.schema_version
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        request_id(Self::NAME, &self.request_id)?;
+        if self.set.len() > MAX_PARAMS {
+            return Err(WireError::OutOfRange {
+                message: Self::NAME,
+                field: "set",
+                reason: "holds more than 256 values",
+            });
+        }
+        // Non-finite values are the edge's to refuse by key, with the key's range.
+        Ok(())
+    }
+}
+
+impl WireMessage for Ack {
+    const NAME: &'static str = "acknowledgement";
+    const SCHEMA_VERSION: u32 = 1;
+
+    fn schema_version(&self) -> u32 {
+        self.schema_version
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        request_id(Self::NAME, &self.request_id)
+    }
+}
+
+impl TaskCommandKind {
+    /// The operator's word for it.
+    pub fn word(self) -> &'static str {
+        match self {
+            TaskCommandKind::Unspecified => "unspecified",
+            TaskCommandKind::Start => "start",
+            TaskCommandKind::Pause => "pause",
+            TaskCommandKind::Resume => "resume",
+            TaskCommandKind::Abort => "abort",
+        }
+    }
+
+    pub fn from_word(word: &str) -> Option<Self> {
+        [
+            TaskCommandKind::Start,
+            TaskCommandKind::Pause,
+            TaskCommandKind::Resume,
+            TaskCommandKind::Abort,
+        ]
+        .into_iter()
+        .find(|k| k.word() == word)
+    }
+}

@@ -1,0 +1,88 @@
+//! `[link]` of the edge's configuration: the Zenoh side's rates, the link
+//! monitor's thresholds and what the task does when the station is gone.
+
+use serde::{Deserialize, Serialize};
+
+use common::config::{Validate, Validator};
+use common::cloud::BudgetParams;
+use common::monitor::MonitorConfig;
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkConfig {
+    /// State messages per second to the station.
+    pub state_rate_hz: f64,
+    /// Events the edge keeps for a station that reconnects.
+    pub event_cache: usize,
+    /// Targets older than this are not moved into contact on, s; a link that
+    /// returns after longer asks for re-perception.
+    pub target_valid_s: f64,
+    /// Judged on the station's heartbeats.
+    pub heartbeat: MonitorConfig,
+    pub policy: LinkPolicy,
+    pub camera: CameraForward,
+}
+
+/// What of the camera crosses the link: reduced clouds of the workspace, never
+/// full frames.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraForward {
+    /// Workspace box in the base frame, m: only returns inside it are sent.
+    pub box_min: [f64; 3],
+    pub box_max: [f64; 3],
+    /// Voxel of the one-off cloud a station asks for to perceive on, m.
+    pub snapshot_voxel_m: f64,
+    /// The stream's budget; its voxel adapts within the bounds.
+    pub budget: BudgetParams,
+}
+
+/// What a LOST link does to the task, per phase. The robot's safety never
+/// depends on it: the safety layer runs whatever the link does.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkPolicy {
+    /// Reach and Adjust, before the hand holds anything.
+    pub approach: OnLoss,
+    /// Grasp to Place Down, with the object in the hand.
+    pub grasped: OnLoss,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnLoss {
+    /// Go on as if the link were there.
+    Continue,
+    /// Hold still, compliant, until the link returns; then resume.
+    Hold,
+    /// Hold still briefly, then Homing: the task ends aborted.
+    Home,
+}
+
+impl Validate for LinkConfig {
+    fn validate(&self, v: &mut Validator) {
+        v.range("state_rate_hz", self.state_rate_hz, 1.0, 1000.0, "Hz");
+        v.range("event_cache", self.event_cache as f64, 16.0, 100_000.0, "events");
+        v.range("target_valid_s", self.target_valid_s, 1.0, 3600.0, "s");
+        v.nested("heartbeat", &self.heartbeat);
+        v.nested("camera", &self.camera);
+    }
+}
+
+impl Validate for CameraForward {
+    fn validate(&self, v: &mut Validator) {
+        v.range_each("box_min", &self.box_min, -10.0, 10.0, "m");
+        v.range_each("box_max", &self.box_max, -10.0, 10.0, "m");
+        if (0..3).any(|i| self.box_max[i] <= self.box_min[i]) {
+            v.error("box_max", "must exceed box_min on every axis");
+        }
+        v.range(
+            "snapshot_voxel_m",
+            self.snapshot_voxel_m,
+            common::cloud::MIN_VOXEL_M,
+            0.1,
+            "m",
+        );
+        v.nested("budget", &self.budget);
+    }
+}

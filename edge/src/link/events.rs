@@ -1,0 +1,132 @@
+//! The edge's events as the station sees them: one gap-free sequence per run,
+//! and a bounded cache a reconnecting station recovers what it missed from.
+//! Sans-IO.
+
+use std::collections::VecDeque;
+
+use common::wire::{EdgeEvent, EventHistory, WireMessage};
+
+use crate::cycle::Event;
+
+/// Numbers events and keeps the newest `capacity` of them.
+#[derive(Debug)]
+pub struct EventLog {
+    capacity: usize,
+    next_seq: u64,
+    cache: VecDeque<EdgeEvent>,
+}
+
+impl EventLog {
+    pub fn new(capacity: usize) -> Self {
+        EventLog {
+            capacity: capacity.max(1),
+            next_seq: 1,
+            cache: VecDeque::new(),
+        }
+    }
+
+    /// Sequence number of the newest event, 0 before the first.
+    pub fn last_seq(&self) -> u64 {
+        self.next_seq - 1
+    }
+
+    /// Numbers and caches one event; returns it for publishing.
+    pub fn push(&mut self, stamp_ns: u64, kind: &str, text: String, from: &str, to: &str) -> &EdgeEvent {
+        let event = EdgeEvent {
+            schema_version: EdgeEvent::SCHEMA_VERSION,
+            seq: self.next_seq,
+            stamp_ns,
+            kind: kind.to_owned(),
+            text,
+            from: from.to_owned(),
+            to: to.to_owned(),
+        };
+        self.next_seq += 1;
+        if self.cache.len() == self.capacity {
+            self.cache.pop_front();
+        }
+        self.cache.push_back(event);
+        self.cache.back().expect("just pushed")
+    }
+
+    /// A controller event, named as the flight log names it.
+    pub fn push_controller(&mut self, stamp_ns: u64, event: &Event) -> &EdgeEvent {
+        let (from, to) = match event {
+            Event::StateChanged { from, to, .. } => (from.name(), to.name()),
+            _ => ("", ""),
+        };
+        self.push(stamp_ns, kind(event), format!("{event:?}"), from, to)
+    }
+
+    /// The cached events after `after_seq`, oldest first.
+    pub fn history(&self, after_seq: u64) -> EventHistory {
+        EventHistory {
+            schema_version: EventHistory::SCHEMA_VERSION,
+            events: self
+                .cache
+                .iter()
+                .filter(|e| e.seq > after_seq)
+                .cloned()
+                .collect(),
+            oldest_seq: self.cache.front().map_or(self.next_seq, |e| e.seq),
+        }
+    }
+}
+
+/// The machine-readable kind of a controller event.
+pub fn kind(event: &Event) -> &'static str {
+    match event {
+        Event::StateChanged { .. } => "state",
+        Event::SafetyTrip { .. } => "safety_trip",
+        Event::SafetyLimit { .. } => "safety_limit",
+        Event::Fault { .. } => "fault",
+        Event::TaskEnded { .. } => "task_ended",
+        Event::ReperceiveRequested { .. } => "reperceive",
+        Event::GraspConfirmed { .. } => "grasp_confirmed",
+        Event::ObjectLost { .. } => "object_lost",
+        Event::GroundContact { .. } => "ground_contact",
+        Event::CommandingChanged { .. } => "commanding",
+        Event::CommandIgnored { .. } => "command_ignored",
+        Event::TargetsAccepted { .. } => "targets_accepted",
+        Event::LinkChanged { .. } => "link",
+        Event::LinkPolicy { .. } => "link_policy",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fsm::FsmState;
+
+    #[test]
+    fn sequence_is_gap_free_and_history_returns_what_followed() {
+        let mut log = EventLog::new(3);
+        for i in 0..5 {
+            log.push(i, "params", format!("set {i}"), "", "");
+        }
+        assert_eq!(log.last_seq(), 5);
+        let h = log.history(3);
+        let seqs: Vec<u64> = h.events.iter().map(|e| e.seq).collect();
+        assert_eq!(seqs, [4, 5]);
+        // Only three are kept: a station that missed more learns where it starts.
+        let all = log.history(0);
+        assert_eq!(all.events.len(), 3);
+        assert_eq!(all.oldest_seq, 3);
+        assert!(all.check().is_ok());
+    }
+
+    #[test]
+    fn state_changes_carry_both_states() {
+        let mut log = EventLog::new(8);
+        let e = log.push_controller(
+            7,
+            &Event::StateChanged {
+                t_ns: 7,
+                from: FsmState::Reach,
+                to: FsmState::Adjust,
+            },
+        );
+        assert_eq!((e.kind.as_str(), e.from.as_str(), e.to.as_str()), ("state", "Reach", "Adjust"));
+        assert_eq!(e.stamp_ns, 7);
+    }
+}

@@ -1,0 +1,5 @@
+//! The edge's side of the Zenoh link to the station.
+
+pub mod config;
+pub mod events;
+pub mod node;

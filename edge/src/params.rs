@@ -1,0 +1,782 @@
+//! The edge's remotely tunable parameters, sans-IO: a registry naming each one by
+//! its dotted path in `config/edge.toml` with its unit and allowed range, and
+//! [`Params`], the current configuration with a version that every applied set
+//! bumps. A set is checked whole (finite, in range, known, once, and the full
+//! [`EdgeConfig`] validation on the candidate) and applies all or nothing.
+//!
+//! Sets persist as an overlay: a TOML file holding only the keys that were set
+//! (and the version), applied over `config/edge.toml` on start.
+//!
+//! Safety limits (`[safety]`) are not remotely tunable, and neither are the
+//! state estimate's parameters (velocity filter, F_ext pseudo-inverse damping,
+//! cycle gap), which the safety layer relies on: a remote set cannot name them
+//! and [`crate::cycle::Edge::apply_config`] never takes them.
+
+use std::collections::BTreeSet;
+use std::fmt;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use common::config::{FieldError, Validate, Validator};
+use serde::Serialize;
+
+use crate::config::EdgeConfig;
+
+/// One tunable parameter and where it lives in [`EdgeConfig`].
+pub struct Param {
+    /// Dotted path in `config/edge.toml`.
+    pub key: &'static str,
+    pub unit: &'static str,
+    pub min: f64,
+    pub max: f64,
+    get: fn(&EdgeConfig) -> f64,
+    set: fn(&mut EdgeConfig, f64),
+}
+
+impl Param {
+    pub fn value(&self, cfg: &EdgeConfig) -> f64 {
+        (self.get)(cfg)
+    }
+
+    pub fn set_value(&self, cfg: &mut EdgeConfig, value: f64) {
+        (self.set)(cfg, value)
+    }
+}
+
+/// `param!(a.b.c, unit, min, max)`: the key is the field's path.
+macro_rules! param {
+    ($first:ident $(. $rest:ident)*, $unit:expr, $min:expr, $max:expr) => {
+        Param {
+            key: concat!(stringify!($first) $(, ".", stringify!($rest))*),
+            unit: $unit,
+            min: $min,
+            max: $max,
+            get: |c| c.$first $(.$rest)*,
+            set: |c, v| c.$first $(.$rest)* = v,
+        }
+    };
+}
+
+/// Every remotely tunable parameter; `EdgeConfig`'s validation takes their ranges
+/// from here. A new one is one line.
+pub const PARAMS: &[Param] = &[
+    param!(controller.stiffness_translational, "N/m", 0.0, 5000.0),
+    param!(controller.stiffness_rotational, "Nm/rad", 0.0, 500.0),
+    param!(controller.damping_ratio, "", 0.0, 2.0),
+    param!(controller.nullspace.stiffness, "Nm/rad", 0.0, 200.0),
+    param!(controller.nullspace.damping, "Nm s/rad", 0.0, 50.0),
+    param!(controller.nullspace.max_error, "rad", 0.01, 3.2),
+    param!(selftune.translation.alpha, "N/(m² s)", 0.0, 1e9),
+    param!(selftune.translation.beta, "1/(m s)", 0.0, 1e9),
+    param!(selftune.translation.k_min, "N/m", 0.0, 5000.0),
+    param!(selftune.translation.k_max, "N/m", 0.0, 5000.0),
+    param!(selftune.translation.f_max, "N", 0.0, 1000.0),
+    param!(selftune.translation.dx_max, "m", 0.0, 1.0),
+    param!(selftune.translation.bound_rate, "N/(m s)", 1.0, 1e6),
+    param!(selftune.rotation.alpha, "Nm/(rad² s)", 0.0, 1e9),
+    param!(selftune.rotation.beta, "1/(rad s)", 0.0, 1e9),
+    param!(selftune.rotation.k_min, "Nm/rad", 0.0, 5000.0),
+    param!(selftune.rotation.k_max, "Nm/rad", 0.0, 5000.0),
+    param!(selftune.rotation.f_max, "Nm", 0.0, 1000.0),
+    param!(selftune.rotation.dx_max, "rad", 0.0, 1.0),
+    param!(selftune.rotation.bound_rate, "Nm/(rad s)", 1.0, 1e6),
+    param!(selftune.filter_hz, "Hz", 0.0, 500.0),
+    param!(selftune.deadband_force, "N", 0.0, 50.0),
+    param!(selftune.deadband_torque, "Nm", 0.0, 10.0),
+    param!(fsm.motion.linear_speed, "m/s", 0.01, 1.0),
+    param!(fsm.motion.angular_speed, "rad/s", 0.01, 2.0),
+    param!(fsm.motion.min_duration_s, "s", 0.1, 60.0),
+    param!(fsm.motion.position_tolerance, "m", 0.001, 0.2),
+    param!(fsm.motion.orientation_tolerance, "rad", 0.001, 1.0),
+    param!(fsm.motion.resume_tolerance, "m", 0.001, 0.5),
+    param!(fsm.homing.settle_timeout_s, "s", 0.0, 120.0),
+    param!(fsm.reach.pre_grasp_distance, "m", 0.0, 0.5),
+    param!(fsm.reach.settle_timeout_s, "s", 0.0, 120.0),
+    param!(fsm.adjust.speed, "m/s", 0.001, 0.1),
+    param!(fsm.adjust.stiffness, "N/m", 0.0, 5000.0),
+    param!(fsm.adjust.contact_force, "N", 0.1, 50.0),
+    param!(fsm.adjust.sigmas, "", 0.0, 10.0),
+    param!(fsm.adjust.margin, "m", 0.0, 0.2),
+    param!(fsm.adjust.min_travel, "m", 0.0, 0.5),
+    param!(fsm.adjust.max_travel, "m", 0.0, 0.5),
+    param!(fsm.grasp.closed_threshold, "", 0.05, 1.0),
+    param!(fsm.grasp.timeout_s, "s", 0.1, 60.0),
+    param!(fsm.pick.lift, "m", 0.0, 0.8),
+    param!(fsm.pick.pull_back, "m", 0.0, 0.8),
+    param!(fsm.pick.speed, "m/s", 0.005, 1.0),
+    param!(fsm.pick.settle_s, "s", 0.0, 60.0),
+    param!(fsm.pick.confirm_lift, "m", 0.0, 0.8),
+    param!(fsm.pick.payload_min_force, "N", 0.1, 200.0),
+    param!(fsm.pick.lost_force, "N", 0.0, 200.0),
+    param!(fsm.pick.lost_time_s, "s", 0.0, 10.0),
+    param!(fsm.hold.duration_s, "s", 0.0, 600.0),
+    param!(fsm.place_down.tilt, "rad", 0.0, 1.6),
+    param!(fsm.place_down.lower_speed, "m/s", 0.005, 0.5),
+    param!(fsm.place_down.max_lower, "m", 0.0, 1.5),
+    param!(fsm.place_down.contact_force, "N", 0.1, 100.0),
+    param!(fsm.place_down.settle_s, "s", 0.0, 60.0),
+    param!(fsm.ungrasp.open_threshold, "", 0.0, 0.95),
+    param!(fsm.ungrasp.timeout_s, "s", 0.1, 60.0),
+    param!(fsm.ungrasp.retreat, "m", 0.0, 0.5),
+    param!(targets.max_age_s, "s", 0.0, 3600.0),
+    param!(targets.max_future_s, "s", 0.0, 10.0),
+    param!(targets.min_confidence, "", 0.0, 1.0),
+];
+
+/// The registry entry for `key`.
+pub fn find(key: &str) -> Option<&'static Param> {
+    PARAMS.iter().find(|p| p.key == key)
+}
+
+/// Copies every tunable parameter of `from` into `to`, nothing else. Allocation
+/// free, for the RT thread.
+pub fn copy_tunable(from: &EdgeConfig, to: &mut EdgeConfig) {
+    for p in PARAMS {
+        p.set_value(to, p.value(from));
+    }
+}
+
+/// The tunable parameters that differ between `old` and `new`: (key, old, new).
+pub fn diff(old: &EdgeConfig, new: &EdgeConfig) -> Vec<(&'static str, f64, f64)> {
+    PARAMS
+        .iter()
+        .map(|p| (p.key, p.value(old), p.value(new)))
+        .filter(|(_, a, b)| a.to_bits() != b.to_bits())
+        .collect()
+}
+
+/// One row of [`Params::list`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ParamEntry {
+    pub key: &'static str,
+    pub value: f64,
+    pub unit: &'static str,
+    pub min: f64,
+    pub max: f64,
+}
+
+/// Why one key of a set was refused.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rejection {
+    pub key: String,
+    pub value: f64,
+    /// The allowed range (min, max, unit); `None` for a key that is not tunable.
+    pub allowed: Option<(f64, f64, &'static str)>,
+    pub reason: String,
+}
+
+impl fmt::Display for Rejection {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "`{}` = {}: {}", self.key, self.value, self.reason)?;
+        if let Some((min, max, unit)) = self.allowed {
+            write!(f, " (allowed [{min}, {max}]")?;
+            if !unit.is_empty() {
+                write!(f, " {unit}")?;
+            }
+            write!(f, ")")?;
+        }
+        Ok(())
+    }
+}
+
+fn join(rejections: &[Rejection]) -> String {
+    rejections
+        .iter()
+        .map(Rejection::to_string)
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SetError {
+    #[error("the set was made for version {expected}, the parameters are at version {current}")]
+    VersionMismatch { expected: u64, current: u64 },
+    /// Every refused key, in the order given; nothing was applied.
+    #[error("nothing applied: {}", join(.0))]
+    Rejected(Vec<Rejection>),
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum OverlayError {
+    #[error("{file}: cannot read: {source}")]
+    Read {
+        file: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{file}: cannot write: {source}")]
+    Write {
+        file: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{file}: {message}")]
+    Parse { file: PathBuf, message: String },
+    #[error("{file}: {}", join(.rejections))]
+    Invalid {
+        file: PathBuf,
+        rejections: Vec<Rejection>,
+    },
+}
+
+/// The edge's current configuration, its version, and which keys were set (what
+/// the overlay keeps).
+#[derive(Debug, Clone)]
+pub struct Params {
+    config: EdgeConfig,
+    version: u64,
+    set_keys: BTreeSet<&'static str>,
+}
+
+impl Params {
+    /// Version 0, nothing set; `config` is valid (it was loaded).
+    pub fn new(config: EdgeConfig) -> Self {
+        Params {
+            config,
+            version: 0,
+            set_keys: BTreeSet::new(),
+        }
+    }
+
+    pub fn config(&self) -> &EdgeConfig {
+        &self.config
+    }
+
+    pub fn version(&self) -> u64 {
+        self.version
+    }
+
+    /// Every tunable parameter with its current value, in registry order.
+    pub fn list(&self) -> Vec<ParamEntry> {
+        PARAMS
+            .iter()
+            .map(|p| ParamEntry {
+                key: p.key,
+                value: p.value(&self.config),
+                unit: p.unit,
+                min: p.min,
+                max: p.max,
+            })
+            .collect()
+    }
+
+    /// Applies `changes` all or nothing if the parameters are at `if_version`
+    /// (any version when `None`); returns the new configuration and version.
+    pub fn set(
+        &mut self,
+        changes: &[(String, f64)],
+        if_version: Option<u64>,
+    ) -> Result<(EdgeConfig, u64), SetError> {
+        if let Some(expected) = if_version
+            && expected != self.version
+        {
+            return Err(SetError::VersionMismatch {
+                expected,
+                current: self.version,
+            });
+        }
+        self.apply(changes).map_err(SetError::Rejected)?;
+        self.version += 1;
+        Ok((self.config.clone(), self.version))
+    }
+
+    /// The overlay: the keys set so far with their values, and the version.
+    pub fn overlay_toml(&self) -> String {
+        let mut root = toml::Table::new();
+        let version = i64::try_from(self.version).expect("fewer than 2^63 sets");
+        root.insert("version".into(), toml::Value::Integer(version));
+        for key in &self.set_keys {
+            let value = find(key)
+                .expect("set keys are registered")
+                .value(&self.config);
+            let mut parts: Vec<&str> = key.split('.').collect();
+            let leaf = parts.pop().expect("keys are not empty");
+            let mut table = &mut root;
+            for part in parts {
+                table = table
+                    .entry(part)
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                    .as_table_mut()
+                    .expect("sections are tables");
+            }
+            table.insert(leaf.into(), toml::Value::Float(value));
+        }
+        let body = toml::to_string(&root).expect("a table of numbers serializes");
+        format!(
+            "# Parameters set remotely, applied over edge.toml on start; written by the edge.\n{body}"
+        )
+    }
+
+    /// Applies an overlay's keys (checked as a set is) and takes its version.
+    pub fn apply_overlay(&mut self, text: &str, file: &Path) -> Result<(), OverlayError> {
+        let parse_error = |message: String| OverlayError::Parse {
+            file: file.to_owned(),
+            message,
+        };
+        let mut root: toml::Table = toml::from_str(text).map_err(|e| parse_error(e.to_string()))?;
+        let version = match root.remove("version") {
+            Some(toml::Value::Integer(v)) => {
+                u64::try_from(v).map_err(|_| parse_error(format!("version {v} is negative")))?
+            }
+            Some(other) => return Err(parse_error(format!("version {other} is not an integer"))),
+            None => return Err(parse_error("no `version`".into())),
+        };
+        let mut changes = Vec::new();
+        let mut rejections = Vec::new();
+        flatten(&root, "", &mut changes, &mut rejections);
+        // Checked on a copy so the numbers are checked too when some key is not
+        // a number, and nothing applies unless all do.
+        let mut next = self.clone();
+        if let Err(refused) = next.apply(&changes) {
+            rejections.extend(refused);
+        }
+        if !rejections.is_empty() {
+            return Err(OverlayError::Invalid {
+                file: file.to_owned(),
+                rejections,
+            });
+        }
+        next.version = version;
+        *self = next;
+        Ok(())
+    }
+
+    /// Reads and applies the overlay at `path`; a missing file is an empty
+    /// overlay (nothing has been set yet).
+    pub fn load_overlay(&mut self, path: &Path) -> Result<(), OverlayError> {
+        match std::fs::read_to_string(path) {
+            Ok(text) => self.apply_overlay(&text, path),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+            Err(source) => Err(OverlayError::Read {
+                file: path.to_owned(),
+                source,
+            }),
+        }
+    }
+
+    /// Writes the overlay atomically: a temporary file beside `path`, synced,
+    /// then renamed over it, so a crash leaves the old overlay or the new one.
+    pub fn save_overlay(&self, path: &Path) -> Result<(), OverlayError> {
+        let write_error = |source| OverlayError::Write {
+            file: path.to_owned(),
+            source,
+        };
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        let temp = path.with_file_name(format!(".{name}.tmp"));
+        let mut file = std::fs::File::create(&temp).map_err(write_error)?;
+        file.write_all(self.overlay_toml().as_bytes())
+            .and_then(|()| file.sync_all())
+            .map_err(write_error)?;
+        std::fs::rename(&temp, path).map_err(write_error)
+    }
+
+    /// Checks `changes` and applies them all, or returns every refused key.
+    fn apply(&mut self, changes: &[(String, f64)]) -> Result<(), Vec<Rejection>> {
+        let mut rejections = Vec::new();
+        let mut accepted: Vec<(&'static Param, f64)> = Vec::new();
+        for (i, (key, value)) in changes.iter().enumerate() {
+            // A repeated key is named once, at its first place.
+            if changes[..i].iter().any(|(k, _)| k == key) {
+                continue;
+            }
+            let param = find(key);
+            let duplicate = changes[i + 1..].iter().any(|(k, _)| k == key);
+            let reason = match param {
+                _ if duplicate => "given more than once",
+                None if key.starts_with("safety.") => "safety limits are not remotely tunable",
+                None => "not a tunable parameter",
+                Some(_) if !value.is_finite() => "not a finite number",
+                Some(p) => {
+                    accepted.push((p, *value));
+                    continue;
+                }
+            };
+            rejections.push(rejection(key, *value, param, reason.into()));
+        }
+        let mut candidate = self.config.clone();
+        for (p, value) in &accepted {
+            p.set_value(&mut candidate, *value);
+        }
+        let errors = validate(&candidate);
+        if !errors.is_empty() {
+            // A candidate's error is laid on each key that gives it alone, or, when
+            // no key does (two keys that only clash together), on every key.
+            let alone: Vec<Vec<FieldError>> = accepted
+                .iter()
+                .map(|(p, value)| {
+                    let mut one = self.config.clone();
+                    p.set_value(&mut one, *value);
+                    validate(&one)
+                })
+                .collect();
+            let mut reasons = vec![Vec::new(); accepted.len()];
+            for e in &errors {
+                let causes: Vec<usize> = (0..accepted.len())
+                    .filter(|&i| alone[i].iter().any(|a| a.field == e.field))
+                    .collect();
+                let causes = if causes.is_empty() {
+                    (0..accepted.len()).collect()
+                } else {
+                    causes
+                };
+                for i in causes {
+                    reasons[i].push(if e.field == accepted[i].0.key {
+                        e.message.clone()
+                    } else {
+                        format!("breaks `{}`: {}", e.field, e.message)
+                    });
+                }
+            }
+            for ((p, value), reasons) in accepted.iter().zip(reasons) {
+                if !reasons.is_empty() {
+                    rejections.push(rejection(p.key, *value, Some(p), reasons.join("; ")));
+                }
+            }
+        }
+        if !rejections.is_empty() {
+            rejections.sort_by_key(|r| changes.iter().position(|(k, _)| *k == r.key));
+            return Err(rejections);
+        }
+        self.config = candidate;
+        self.set_keys.extend(accepted.iter().map(|(p, _)| p.key));
+        Ok(())
+    }
+}
+
+fn rejection(key: &str, value: f64, param: Option<&Param>, reason: String) -> Rejection {
+    Rejection {
+        key: key.to_string(),
+        value,
+        allowed: param.map(|p| (p.min, p.max, p.unit)),
+        reason,
+    }
+}
+
+fn validate(cfg: &EdgeConfig) -> Vec<FieldError> {
+    let mut v = Validator::new();
+    cfg.validate(&mut v);
+    v.finish()
+}
+
+/// The overlay's numbers as (dotted key, value); anything else is refused.
+fn flatten(
+    table: &toml::Table,
+    prefix: &str,
+    out: &mut Vec<(String, f64)>,
+    rejections: &mut Vec<Rejection>,
+) {
+    for (name, value) in table {
+        let key = if prefix.is_empty() {
+            name.clone()
+        } else {
+            format!("{prefix}.{name}")
+        };
+        match value {
+            toml::Value::Table(inner) => flatten(inner, &key, out, rejections),
+            toml::Value::Float(v) => out.push((key, *v)),
+            toml::Value::Integer(v) => out.push((key, *v as f64)),
+            other => {
+                let allowed = find(&key).map(|p| (p.min, p.max, p.unit));
+                rejections.push(Rejection {
+                    key,
+                    value: f64::NAN,
+                    allowed,
+                    reason: format!("{other} is not a number"),
+                });
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::tests::sample;
+
+    fn set(key: &str, value: f64) -> (String, f64) {
+        (key.to_string(), value)
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("edge-params-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("scratch folder");
+        dir
+    }
+
+    fn rejected(err: SetError) -> Vec<Rejection> {
+        match err {
+            SetError::Rejected(r) => r,
+            other => panic!("expected rejections, got {other}"),
+        }
+    }
+
+    #[test]
+    fn list_names_every_tunable_key_with_its_value_and_range() {
+        let params = Params::new(sample());
+        let list = params.list();
+        let entry = |key: &str| list.iter().find(|e| e.key == key);
+        let alpha = entry("selftune.translation.alpha").expect("alpha is listed");
+        assert_eq!((alpha.value, alpha.min, alpha.max), (200000.0, 0.0, 1e9));
+        assert_eq!(alpha.unit, "N/(m² s)");
+        let speed = entry("fsm.motion.linear_speed").expect("listed");
+        assert_eq!((speed.value, speed.min, speed.max), (0.08, 0.01, 1.0));
+        for key in [
+            "selftune.rotation.dx_max",
+            "selftune.translation.bound_rate",
+            "selftune.deadband_torque",
+            "controller.nullspace.damping",
+            "fsm.adjust.contact_force",
+            "targets.min_confidence",
+        ] {
+            assert!(entry(key).is_some(), "{key} is listed");
+        }
+        assert!(list.iter().all(|e| !e.key.starts_with("safety.")));
+        assert!(list.iter().all(|e| e.min <= e.value && e.value <= e.max));
+    }
+
+    #[test]
+    fn keys_are_the_dotted_paths_of_the_file() {
+        let file: toml::Table = toml::from_str(crate::config::tests::SAMPLE).expect("toml");
+        let cfg = sample();
+        for p in PARAMS {
+            let mut value = &toml::Value::Table(file.clone());
+            for part in p.key.split('.') {
+                value = value
+                    .get(part)
+                    .unwrap_or_else(|| panic!("{} is in the file", p.key));
+            }
+            let in_file = value.as_float().or(value.as_integer().map(|i| i as f64));
+            assert_eq!(in_file, Some(p.value(&cfg)), "{}", p.key);
+        }
+    }
+
+    #[test]
+    fn a_set_in_range_applies_and_bumps_the_version() {
+        let mut params = Params::new(sample());
+        let (cfg, version) = params
+            .set(
+                &[
+                    set("selftune.translation.alpha", 250000.0),
+                    set("fsm.motion.linear_speed", 0.1),
+                ],
+                Some(0),
+            )
+            .expect("in range");
+        assert_eq!(version, 1);
+        assert_eq!(cfg.selftune.translation.alpha, 250000.0);
+        assert_eq!(cfg.fsm.motion.linear_speed, 0.1);
+        assert_eq!(params.config(), &cfg);
+        let (_, version) = params
+            .set(&[set("targets.max_age_s", 2.0)], None)
+            .expect("in range");
+        assert_eq!(version, 2);
+        assert_eq!(params.version(), 2);
+    }
+
+    #[test]
+    fn every_bad_key_is_named_and_nothing_applies() {
+        let mut params = Params::new(sample());
+        let before = params.config().clone();
+        let err = params
+            .set(
+                &[
+                    set("selftune.translation.alpha", 300000.0),
+                    set("selftune.translation.beta", -1.0),
+                    set("controller.damping_ratio", f64::NAN),
+                    set("selftune.gain", 3.0),
+                    set("safety.torque_rate_limit", 10.0),
+                    set("fsm.pick.speed", 0.02),
+                    set("fsm.pick.speed", 0.03),
+                ],
+                Some(0),
+            )
+            .unwrap_err();
+        let text = err.to_string();
+        let r = rejected(err);
+        let keys: Vec<&str> = r.iter().map(|r| r.key.as_str()).collect();
+        assert_eq!(
+            keys,
+            [
+                "selftune.translation.beta",
+                "controller.damping_ratio",
+                "selftune.gain",
+                "safety.torque_rate_limit",
+                "fsm.pick.speed",
+            ]
+        );
+        assert_eq!(r[0].allowed, Some((0.0, 1e9, "1/(m s)")));
+        assert!(r[0].reason.contains("outside"), "{}", r[0].reason);
+        assert_eq!(r[1].reason, "not a finite number");
+        assert_eq!(r[2].allowed, None);
+        assert!(r[3].reason.contains("not remotely tunable"));
+        assert!(r[4].reason.contains("more than once"));
+        assert!(
+            text.contains("`selftune.translation.beta` = -1") && text.contains("[0, 1000000000]"),
+            "{text}"
+        );
+        assert_eq!(params.config(), &before, "nothing applied");
+        assert_eq!(params.version(), 0);
+    }
+
+    #[test]
+    fn cross_field_rules_name_the_keys_that_break_them() {
+        let mut params = Params::new(sample());
+        // k_min above the default stiffness (100 N/m) and above Adjust's.
+        let r = rejected(
+            params
+                .set(&[set("selftune.translation.k_min", 150.0)], None)
+                .unwrap_err(),
+        );
+        assert_eq!(r.len(), 1);
+        assert_eq!(r[0].key, "selftune.translation.k_min");
+        assert!(
+            r[0].reason.contains("default stiffness")
+                && r[0].reason.contains("fsm.adjust.stiffness"),
+            "{}",
+            r[0].reason
+        );
+        assert_eq!(r[0].allowed, Some((0.0, 5000.0, "N/m")));
+        // Each fine alone, together confirm_lift > lift.
+        let r = rejected(
+            params
+                .set(
+                    &[set("fsm.pick.lift", 0.1), set("fsm.pick.confirm_lift", 0.2)],
+                    None,
+                )
+                .unwrap_err(),
+        );
+        let keys: Vec<&str> = r.iter().map(|r| r.key.as_str()).collect();
+        assert_eq!(keys, ["fsm.pick.lift", "fsm.pick.confirm_lift"]);
+        assert!(r.iter().all(|r| r.reason.contains("exceeds pick.lift")));
+        assert_eq!(params.config(), &sample());
+        assert_eq!(params.version(), 0);
+        // Raising the default with the bound is consistent.
+        params
+            .set(
+                &[
+                    set("selftune.translation.k_min", 150.0),
+                    set("controller.stiffness_translational", 150.0),
+                    set("fsm.adjust.stiffness", 150.0),
+                ],
+                None,
+            )
+            .expect("consistent");
+    }
+
+    #[test]
+    fn a_stale_version_is_refused_naming_both() {
+        let mut params = Params::new(sample());
+        params
+            .set(&[set("fsm.hold.duration_s", 0.0)], Some(0))
+            .expect("first set");
+        let err = params
+            .set(&[set("fsm.hold.duration_s", 5.0)], Some(0))
+            .unwrap_err();
+        assert_eq!(
+            err,
+            SetError::VersionMismatch {
+                expected: 0,
+                current: 1
+            }
+        );
+        let text = err.to_string();
+        assert!(
+            text.contains("version 0") && text.contains("version 1"),
+            "{text}"
+        );
+        assert_eq!(params.config().fsm.hold.duration_s, 0.0);
+    }
+
+    #[test]
+    fn the_overlay_round_trips_with_only_the_set_keys() {
+        let dir = scratch("round-trip");
+        let path = dir.join("params.toml");
+        let mut params = Params::new(sample());
+        params
+            .set(
+                &[
+                    set("selftune.translation.alpha", 123456.789),
+                    set("selftune.rotation.k_max", 120.0),
+                ],
+                None,
+            )
+            .expect("in range");
+        params
+            .set(&[set("fsm.motion.linear_speed", 0.1 + 0.07)], None)
+            .expect("in range");
+        params.save_overlay(&path).expect("saved");
+        let text = std::fs::read_to_string(&path).expect("written");
+        assert!(text.contains("[selftune.translation]"), "{text}");
+        assert!(!text.contains("beta") && !text.contains("safety"), "{text}");
+        assert_eq!(
+            std::fs::read_dir(&dir).expect("dir").count(),
+            1,
+            "no temp left"
+        );
+
+        let mut loaded = Params::new(sample());
+        loaded.load_overlay(&path).expect("loads");
+        assert_eq!(loaded.config(), params.config(), "values exact");
+        assert_eq!(loaded.version(), 2);
+        assert_eq!(loaded.overlay_toml(), params.overlay_toml());
+
+        let mut fresh = Params::new(sample());
+        fresh
+            .load_overlay(&dir.join("none-yet.toml"))
+            .expect("a missing overlay is empty");
+        assert_eq!((fresh.config(), fresh.version()), (&sample(), 0));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_bad_overlay_names_its_file_and_key() {
+        let file = Path::new("state/params.toml");
+        let mut params = Params::new(sample());
+        let err = params
+            .apply_overlay(
+                "version = 4\n[selftune.translation]\nalpha = -5.0\n[fsm.hold]\nduration_s = \"long\"\n",
+                file,
+            )
+            .unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.contains("state/params.toml")
+                && text.contains("fsm.hold.duration_s")
+                && text.contains("not a number")
+                && text.contains("selftune.translation.alpha"),
+            "{text}"
+        );
+        let err = params
+            .apply_overlay("version = 4\n[selftune.translation]\nalpha = -5.0\n", file)
+            .unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.contains("state/params.toml") && text.contains("selftune.translation.alpha"),
+            "{text}"
+        );
+        let err = params
+            .apply_overlay("version = 4\n[safety]\ntorque_rate_limit = 10.0\n", file)
+            .unwrap_err();
+        assert!(
+            err.to_string().contains("safety.torque_rate_limit"),
+            "{err}"
+        );
+        let err = params
+            .apply_overlay("[fsm.hold]\nduration_s = 1.0\n", file)
+            .unwrap_err();
+        assert!(err.to_string().contains("version"), "{err}");
+        assert_eq!((params.config(), params.version()), (&sample(), 0));
+    }
+
+    #[test]
+    fn diff_lists_the_changed_keys() {
+        let old = sample();
+        let mut new = old.clone();
+        new.selftune.rotation.beta = 1.0;
+        new.safety.hold_damping = 1.0;
+        assert_eq!(
+            diff(&old, &new),
+            [("selftune.rotation.beta", 20000.0, 1.0)],
+            "only tunable keys"
+        );
+    }
+}
