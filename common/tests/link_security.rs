@@ -1,12 +1,14 @@
 //! The edge–station link secured with the sample configurations of
 //! `config/zenoh/`, over real Zenoh sessions on loopback: the station identity
-//! gets its commands, tuning and targets through; any other peer, authenticated
-//! or not, gets no answer and the edge sees nothing.
+//! gets its commands, tuning, targets, snapshot and history queries and its
+//! heartbeats through; any other peer, authenticated or not, gets no answer and
+//! the edge sees nothing.
 //!
 //! The samples are copied unchanged into a scratch folder, next to the test
 //! certificates `make-test-certs.sh` makes there, so their relative paths are
 //! exercised too. Endpoints come from `--listen`/`--connect` on free ports.
-#![cfg(feature = "zenoh")]
+//!
+//! Needs the `zenoh` feature: `cargo test -p common --features zenoh`.
 
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
@@ -17,12 +19,21 @@ use std::time::{Duration, Instant};
 
 use common::cli::CommonArgs;
 use common::link::{Role, peer_config};
+use zenoh::pubsub::Subscriber;
 use zenoh::query::Queryable;
 use zenoh::{Session, Wait};
 
 const ROBOT: &str = "link-test";
 /// The keys only the station may query.
-const STATION_ONLY: [&str; 3] = ["command", "params", "targets"];
+const STATION_ONLY: [&str; 5] = [
+    "command",
+    "params",
+    "targets",
+    "camera/snapshot",
+    "history/events",
+];
+/// The key only the station may put to.
+const HEARTBEAT: &str = "heartbeat";
 /// How long any step may take before the test fails.
 const TIMEOUT: Duration = Duration::from_secs(20);
 /// How long a query waits for answers: the edge answers in milliseconds, and a
@@ -102,11 +113,14 @@ fn open(config: zenoh::Config, who: &str) -> Session {
         .unwrap_or_else(|e| panic!("opening the {who} session: {e}"))
 }
 
-/// The edge's side: the three queryables, answering "ok" and counting.
+/// The edge's side: the station-only queryables, answering "ok" and counting,
+/// and the heartbeat subscriber, counting.
 struct Edge {
     session: Session,
     queries: Arc<AtomicUsize>,
+    heartbeats: Arc<AtomicUsize>,
     _queryables: Vec<Queryable<()>>,
+    _heartbeat: Subscriber<()>,
 }
 
 impl Edge {
@@ -130,15 +144,30 @@ impl Edge {
                     .expect("declare a queryable")
             })
             .collect();
+        let heartbeats = Arc::new(AtomicUsize::new(0));
+        let heard = heartbeats.clone();
+        let heartbeat = session
+            .declare_subscriber(key(HEARTBEAT))
+            .callback(move |_| {
+                heard.fetch_add(1, Ordering::SeqCst);
+            })
+            .wait()
+            .expect("declare the heartbeat subscriber");
         Edge {
             session,
             queries,
+            heartbeats,
             _queryables: queryables,
+            _heartbeat: heartbeat,
         }
     }
 
     fn queries(&self) -> usize {
         self.queries.load(Ordering::SeqCst)
+    }
+
+    fn heartbeats(&self) -> usize {
+        self.heartbeats.load(Ordering::SeqCst)
     }
 }
 
@@ -180,8 +209,13 @@ fn answers(session: &Session, key: &str, timeout: Duration) -> Vec<String> {
     answers
 }
 
-/// The station gets "ok" on every station-only key. It retries until the
-/// edge's queryables have reached it, which follows the connection shortly.
+fn put_heartbeat(session: &Session) {
+    session.put(key(HEARTBEAT), "beat").wait().expect("put");
+}
+
+/// The station gets "ok" on every station-only key and the edge hears its
+/// heartbeat. It retries until the edge's declarations have reached it, which
+/// follows the connection shortly.
 fn station_is_answered(edge: &Edge, station: &Session) {
     for suffix in STATION_ONLY {
         let before = edge.queries();
@@ -194,15 +228,23 @@ fn station_is_answered(edge: &Edge, station: &Session) {
             "the edge did not see the {suffix} query"
         );
     }
+    let before = edge.heartbeats();
+    wait_for("the edge to hear the station's heartbeat", || {
+        put_heartbeat(station);
+        edge.heartbeats() > before
+    });
 }
 
 /// `peer`, connected to the edge but not the station, gets no answer and the
-/// edge sees none of its queries.
+/// edge sees none of its queries or heartbeats.
 fn others_are_refused(edge: &Edge, peer: &Session) {
     wait_for("the peer to connect to the edge", || {
         connected(peer, &edge.session)
     });
     let before = edge.queries();
+    let heartbeats = edge.heartbeats();
+    // Put first: the refused queries below give it time to arrive.
+    put_heartbeat(peer);
     for suffix in STATION_ONLY {
         assert_eq!(
             answers(peer, &key(suffix), QUERY),
@@ -214,6 +256,11 @@ fn others_are_refused(edge: &Edge, peer: &Session) {
         edge.queries(),
         before,
         "the edge saw queries from a peer other than the station"
+    );
+    assert_eq!(
+        edge.heartbeats(),
+        heartbeats,
+        "the edge heard a heartbeat from a peer other than the station"
     );
 }
 
@@ -333,6 +380,8 @@ fn with_user_and_password_only_the_station_login_commands_the_edge() {
         std::thread::sleep(Duration::from_millis(50));
     }
     let before = edge.queries();
+    let heartbeats = edge.heartbeats();
+    put_heartbeat(&guesser);
     for suffix in STATION_ONLY {
         assert_eq!(
             answers(&guesser, &key(suffix), QUERY),
@@ -344,5 +393,10 @@ fn with_user_and_password_only_the_station_login_commands_the_edge() {
         edge.queries(),
         before,
         "the edge saw a query with a wrong password"
+    );
+    assert_eq!(
+        edge.heartbeats(),
+        heartbeats,
+        "the edge heard a heartbeat with a wrong password"
     );
 }

@@ -972,6 +972,73 @@ mod tests {
         (torques, log.0, out)
     }
 
+    /// Edge and plant in closed loop with one target, started; `each` sees every
+    /// step after it and may act on the edge. Returns the events.
+    fn task_run(steps: u64, mut each: impl FnMut(u64, &mut Edge, &CycleOutput)) -> Vec<Event> {
+        let cfg = sample();
+        let model = model();
+        let mut edge = Edge::new(&cfg, model.clone()).expect("edge");
+        let text = r#"{"frame_stamp_ns": 0, "source": "test", "targets": [{
+            "grasp": {"position": [0.75, 0.0, 0.55], "x_axis": [0,0,1], "y_axis": [0,1,0], "z_axis": [-1,0,0]},
+            "field": {"p0": [0.7, 0, 0], "p1": [0.8, 0, 1.0], "radius": 0.1},
+            "length": 1.0, "confidence": 0.9, "uncertainty_m": 0.01}]}"#;
+        edge.set_targets(&TargetSet::from_json(text).expect("json"), 0)
+            .expect("fresh targets");
+        edge.command(TaskCommand::Start, 0);
+        let mut plant = Plant {
+            terms: Terms::default(),
+            q: JointVector::from(cfg.fsm.homing.q),
+            qd: JointVector::zeros(),
+            model,
+        };
+        let mut out = CycleOutput::default();
+        let mut log = Log::default();
+        for i in 0..steps {
+            let inp = input(i * 1_000_000, plant.q, JointVector::zeros());
+            edge.step(&inp, &mut out, &mut log);
+            plant.advance(&out.tau_command, &JointVector::zeros(), 0.001);
+            each(i, &mut edge, &out);
+        }
+        log.0
+    }
+
+    #[test]
+    fn a_lost_link_holds_reach_still_and_its_return_resumes_it() {
+        let mut lost_at = None;
+        let mut held = Vec::new();
+        let mut resumed = None;
+        let events = task_run(9000, |i, edge, out| {
+            let r = &out.record;
+            match lost_at {
+                None if r.state == FsmState::Reach => {
+                    edge.set_link(LinkState::Lost);
+                    lost_at = Some(i);
+                }
+                Some(at) if i == at + 1000 => edge.set_link(LinkState::Up),
+                Some(at) if i > at + 1 && i < at + 1000 => held.push((r.x_d, r.paused, r.task_ns)),
+                Some(at) if i > at + 1000 && resumed.is_none() && !r.paused => resumed = Some(r.task_ns),
+                _ => {}
+            }
+        });
+        assert!(lost_at.is_some(), "the task reached Reach");
+        assert!(held.iter().all(|h| h.1), "paused for the whole outage");
+        assert!(held.windows(2).all(|w| w[0].0 == w[1].0 && w[0].2 == w[1].2), "X_d and the task clock stood still");
+        assert!(resumed.is_some(), "resumed once the link returned");
+        let actions: Vec<LinkAction> = events
+            .iter()
+            .filter_map(|e| match e {
+                Event::LinkPolicy { action, .. } => Some(*action),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(actions, [LinkAction::Paused, LinkAction::Resumed]);
+        let changes = events
+            .iter()
+            .filter(|e| matches!(e, Event::LinkChanged { .. }))
+            .count();
+        assert_eq!(changes, 2);
+    }
+
     #[test]
     fn step_is_deterministic() {
         let (a, _, _) = edge_run(SessionState::CommandingActive);

@@ -1091,6 +1091,72 @@ mod tests {
         assert_eq!(fsm.outcome(), Some(Outcome::NoTarget));
     }
 
+    /// Steps an FSM whose TCP follows X_d exactly, with no forces, until
+    /// `until` holds or `max_s` passes; returns the states it went through.
+    fn follow(fsm: &mut Fsm, t: &mut u64, max_s: f64, log: &mut Log, until: impl Fn(&Fsm) -> bool) -> Vec<FsmState> {
+        let mut states = vec![fsm.state()];
+        let end = *t + (max_s * 1e9) as u64;
+        while *t < end && !until(fsm) {
+            *t += DT_NS;
+            let x_a = fsm.desired(*t).pose;
+            fsm.step(
+                &FsmInput {
+                    task_ns: *t,
+                    robot_ns: *t,
+                    x_a: &x_a,
+                    force: &Vector6::zeros(),
+                    hand: fsm.hand_command(),
+                },
+                log,
+            );
+            if states.last() != Some(&fsm.state()) {
+                states.push(fsm.state());
+            }
+        }
+        states
+    }
+
+    fn started() -> (Fsm, Log) {
+        let mut cfg = sample().fsm;
+        cfg.motion.min_duration_s = 0.5;
+        let home =
+            Isometry3::from_parts(Translation3::new(0.55, 0.0, 0.65), target().grasp.rotation);
+        let mut fsm = Fsm::new(&cfg, home, Vector6::repeat(100.0), home);
+        let mut log = Log::default();
+        fsm.start(Some(target()), 0, 0, &mut log);
+        (fsm, log)
+    }
+
+    #[test]
+    fn abort_holds_still_then_goes_home_and_ends_aborted() {
+        let (mut fsm, mut log) = started();
+        let mut t = 0;
+        follow(&mut fsm, &mut t, 30.0, &mut log, |f| f.state() == Reach);
+        assert_eq!(fsm.state(), Reach);
+        let here = fsm.desired(t).pose;
+        fsm.abort(here, t, t, &mut log);
+        assert_eq!(fsm.state(), SafeHold);
+        let aborted_at = t;
+        let states = follow(&mut fsm, &mut t, 30.0, &mut log, |f| !f.is_running());
+        assert_eq!(states, [SafeHold, Homing, Idle]);
+        assert_eq!(fsm.outcome(), Some(Outcome::Aborted));
+        // Still for the whole hold: X_d did not move before Homing began.
+        let held_until = aborted_at + (SAFE_HOLD_S * 1e9) as u64 - DT_NS;
+        assert_eq!(fsm.desired(held_until).pose, here);
+    }
+
+    #[test]
+    fn stale_targets_in_reach_ask_for_fresh_ones_and_go_home() {
+        let (mut fsm, mut log) = started();
+        let mut t = 0;
+        follow(&mut fsm, &mut t, 30.0, &mut log, |f| f.state() == Reach);
+        fsm.reperceive(t, t, &mut log);
+        assert!(log.0.contains(&Event::ReperceiveRequested { t_ns: t }));
+        let states = follow(&mut fsm, &mut t, 30.0, &mut log, |f| !f.is_running());
+        assert_eq!(states, [Homing, Idle]);
+        assert_eq!(fsm.outcome(), Some(Outcome::TargetStale));
+    }
+
     #[test]
     fn tilting_turns_the_upper_end_away_from_the_robot() {
         let pose = Isometry3::translation(0.5, 0.3, 0.6);

@@ -121,6 +121,11 @@ pub const PARAMS: &[Param] = &[
     param!(targets.max_age_s, "s", 0.0, 3600.0),
     param!(targets.max_future_s, "s", 0.0, 10.0),
     param!(targets.min_confidence, "", 0.0, 1.0),
+    param!(link.target_valid_s, "s", 1.0, 3600.0),
+    param!(link.heartbeat.degraded_after_s, "s", 0.01, 60.0),
+    param!(link.heartbeat.lost_after_s, "s", 0.02, 600.0),
+    param!(link.heartbeat.degraded_loss, "", 0.0, 1.0),
+    param!(link.heartbeat.window_s, "s", 0.1, 60.0),
 ];
 
 /// The registry entry for `key`.

@@ -88,6 +88,11 @@ pub struct RunArgs {
     #[arg(long)]
     pub seed: Option<u64>,
 
+    /// Run this long in robot time instead of the scenario's duration, s (a
+    /// station that takes a while to start the task needs the room).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+
     /// Write the true grasp frames and interaction fields at start (the `edge --targets` format).
     #[arg(long, value_name = "FILE")]
     pub ground_truth_targets: Option<PathBuf>,
@@ -132,7 +137,13 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let config_path = args.common.config_path("sim.toml");
     let cfg = SimConfig::load(&config_path)?;
     let robot = cfg.load_robot()?;
-    let scenario = Scenario::load(scenario_path)?;
+    let mut scenario = Scenario::load(scenario_path)?;
+    if let Some(d) = args.duration {
+        if !(d.is_finite() && d > 0.0) {
+            bail!("--duration must be a positive number of seconds, not {d}");
+        }
+        scenario.duration = d;
+    }
     let seed = args.seed.unwrap_or(scenario.seed);
     let period = args.send_period_ms.unwrap_or(cfg.fri.send_period_ms);
     let mut sim = Simulation::new(&cfg, &robot, scenario, seed, period)?;

@@ -107,12 +107,27 @@ pub enum PushProfile {
     Human,
 }
 
+/// What a push's `start` and `end` count from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PushClock {
+    /// The scenario's start.
+    #[default]
+    Start,
+    /// The first time the hand grasps an object: the push then meets the task
+    /// in the same phase however long the station took to start it.
+    Grasp,
+}
+
 /// A wrench applied at the TCP, base-aligned: someone pushing the arm.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PushEvent {
     pub start: f64,
     pub end: f64,
+    /// What `start` and `end` count from, s.
+    #[serde(default)]
+    pub after: PushClock,
     /// Peak force per axis, N.
     pub force: [f64; 3],
     /// Peak torque per axis, N m.
@@ -217,6 +232,7 @@ impl Scenario {
 #[derive(Debug, Clone)]
 pub struct PushSchedule {
     pushes: Vec<(PushEvent, [[(f64, f64, f64); HARMONICS]; 6])>,
+    grasped_at: Option<f64>,
 }
 
 const HARMONICS: usize = 3;
@@ -239,17 +255,37 @@ impl PushSchedule {
                 (p.clone(), terms)
             })
             .collect();
-        PushSchedule { pushes }
+        PushSchedule {
+            pushes,
+            grasped_at: None,
+        }
+    }
+
+    /// The hand grasped an object at `t`; only the first grasp counts.
+    pub fn grasped(&mut self, t: f64) {
+        self.grasped_at.get_or_insert(t);
+    }
+
+    /// A push's window in scenario time; `None` until its clock has started.
+    fn window(&self, p: &PushEvent) -> Option<(f64, f64)> {
+        let offset = match p.after {
+            PushClock::Start => 0.0,
+            PushClock::Grasp => self.grasped_at?,
+        };
+        Some((p.start + offset, p.end + offset))
     }
 
     /// Force then torque at the TCP, base-aligned, at robot time `t`.
     pub fn wrench(&self, t: f64) -> [f64; 6] {
         let mut w = [0.0; 6];
         for (p, terms) in &self.pushes {
-            if t < p.start || t > p.end {
+            let Some((start, end)) = self.window(p) else {
+                continue;
+            };
+            if t < start || t > end {
                 continue;
             }
-            let envelope = smoothstep(((t - p.start) / p.ramp).min((p.end - t) / p.ramp));
+            let envelope = smoothstep(((t - start) / p.ramp).min((end - t) / p.ramp));
             let peak = [
                 p.force[0],
                 p.force[1],
@@ -266,7 +302,7 @@ impl PushSchedule {
                         terms[axis]
                             .iter()
                             .map(|&(f, phase, wt)| {
-                                wt * (std::f64::consts::TAU * f * (t - p.start) + phase).sin()
+                                wt * (std::f64::consts::TAU * f * (t - start) + phase).sin()
                             })
                             .sum::<f64>()
                             / norm
@@ -279,7 +315,10 @@ impl PushSchedule {
     }
 
     pub fn is_active(&self, t: f64) -> bool {
-        self.pushes.iter().any(|(p, _)| t >= p.start && t <= p.end)
+        self.pushes
+            .iter()
+            .filter_map(|(p, _)| self.window(p))
+            .any(|(start, end)| t >= start && t <= end)
     }
 }
 
@@ -490,6 +529,7 @@ pub fn generate(seed: u64) -> Scenario {
         pushes: vec![PushEvent {
             start: push_start,
             end: push_start + push_length,
+            after: PushClock::Start,
             force: [
                 rng.random_range(5.0..20.0),
                 rng.random_range(5.0..20.0),
@@ -581,6 +621,7 @@ mod tests {
         let p = PushEvent {
             start: 0.0,
             end: 10.0,
+            after: PushClock::Start,
             force: [10.0, 10.0, 10.0],
             torque: [0.0; 3],
             profile: PushProfile::Human,
@@ -599,6 +640,27 @@ mod tests {
             assert!(samples.iter().all(|f| f.abs() <= 10.0 + 1e-9));
         }
         assert_eq!(a.wrench(3.3), b.wrench(3.3));
+    }
+
+    #[test]
+    fn a_push_after_the_grasp_waits_for_it() {
+        let p = PushEvent {
+            start: 1.0,
+            end: 3.0,
+            after: PushClock::Grasp,
+            force: [10.0, 0.0, 0.0],
+            torque: [0.0; 3],
+            profile: PushProfile::Constant,
+            frequency_hz: 0.5,
+            ramp: 0.5,
+        };
+        let mut push = PushSchedule::new(&[p], 1);
+        assert!(!push.is_active(2.0) && push.wrench(2.0)[0] == 0.0, "no grasp yet");
+        push.grasped(10.0);
+        push.grasped(15.0);
+        assert!(!push.is_active(10.9));
+        assert!(push.is_active(12.0) && (push.wrench(12.0)[0] - 10.0).abs() < 1e-12);
+        assert!(!push.is_active(13.1), "only the first grasp counts");
     }
 
     #[test]

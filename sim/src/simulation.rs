@@ -338,9 +338,12 @@ impl Simulation {
             for e in self.world.events.drain(..) {
                 let name = |i: usize| self.world.sticks[i].name.clone();
                 let event = match e {
-                    WorldEvent::Grasped { stick } => SimEvent::Grasped {
-                        object: name(stick),
-                    },
+                    WorldEvent::Grasped { stick } => {
+                        self.push.grasped(ts);
+                        SimEvent::Grasped {
+                            object: name(stick),
+                        }
+                    }
                     WorldEvent::ClosedEmpty => SimEvent::ClosedEmpty,
                     WorldEvent::Released { stick } => SimEvent::Released {
                         object: name(stick),

@@ -56,8 +56,10 @@ fn the_paper_scenario_runs_to_its_end_with_a_trivial_client() {
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
+    // The paper's push counts from the grasp, and a client that only answers
+    // never grasps: no one pushes an arm that holds nothing.
     assert!(
-        lines
+        !lines
             .iter()
             .any(|l| l["kind"] == "push" && l["event"] == "started")
     );

@@ -449,7 +449,8 @@ impl Client {
     pub fn on_undecodable(&mut self, what: &str, error: &str) {
         self.undecodable += 1;
         if self.undecodable == 1 {
-            self.lines.push(format!("dropped an undecodable {what}: {error}"));
+            self.lines
+                .push(format!("dropped an undecodable {what}: {error}"));
         }
     }
 
@@ -611,9 +612,7 @@ impl Client {
     pub fn link_figures(&self, now_ns: u64) -> LinkFigures {
         let mut sorted = self.rtt_ms.clone();
         sorted.sort_by(f64::total_cmp);
-        let silence_now = self
-            .last_state_ns
-            .map_or(0, |t| now_ns.saturating_sub(t));
+        let silence_now = self.last_state_ns.map_or(0, |t| now_ns.saturating_sub(t));
         LinkFigures {
             rtt_p50_ms: percentile(&sorted, 50.0),
             rtt_p99_ms: percentile(&sorted, 99.0),
@@ -692,7 +691,10 @@ mod tests {
         assert_eq!(t.take_history_request(), None, "one query at a time");
         assert!(t.on_live(event(6)).is_empty());
         let applied = t.on_history(history([3, 4, 5], 1));
-        assert_eq!(seqs(&applied), [(3, true), (4, true), (5, false), (6, false)]);
+        assert_eq!(
+            seqs(&applied),
+            [(3, true), (4, true), (5, false), (6, false)]
+        );
         assert_eq!((t.gaps, t.recovered, t.lost, t.received), (1, 2, 0, 4));
         assert!(t.on_live(event(5)).is_empty(), "a duplicate is dropped");
     }

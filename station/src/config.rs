@@ -143,8 +143,16 @@ mod tests {
             .replace("retries = 3", "retries = 99")
             .replace("lost_after_s = 1.0", "lost_after_s = 0.1");
         let err = config::parse::<StationConfig>(&text, Path::new("station.toml")).unwrap_err();
-        let fields: Vec<_> = err.field_errors().iter().map(|e| e.field.as_str()).collect();
-        assert_eq!(fields, ["link.retries", "link.monitor.lost_after_s"], "{err}");
+        let fields: Vec<_> = err
+            .field_errors()
+            .iter()
+            .map(|e| e.field.as_str())
+            .collect();
+        assert_eq!(
+            fields,
+            ["link.retries", "link.monitor.lost_after_s"],
+            "{err}"
+        );
     }
 
     #[test]

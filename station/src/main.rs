@@ -55,17 +55,20 @@ struct StatusArgs {
 /// the parameter set's version, or sets some of them (`set`): all or nothing,
 /// exit code 2 with each offending key and its allowed range when refused.
 #[derive(Debug, clap::Args)]
-#[command(args_conflicts_with_subcommands = true, after_help = "\
+#[command(
+    args_conflicts_with_subcommands = true,
+    after_help = "\
 Examples:
   station params
   station params --json
   station params set stiffness.k_max_z=2500 damping.xi=0.8
-  station params set stiffness.k_max_z=2500 --if-version 7 --json")]
+  station params set stiffness.k_max_z=2500 --if-version 7 --json"
+)]
 struct ParamsArgs {
     #[command(flatten)]
     common: CommonArgs,
 
-    /// `{\"version\": N, \"params\": {\"KEY\": {\"value\", \"unit\", \"min\", \"max\"}}}`.
+    /// Print JSON: the version and, per key, its value, unit, min and max.
     #[arg(long)]
     json: bool,
 

@@ -257,7 +257,8 @@ pub fn perceive_cloud(
     let points: Vec<[f32; 3]> = base_points
         .iter()
         .map(|p| {
-            let q = camera_from_base * Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            let q =
+                camera_from_base * Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
             [q.x as f32, q.y as f32, q.z as f32]
         })
         .collect();
@@ -349,11 +350,11 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
         lines: Mutex::new(Vec::new()),
     });
     if opts.start == StartMode::Confirm && !opts.tui {
-        let shared = shared.clone();
+        let start = lock(&shared.start).clone();
         // Detached: a blocked read of stdin must not hold up the exit.
         std::thread::spawn(move || {
             for line in std::io::stdin().lock().lines() {
-                if line.is_err() || lock(&shared.start).send(()).is_err() {
+                if line.is_err() || start.send(()).is_err() {
                     return;
                 }
             }
@@ -374,9 +375,8 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
         })
     };
     let started = Instant::now();
-    let timed_out = |shared: &Shared| {
-        opts.timeout.is_some_and(|t| started.elapsed() >= t) && !shared.stopped()
-    };
+    let timed_out =
+        |shared: &Shared| opts.timeout.is_some_and(|t| started.elapsed() >= t) && !shared.stopped();
     let mut timed_out_flag = false;
     let ui = if opts.tui {
         view::run_tui_while(
@@ -433,7 +433,11 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
             }
             if timed_out(&shared) {
                 timed_out_flag = true;
-                let _ = writeln!(out, "no outcome within {:.0} s", started.elapsed().as_secs_f64());
+                let _ = writeln!(
+                    out,
+                    "no outcome within {:.0} s",
+                    started.elapsed().as_secs_f64()
+                );
                 break;
             }
             std::thread::sleep(POLL);

@@ -118,7 +118,11 @@ impl RequestIds {
     }
 
     fn next(&self) -> String {
-        format!("{}-{}", self.prefix, self.next.fetch_add(1, Ordering::Relaxed))
+        format!(
+            "{}-{}",
+            self.prefix,
+            self.next.fetch_add(1, Ordering::Relaxed)
+        )
     }
 }
 
@@ -153,13 +157,7 @@ enum RecordJob {
 struct RecordSink(Sender<RecordJob>);
 
 impl RecordSink {
-    fn raw(
-        &self,
-        topic: &'static str,
-        message: &'static str,
-        publish_ns: u64,
-        bytes: Vec<u8>,
-    ) {
+    fn raw(&self, topic: &'static str, message: &'static str, publish_ns: u64, bytes: Vec<u8>) {
         // A send fails only once the recorder stopped; the run goes on without it.
         let _ = self.0.send(RecordJob::Raw {
             topic,
@@ -181,7 +179,10 @@ struct RecorderThread {
     handle: JoinHandle<Result<(), RecordError>>,
 }
 
-fn spawn_recorder(path: &Path, stats: Arc<Mutex<view::Recorder>>) -> Result<RecorderThread, SessionError> {
+fn spawn_recorder(
+    path: &Path,
+    stats: Arc<Mutex<view::Recorder>>,
+) -> Result<RecorderThread, SessionError> {
     let mut recorder = StationRecorder::create(path)?;
     let (tx, rx) = mpsc::channel();
     *lock(&stats) = view::Recorder {
@@ -233,7 +234,10 @@ fn record_loop(
                 bytes.len(),
             ),
             RecordJob::Cloud(cloud) => match expand(&cloud) {
-                Ok(points) => (recorder.record_cloud(cloud.stamp_ns, &points), points.len() * 12),
+                Ok(points) => (
+                    recorder.record_cloud(cloud.stamp_ns, &points),
+                    points.len() * 12,
+                ),
                 Err(e) => {
                     lock(stats).error = Some(e.to_string());
                     continue;
@@ -322,7 +326,11 @@ pub struct Edge {
 impl Edge {
     /// Opens the session (a spoke: it connects to the edge by default) and
     /// subscribes to the edge's state, events, camera and liveliness.
-    pub fn connect(args: &CommonArgs, link: LinkConfig, options: &Options) -> Result<Self, SessionError> {
+    pub fn connect(
+        args: &CommonArgs,
+        link: LinkConfig,
+        options: &Options,
+    ) -> Result<Self, SessionError> {
         let robot = RobotId::new(&args.robot_id)?;
         let config = link::peer_config(args, Role::Spoke)?;
         let session = zenoh::open(config)
@@ -453,7 +461,8 @@ impl Edge {
                         continue;
                     };
                     let selector = format!("{key}?after={after}");
-                    let answer = requester.request::<EventHistory>(&selector, None, Priority::DataHigh);
+                    let answer =
+                        requester.request::<EventHistory>(&selector, None, Priority::DataHigh);
                     let applied = match answer {
                         Ok(history) => shared.client().on_history(history),
                         Err(e) => shared.client().on_history_failed(&e.to_string()),
@@ -524,7 +533,13 @@ impl Edge {
         }
     }
 
-    fn record_raw(&self, topic: &'static str, message: &'static str, publish_ns: u64, bytes: &[u8]) {
+    fn record_raw(
+        &self,
+        topic: &'static str,
+        message: &'static str,
+        publish_ns: u64,
+        bytes: &[u8],
+    ) {
         if let Some(record) = &self.shared.record {
             record.raw(topic, message, publish_ns, bytes.to_vec());
         }
@@ -554,16 +569,25 @@ impl Edge {
         if let Some(record) = &self.shared.record {
             record.job(RecordJob::Targets(set.clone()));
         }
-        let ack = self.acked(&keys::targets(&self.robot), bytes, Priority::InteractiveHigh)?;
+        let ack = self.acked(
+            &keys::targets(&self.robot),
+            bytes,
+            Priority::InteractiveHigh,
+        )?;
         if ack.accepted {
-            self.client().on_targets_sent(&set.source, set.frame_stamp_ns);
+            self.client()
+                .on_targets_sent(&set.source, set.frame_stamp_ns);
         }
         Ok(ack)
     }
 
     /// Reads (empty `set`) or sets parameters; `if_version` makes it a
     /// compare-and-set. The answer carries the version either way.
-    pub fn params(&self, set: Vec<ParamValue>, if_version: Option<u64>) -> Result<Ack, RequestError> {
+    pub fn params(
+        &self,
+        set: Vec<ParamValue>,
+        if_version: Option<u64>,
+    ) -> Result<Ack, RequestError> {
         let request = ParamsRequest {
             schema_version: ParamsRequest::SCHEMA_VERSION,
             request_id: self.ids.next(),
@@ -572,7 +596,11 @@ impl Edge {
             if_version: if_version.unwrap_or(0),
         };
         let sent = Instant::now();
-        let ack = self.acked(&keys::params(&self.robot), wire::encode(&request), Priority::InteractiveLow)?;
+        let ack = self.acked(
+            &keys::params(&self.robot),
+            wire::encode(&request),
+            Priority::InteractiveLow,
+        )?;
         let mut client = self.client();
         client.set_params_version(ack.params_version);
         // A read is a round trip too: `status` measures the link with it.
@@ -587,10 +615,11 @@ impl Edge {
     pub fn camera_snapshot(&self) -> Result<ReducedCloud, RequestError> {
         let key = keys::camera_snapshot(&self.robot);
         let bytes = self.requester().raw(&key, None, Priority::DataHigh)?;
-        let cloud: ReducedCloud = wire::decode(&bytes).map_err(|source| RequestError::Undecodable {
-            key: key.clone(),
-            source,
-        })?;
+        let cloud: ReducedCloud =
+            wire::decode(&bytes).map_err(|source| RequestError::Undecodable {
+                key: key.clone(),
+                source,
+            })?;
         self.client()
             .camera
             .on_cloud(bytes.len(), cloud.source_frame_bytes);
@@ -707,7 +736,8 @@ impl Requester {
             }
             let replies = get.wait().map_err(zenoh)?;
             // Ends with the first answer, or when the query is finished or times out.
-            if let Ok(reply) = replies.recv_deadline(started + timeout + Duration::from_millis(100)) {
+            if let Ok(reply) = replies.recv_deadline(started + timeout + Duration::from_millis(100))
+            {
                 match reply.map(|r| r.into_result()) {
                     Some(Ok(sample)) => return Ok(sample.payload().to_bytes().into_owned()),
                     Some(Err(e)) => {
@@ -786,7 +816,11 @@ fn on_event(shared: &Shared, sample: &Sample) {
 fn on_cloud(shared: &Shared, bytes: &[u8], topic: &'static str) {
     let cloud: ReducedCloud = match wire::decode(bytes) {
         Ok(cloud) => cloud,
-        Err(e) => return shared.client().on_undecodable("camera cloud", &e.to_string()),
+        Err(e) => {
+            return shared
+                .client()
+                .on_undecodable("camera cloud", &e.to_string());
+        }
     };
     shared
         .client()

@@ -4,8 +4,8 @@
 
 use std::net::TcpListener;
 use std::process::{Command, Output};
-use std::sync::{Arc, Mutex};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -171,8 +171,11 @@ impl FakeEdge {
     /// unanswered, as if the answer were lost.
     fn start(robot_id: &str, ignore_first_command: bool) -> FakeEdge {
         let endpoint = free_endpoint();
-        let config = peer_config(&args(robot_id, vec![endpoint.clone()], Vec::new()), Role::Hub)
-            .expect("a Zenoh configuration");
+        let config = peer_config(
+            &args(robot_id, vec![endpoint.clone()], Vec::new()),
+            Role::Hub,
+        )
+        .expect("a Zenoh configuration");
         let session = zenoh::open(config).wait().expect("the fake edge's session");
         let robot = keys::RobotId::new(robot_id).unwrap();
         let log = Arc::new(Mutex::new(EdgeLog::default()));
@@ -201,7 +204,11 @@ impl FakeEdge {
                 let first = {
                     let mut log = seen.lock().unwrap();
                     log.command_ids.push(request.request_id.clone());
-                    log.command_ids.iter().filter(|id| **id == request.request_id).count() == 1
+                    log.command_ids
+                        .iter()
+                        .filter(|id| **id == request.request_id)
+                        .count()
+                        == 1
                 };
                 if ignore_first_command && first {
                     return;
@@ -230,7 +237,12 @@ impl FakeEdge {
                     log.history_queries.push(after);
                     EventHistory {
                         schema_version: EventHistory::SCHEMA_VERSION,
-                        events: log.events.iter().filter(|e| e.seq > after).cloned().collect(),
+                        events: log
+                            .events
+                            .iter()
+                            .filter(|e| e.seq > after)
+                            .cloned()
+                            .collect(),
                         oldest_seq: 1,
                     }
                 };
@@ -303,7 +315,11 @@ impl FakeEdge {
     }
 
     fn station_args(&self) -> CommonArgs {
-        args(&self.robot.to_string(), Vec::new(), vec![self.endpoint.clone()])
+        args(
+            &self.robot.to_string(),
+            Vec::new(),
+            vec![self.endpoint.clone()],
+        )
     }
 
     /// The edge has the event; it is published only if `live`.
@@ -351,7 +367,11 @@ fn link_config(timeout_s: f64) -> LinkConfig {
 fn status_shows_the_edge_with_a_round_trip() {
     let edge = FakeEdge::start(&robot_id("status"), false);
     let out = station(&edge, &["status", "--json", "--timeout-s", "20"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let snap: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(snap["fsm_state"], "Homing");
     assert_eq!(snap["edge_alive"], true);
@@ -383,7 +403,11 @@ fn status_without_an_edge_names_the_robot_and_the_timeout() {
 fn params_json_lists_value_unit_and_range_under_the_version() {
     let edge = FakeEdge::start(&robot_id("params"), false);
     let out = station(&edge, &["params", "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(
         json,
@@ -402,19 +426,35 @@ fn a_refused_set_names_each_key_with_its_range_and_exits_2() {
     let edge = FakeEdge::start(&robot_id("refused"), false);
     let out = station(
         &edge,
-        &["params", "set", "stiffness.k_max_z=9000", "damping.xi=0.8", "bogus=1"],
+        &[
+            "params",
+            "set",
+            "stiffness.k_max_z=9000",
+            "damping.xi=0.8",
+            "bogus=1",
+        ],
     );
-    assert_eq!(out.status.code(), Some(2), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        stderr.contains("stiffness.k_max_z: 9000 is outside the allowed range (allowed [100, 5000])"),
+        stderr
+            .contains("stiffness.k_max_z: 9000 is outside the allowed range (allowed [100, 5000])"),
         "{stderr}"
     );
     assert!(stderr.contains("bogus: no such parameter"), "{stderr}");
     assert!(!stderr.contains("damping.xi"), "{stderr}");
 
     let out = station(&edge, &["params", "set", "damping.xi=0.8", "--json"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(json["version"], PARAMS_VERSION + 1);
 }
@@ -451,7 +491,13 @@ fn a_gap_in_the_events_is_recovered_from_the_history_in_order() {
     let texts: Vec<&str> = snap.last_events.iter().map(|e| e.text.as_str()).collect();
     assert_eq!(
         texts,
-        ["event 1", "event 2", "event 3 (recovered)", "event 4 (recovered)", "event 5"]
+        [
+            "event 1",
+            "event 2",
+            "event 3 (recovered)",
+            "event 4 (recovered)",
+            "event 5"
+        ]
     );
     {
         let client = station.client();
@@ -469,7 +515,8 @@ fn a_gap_in_the_events_is_recovered_from_the_history_in_order() {
 #[test]
 fn a_request_without_an_answer_is_retried_with_the_same_id() {
     let edge = FakeEdge::start(&robot_id("retry"), true);
-    let station = Edge::connect(&edge.station_args(), link_config(0.5), &Options::default()).unwrap();
+    let station =
+        Edge::connect(&edge.station_args(), link_config(0.5), &Options::default()).unwrap();
     wait_until("the edge", || station.snapshot().edge_alive);
     let ack = station.command(TaskCommandKind::Pause).unwrap();
     assert!(ack.accepted);
@@ -478,6 +525,9 @@ fn a_request_without_an_answer_is_retried_with_the_same_id() {
     assert_eq!(ids[0], ids[1]);
     assert_eq!(ack.request_id, ids[0]);
     let next = station.command(TaskCommandKind::Resume).unwrap();
-    assert_ne!(next.request_id, ack.request_id, "a new request gets a new id");
+    assert_ne!(
+        next.request_id, ack.request_id,
+        "a new request gets a new id"
+    );
     station.close().unwrap();
 }

@@ -3,6 +3,8 @@
 //! processes that are killed when the test lets go of them. Every wait has a
 //! timeout.
 
+pub mod proxy;
+
 use std::net::{TcpListener, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};

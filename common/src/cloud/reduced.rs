@@ -497,7 +497,7 @@ mod tests {
         let back: ReducedCloud = wire::decode(&bytes).unwrap();
         assert_eq!(expand(&back).unwrap(), expand(&cloud).unwrap());
         assert_eq!(cloud.ratio_to_source(), 38_400.0 / bytes.len() as f64);
-        // points_zstd is the last field, so every cut-off message fails.
+        // base_from_camera is required and last, so every cut-off message fails.
         for len in 0..bytes.len() {
             assert!(
                 wire::decode::<ReducedCloud>(&bytes[..len]).is_err(),

@@ -63,7 +63,6 @@ impl Validate for LinkConfig {
     fn validate(&self, v: &mut Validator) {
         v.range("state_rate_hz", self.state_rate_hz, 1.0, 1000.0, "Hz");
         v.range("event_cache", self.event_cache as f64, 16.0, 100_000.0, "events");
-        v.range("target_valid_s", self.target_valid_s, 1.0, 3600.0, "s");
         v.nested("heartbeat", &self.heartbeat);
         v.nested("camera", &self.camera);
     }

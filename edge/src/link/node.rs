@@ -499,6 +499,7 @@ impl MainThread {
                     .map(|(k, old, new)| format!("{k} {old} -> {new}"))
                     .collect::<Vec<_>>()
                     .join(", ");
+                self.monitor.set_config(config.link.heartbeat);
                 if let Err(e) = self.controls.send_config(config, version) {
                     self.note("fault", format!("parameters version {version} not applied: {e}"));
                 }

@@ -1,8 +1,10 @@
 //! The debris-removal demo: the paper's two experiments end to end with the real
-//! binaries. For each one the simulator plays the KUKA controller, hand and
-//! camera; the station finds the stick in the simulator's first depth frame; the
-//! edge runs the whole task against the simulator over FRI on UDP loopback with
-//! the station's targets. Prints a summary table and leaves every log behind.
+//! binaries as separate processes. For each one the simulator plays the KUKA
+//! controller, hand and camera; the edge runs the task against it over FRI on UDP
+//! loopback and serves the station over Zenoh on TCP loopback; the station takes
+//! a reduced camera frame from the edge, perceives the stick, sends the targets,
+//! starts the task and records what it hears. Prints a summary table per
+//! experiment and leaves logs, summaries and figures behind.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -11,9 +13,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use serde_json::Value;
-use system_tests::{
-    Process, RUN_TIMEOUT, binary, config_dir, free_udp_port, wait_for_file, workspace,
-};
+use system_tests::{Process, RUN_TIMEOUT, binary, config_dir, free_tcp_port, free_udp_port, workspace};
 
 const EXAMPLES: &str = "\
 Examples:
@@ -21,7 +21,7 @@ Examples:
   demo --speed max          # as fast as the CPU allows
   demo --scenario paper-2kg --out out/2kg";
 
-/// Runs the paper's debris-removal experiments: sim, station perception and edge.
+/// Runs the paper's debris-removal experiments: sim, edge and station over FRI and Zenoh.
 #[derive(Debug, Parser)]
 #[command(name = "demo", after_help = EXAMPLES)]
 struct Args {
@@ -38,8 +38,10 @@ struct Args {
 
 struct Experiment {
     name: String,
+    /// The edge's run summary.
     summary: Value,
-    perception_error_mm: Option<f64>,
+    /// The station's: link and camera figures.
+    station: Value,
     outcome_ok: bool,
 }
 
@@ -69,11 +71,8 @@ fn main() -> Result<()> {
     }
     print_table(&experiments);
     println!(
-        "\nLogs, summaries and the first depth frame of each run are in {}",
+        "\nFlight logs (edge.mcap), station recordings (station.mcap, opens in Foxglove), summaries and figures are in {}",
         out.display()
-    );
-    println!(
-        "(Zenoh between edge and station and the live station view are not in this demo yet: the station's targets reach the edge as a file.)"
     );
     if experiments.iter().all(|e| e.outcome_ok) {
         Ok(())
@@ -88,113 +87,106 @@ struct Binaries {
     station: PathBuf,
 }
 
+/// At `--speed max` robot time runs tens of times faster than the wall clock,
+/// so the seconds the station takes to perceive age its targets by minutes of
+/// robot time: the freshness limits are widened for that run only (an overlay,
+/// as `station params set` would leave), and the simulation given room to wait.
+const MAX_SPEED_OVERLAY: &str = "version = 0\n[targets]\nmax_age_s = 600.0\n[link]\ntarget_valid_s = 600.0\n";
+const MAX_SPEED_DURATION_S: &str = "900";
+
 fn run_experiment(bins: &Binaries, name: &str, speed: &str, dir: &Path) -> Result<Experiment> {
-    let port = free_udp_port()?;
-    let sim_out = dir.join("sim");
-    let ground_truth = dir.join("ground-truth.json");
-    let sim_log = std::fs::File::create(dir.join("sim.log"))?;
-    let mut sim = Process::spawn(
-        "sim",
-        Command::new(&bins.sim)
-            .arg("--config")
-            .arg(config_dir().join("sim.toml"))
-            .arg("--scenario")
-            .arg(config_dir().join("scenarios").join(format!("{name}.toml")))
-            .args(["--speed", speed, "--fri-client"])
-            .arg(format!("127.0.0.1:{port}"))
-            .arg("--ground-truth-targets")
-            .arg(&ground_truth)
-            .arg("--out")
-            .arg(&sim_out)
-            .stdout(sim_log),
-    )?;
-
-    // Perception on the simulator's first frame, as the station would on a live one.
-    let meta_path = sim_out.join("depth-first.json");
-    wait_for_file(&meta_path, Duration::from_secs(60))?;
-    let meta: Value = serde_json::from_str(&std::fs::read_to_string(&meta_path)?)?;
-    let pose: Vec<String> = meta["base_from_camera"]
-        .as_array()
-        .context("depth-first.json has no base_from_camera")?
-        .iter()
-        .map(|v| v.as_f64().unwrap_or(f64::NAN).to_string())
-        .collect();
-    let stamp = meta["stamp_ns"].as_u64().unwrap_or(0);
-    let targets = dir.join("targets.json");
-    let perception = Command::new(&bins.station)
-        .arg("perceive")
-        .arg("--config")
-        .arg(config_dir().join("station.toml"))
-        .arg("--cloud")
-        .arg(sim_out.join("depth-first.ply"))
-        .arg(format!("--camera-pose={}", pose.join(",")))
-        .arg("--targets-out")
-        .arg(&targets)
-        .arg("--frame-stamp-ns")
-        .arg(stamp.to_string())
-        .arg("--json")
-        .output()
-        .context("running station perceive")?;
-    std::fs::write(dir.join("perception.json"), &perception.stdout)?;
-    if !perception.status.success() {
-        bail!(
-            "station perceive failed on {name}: {}",
-            String::from_utf8_lossy(&perception.stderr)
-        );
+    let fri_port = free_udp_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port()?);
+    let robot_id = format!("demo-{}", name.replace('.', "_"));
+    let params = dir.join("params.toml");
+    let _ = std::fs::remove_file(&params);
+    if speed == "max" {
+        std::fs::write(&params, MAX_SPEED_OVERLAY)?;
     }
-    let perception_error_mm = grasp_error_mm(&targets, &ground_truth);
-
     let summary_path = dir.join("summary.json");
-    let edge_log = std::fs::File::create(dir.join("edge.log"))?;
     let mut edge = Process::spawn(
         "edge",
         Command::new(&bins.edge)
             .arg("--config")
             .arg(config_dir().join("edge.toml"))
-            .arg("--robot")
-            .arg(config_dir().join("robot/iiwa14-softhand.toml"))
-            .arg("--targets")
-            .arg(&targets)
+            .args(["--robot-id", &robot_id, "--listen", &endpoint])
             .arg("--once")
-            .arg("--no-link")
             .arg("--fri-port")
-            .arg(port.to_string())
+            .arg(fri_port.to_string())
+            .arg("--params-file")
+            .arg(&params)
             .arg("--summary-json")
             .arg(&summary_path)
             .arg("--record")
             .arg(dir.join("edge.mcap"))
             .arg("--timeout")
             .arg(RUN_TIMEOUT.as_secs().to_string())
-            .stdout(edge_log)
+            .stdout(std::fs::File::create(dir.join("edge.log"))?)
             .stderr(Stdio::null()),
     )?;
+    let mut sim_cmd = Command::new(&bins.sim);
+    sim_cmd
+        .arg("--config")
+        .arg(config_dir().join("sim.toml"))
+        .arg("--scenario")
+        .arg(config_dir().join("scenarios").join(format!("{name}.toml")))
+        .args(["--speed", speed, "--fri-client"])
+        .arg(format!("127.0.0.1:{fri_port}"))
+        .args(["--robot-id", &robot_id, "--connect", &endpoint])
+        .arg("--ground-truth-targets")
+        .arg(dir.join("ground-truth.json"))
+        .arg("--out")
+        .arg(dir.join("sim"))
+        .stdout(std::fs::File::create(dir.join("sim.log"))?);
+    if speed == "max" {
+        sim_cmd.args(["--duration", MAX_SPEED_DURATION_S]);
+    }
+    let mut sim = Process::spawn("sim", &mut sim_cmd)?;
+    let station_summary = dir.join("station-summary.json");
+    let mut station = Process::spawn(
+        "station",
+        Command::new(&bins.station)
+            .arg("run")
+            .arg("--config")
+            .arg(config_dir().join("station.toml"))
+            .args(["--robot-id", &robot_id, "--connect", &endpoint])
+            .args(["--auto-start", "--once", "--record"])
+            .arg(dir.join("station.mcap"))
+            .arg("--summary-json")
+            .arg(&station_summary)
+            .arg("--timeout-s")
+            .arg(RUN_TIMEOUT.as_secs().to_string())
+            .stdout(std::fs::File::create(dir.join("station.log"))?),
+    )?;
     let status = edge.wait(RUN_TIMEOUT + Duration::from_secs(30))?;
+    let _ = station.wait(Duration::from_secs(30));
     // The task is over; the simulator would otherwise run to its scenario's end.
     sim.interrupt();
     let _ = sim.wait(Duration::from_secs(10));
-    let summary: Value = serde_json::from_str(
-        &std::fs::read_to_string(&summary_path)
-            .with_context(|| format!("reading {}", summary_path.display()))?,
-    )?;
+    let plot = Command::new(&bins.station)
+        .arg("plot")
+        .arg(dir.join("edge.mcap"))
+        .arg("--out")
+        .arg(dir.join("figures"))
+        .output()
+        .context("running station plot")?;
+    if !plot.status.success() {
+        eprintln!("demo: station plot failed: {}", String::from_utf8_lossy(&plot.stderr));
+    }
+    let read = |path: &Path| -> Result<Value> {
+        Ok(serde_json::from_str(
+            &std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?,
+        )?)
+    };
+    let summary = read(&summary_path)?;
+    let station = read(&station_summary).unwrap_or(Value::Null);
     let outcome_ok = status.success() && summary["outcome"] == "done";
     Ok(Experiment {
         name: name.to_string(),
         summary,
-        perception_error_mm,
+        station,
         outcome_ok,
     })
-}
-
-/// Distance between the first perceived grasp point and the first true one.
-fn grasp_error_mm(perceived: &Path, truth: &Path) -> Option<f64> {
-    let read = |p: &Path| -> Option<[f64; 3]> {
-        let v: Value = serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()?;
-        let pos = v["targets"][0]["grasp"]["position"].as_array()?;
-        Some([pos[0].as_f64()?, pos[1].as_f64()?, pos[2].as_f64()?])
-    };
-    let (a, b) = (read(perceived)?, read(truth)?);
-    let d2: f64 = a.iter().zip(&b).map(|(x, y)| (x - y) * (x - y)).sum();
-    Some(d2.sqrt() * 1000.0)
 }
 
 fn print_table(experiments: &[Experiment]) {
@@ -204,7 +196,7 @@ fn print_table(experiments: &[Experiment]) {
     };
     println!();
     println!(
-        "{:<12} {:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9} {:>7} {:>6} {:>9}",
+        "{:<12} {:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>6} {:>9}",
         "experiment",
         "outcome",
         "Kz max",
@@ -212,20 +204,19 @@ fn print_table(experiments: &[Experiment]) {
         "Kz end PD",
         "peak F PD",
         "track Pick",
-        "vision",
         "late",
         "missed",
         "step p99.9"
     );
     println!(
-        "{:<12} {:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9} {:>7} {:>6} {:>9}",
-        "", "", "N/m", "N/m", "N/m", "N", "mm", "mm", "", "", "us"
+        "{:<12} {:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>6} {:>9}",
+        "", "", "N/m", "N/m", "N/m", "N", "mm", "", "", "us"
     );
     for e in experiments {
         let s = &e.summary;
         let tracking_mm = s["tracking_error_pick_max"].as_f64().map(|m| m * 1000.0);
         println!(
-            "{:<12} {:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9} {:>7} {:>6} {:>9}",
+            "{:<12} {:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>6} {:>9}",
             e.name,
             s["outcome"].as_str().unwrap_or("?"),
             num(&s["kz_max_pick"], 0),
@@ -233,8 +224,6 @@ fn print_table(experiments: &[Experiment]) {
             num(&s["kz_end_place"], 0),
             num(&s["peak_force_place"], 1),
             tracking_mm.map_or("-".to_string(), |x| format!("{x:.1}")),
-            e.perception_error_mm
-                .map_or("-".to_string(), |x| format!("{x:.1}")),
             num(&s["counters"]["late_answers"], 0),
             num(&s["counters"]["missed_cycles"], 0),
             num(&s["step_time_us"]["p999"], 1),
@@ -257,5 +246,25 @@ fn print_table(experiments: &[Experiment]) {
             })
             .unwrap_or_default();
         println!("  {:<12} {}", e.name, phases.join(", "));
+    }
+    println!("\nLink and camera (station side):");
+    for e in experiments {
+        let l = &e.station["link"];
+        let c = &e.station["camera"];
+        println!(
+            "  {:<12} rtt p50 {} ms, p99 {} ms; {} states, {} events ({} recovered, {} lost), {} LOST periods, longest silence {} s; camera {} clouds, {} bytes each, {}x smaller than the raw frame",
+            e.name,
+            num(&l["rtt_p50_ms"], 1),
+            num(&l["rtt_p99_ms"], 1),
+            num(&l["state_messages"], 0),
+            num(&l["events_received"], 0),
+            num(&l["events_recovered"], 0),
+            num(&l["events_lost"], 0),
+            l["lost_periods"].as_array().map_or(0, Vec::len),
+            num(&l["max_silence_s"], 2),
+            num(&c["frames"], 0),
+            num(&c["bytes_per_frame"], 0),
+            num(&c["ratio_to_raw"], 0),
+        );
     }
 }
