@@ -145,6 +145,8 @@ struct MainThread {
     last_trip: String,
     answers: HashMap<String, Ack>,
     answer_order: VecDeque<String>,
+    /// A target set was passed to the controller by this node.
+    targets_sent: bool,
 }
 
 impl MainThread {
@@ -223,6 +225,7 @@ impl MainThread {
             last_trip: String::new(),
             answers: HashMap::new(),
             answer_order: VecDeque::new(),
+            targets_sent: false,
         })
     }
 
@@ -410,7 +413,11 @@ impl MainThread {
         let paused = status.record.paused;
         let (command, refusal) = match kind {
             TaskCommandKind::Start if running => (None, Some("a task is running")),
-            TaskCommandKind::Start if status.targets == 0 => (None, Some("no targets held")),
+            // Targets acked a moment ago may not have reached the RT thread yet
+            // (it takes them at its next cycle, before the start).
+            TaskCommandKind::Start if status.targets == 0 && !self.targets_sent => {
+                (None, Some("no targets held"))
+            }
             TaskCommandKind::Start => (Some(TaskCommand::Start), None),
             TaskCommandKind::Pause if !running => (None, Some("no task is running")),
             TaskCommandKind::Pause if paused => (None, Some("already paused")),
@@ -454,11 +461,14 @@ impl MainThread {
         }
         let n = set.targets.len();
         match self.controls.send_targets(set) {
-            Ok(()) => Ack {
+            Ok(()) => {
+                self.targets_sent = true;
+                Ack {
                 accepted: true,
                 reason: format!("{n} targets"),
                 ..Ack::default()
-            },
+                }
+            }
             Err(e) => refused(&e.to_string()),
         }
     }

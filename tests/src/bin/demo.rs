@@ -90,9 +90,12 @@ struct Binaries {
 /// At `--speed max` robot time runs tens of times faster than the wall clock,
 /// so the seconds the station takes to perceive age its targets by minutes of
 /// robot time: the freshness limits are widened for that run only (an overlay,
-/// as `station params set` would leave), and the simulation given room to wait.
+/// as `station params set` would leave).
 const MAX_SPEED_OVERLAY: &str = "version = 0\n[targets]\nmax_age_s = 600.0\n[link]\ntarget_valid_s = 600.0\n";
-const MAX_SPEED_DURATION_S: &str = "900";
+/// The simulation runs until the demo stops it after the task, not to the
+/// scenario's end: the task starts whenever the station is ready, and a loaded
+/// machine may not keep the simulator at real time.
+const SIM_DURATION_S: &str = "900";
 
 fn run_experiment(bins: &Binaries, name: &str, speed: &str, dir: &Path) -> Result<Experiment> {
     let fri_port = free_udp_port()?;
@@ -138,9 +141,7 @@ fn run_experiment(bins: &Binaries, name: &str, speed: &str, dir: &Path) -> Resul
         .arg("--out")
         .arg(dir.join("sim"))
         .stdout(std::fs::File::create(dir.join("sim.log"))?);
-    if speed == "max" {
-        sim_cmd.args(["--duration", MAX_SPEED_DURATION_S]);
-    }
+    sim_cmd.args(["--duration", SIM_DURATION_S]);
     let mut sim = Process::spawn("sim", &mut sim_cmd)?;
     let station_summary = dir.join("station-summary.json");
     let mut station = Process::spawn(
