@@ -62,7 +62,13 @@ impl Validate for MonitorConfig {
         }
         v.range("degraded_loss", self.degraded_loss, 0.0, 1.0, "");
         v.range("window_s", self.window_s, 0.1, 60.0, "s");
-        v.range("expected_period_s", self.expected_period_s, 0.001, 10.0, "s");
+        v.range(
+            "expected_period_s",
+            self.expected_period_s,
+            0.001,
+            10.0,
+            "s",
+        );
     }
 }
 
@@ -234,7 +240,10 @@ mod tests {
         assert_eq!(up, vec![(0, LinkState::Up)]);
         let cut = drive(&mut m, 3000, 5000, None);
         // Last heartbeat at 2900 ms: DEGRADED 300 ms later, LOST 1 s later.
-        assert_eq!(cut, vec![(3200, LinkState::Degraded), (3900, LinkState::Lost)]);
+        assert_eq!(
+            cut,
+            vec![(3200, LinkState::Degraded), (3900, LinkState::Lost)]
+        );
         let back = drive(&mut m, 5000, 5500, Some(100));
         assert_eq!(back, vec![(5000, LinkState::Up)]);
     }
@@ -272,6 +281,9 @@ mod tests {
         let mut v = Validator::new();
         bad.validate(&mut v);
         let errors = v.finish();
-        assert!(errors.iter().any(|e| e.field == "lost_after_s"), "{errors:?}");
+        assert!(
+            errors.iter().any(|e| e.field == "lost_after_s"),
+            "{errors:?}"
+        );
     }
 }

@@ -20,8 +20,8 @@ use crate::expectancy::{FieldTracker, interaction_expectancy};
 pub use common::monitor::LinkState;
 
 pub use crate::fsm::FsmState;
-use crate::link::config::OnLoss;
 use crate::fsm::{FieldOp, Fsm, FsmInput, Outcome, TaskTarget};
+use crate::link::config::OnLoss;
 use crate::safety::{FaultSource, LimitCause, Safety, SafetyInput, TripCause};
 
 /// Whether a target set may be used at robot time `now_ns`: not stale by its
@@ -1016,13 +1016,19 @@ mod tests {
                 }
                 Some(at) if i == at + 1000 => edge.set_link(LinkState::Up),
                 Some(at) if i > at + 1 && i < at + 1000 => held.push((r.x_d, r.paused, r.task_ns)),
-                Some(at) if i > at + 1000 && resumed.is_none() && !r.paused => resumed = Some(r.task_ns),
+                Some(at) if i > at + 1000 && resumed.is_none() && !r.paused => {
+                    resumed = Some(r.task_ns)
+                }
                 _ => {}
             }
         });
         assert!(lost_at.is_some(), "the task reached Reach");
         assert!(held.iter().all(|h| h.1), "paused for the whole outage");
-        assert!(held.windows(2).all(|w| w[0].0 == w[1].0 && w[0].2 == w[1].2), "X_d and the task clock stood still");
+        assert!(
+            held.windows(2)
+                .all(|w| w[0].0 == w[1].0 && w[0].2 == w[1].2),
+            "X_d and the task clock stood still"
+        );
         assert!(resumed.is_some(), "resumed once the link returned");
         let actions: Vec<LinkAction> = events
             .iter()

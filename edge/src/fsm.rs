@@ -356,7 +356,13 @@ impl Fsm {
 
     /// Abort: hold still where X_d is for [`SAFE_HOLD_S`], then Homing; the task
     /// ends `aborted`.
-    pub fn abort(&mut self, hold_at: Isometry3<f64>, task_ns: u64, robot_ns: u64, events: &mut impl EventSink) {
+    pub fn abort(
+        &mut self,
+        hold_at: Isometry3<f64>,
+        task_ns: u64,
+        robot_ns: u64,
+        events: &mut impl EventSink,
+    ) {
         if !self.is_running() || self.stage == Stage::SafeHold {
             return;
         }
@@ -369,8 +375,10 @@ impl Fsm {
     /// The targets are too old to move into contact on: ask for fresh ones and go
     /// home (Reach and Adjust only; later phases no longer use them).
     pub fn reperceive(&mut self, task_ns: u64, robot_ns: u64, events: &mut impl EventSink) {
-        if matches!(self.state(), FsmState::Reach | FsmState::Adjust | FsmState::Homing)
-            && self.ending.is_none()
+        if matches!(
+            self.state(),
+            FsmState::Reach | FsmState::Adjust | FsmState::Homing
+        ) && self.ending.is_none()
         {
             events.push(Event::ReperceiveRequested { t_ns: robot_ns });
             self.ending = Some(Outcome::TargetStale);
@@ -1093,7 +1101,13 @@ mod tests {
 
     /// Steps an FSM whose TCP follows X_d exactly, with no forces, until
     /// `until` holds or `max_s` passes; returns the states it went through.
-    fn follow(fsm: &mut Fsm, t: &mut u64, max_s: f64, log: &mut Log, until: impl Fn(&Fsm) -> bool) -> Vec<FsmState> {
+    fn follow(
+        fsm: &mut Fsm,
+        t: &mut u64,
+        max_s: f64,
+        log: &mut Log,
+        until: impl Fn(&Fsm) -> bool,
+    ) -> Vec<FsmState> {
         let mut states = vec![fsm.state()];
         let end = *t + (max_s * 1e9) as u64;
         while *t < end && !until(fsm) {

@@ -655,7 +655,10 @@ mod tests {
             ramp: 0.5,
         };
         let mut push = PushSchedule::new(&[p], 1);
-        assert!(!push.is_active(2.0) && push.wrench(2.0)[0] == 0.0, "no grasp yet");
+        assert!(
+            !push.is_active(2.0) && push.wrench(2.0)[0] == 0.0,
+            "no grasp yet"
+        );
         push.grasped(10.0);
         push.grasped(15.0);
         assert!(!push.is_active(10.9));

@@ -17,7 +17,9 @@ use common::wire::{
     self, Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, Heartbeat, ParamValue,
     ParamsRequest, ReducedCloud, TargetsRequest, TaskCommandKind, WireMessage, keys,
 };
-use system_tests::{Process, binary, config_dir, free_tcp_port, free_udp_port, scratch, wait_for_file};
+use system_tests::{
+    Process, binary, config_dir, free_tcp_port, free_udp_port, scratch, wait_for_file,
+};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
@@ -33,7 +35,11 @@ struct Station {
 }
 
 impl Station {
-    fn query<R: WireMessage>(&self, key: String, payload: Option<Vec<u8>>) -> Result<Result<R, String>> {
+    fn query<R: WireMessage>(
+        &self,
+        key: String,
+        payload: Option<Vec<u8>>,
+    ) -> Result<Result<R, String>> {
         let mut get = self.session.get(key.clone()).timeout(ANSWER);
         if let Some(p) = payload {
             get = get.payload(p);
@@ -88,7 +94,10 @@ impl Station {
     }
 }
 
-fn next_state(states: &Subscriber<FifoChannelHandler<Sample>>, deadline: Instant) -> Result<EdgeState> {
+fn next_state(
+    states: &Subscriber<FifoChannelHandler<Sample>>,
+    deadline: Instant,
+) -> Result<EdgeState> {
     let left = deadline.saturating_duration_since(Instant::now());
     let sample = states
         .recv_timeout(left)
@@ -208,20 +217,36 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
     // Parameters: read, refuse with every key named, set, repeat, compare-and-set.
     let all = station.params("get-1", &[], None)?;
     ensure!(all.accepted && all.params_version == 0, "{all:?}");
-    ensure!(all.params.iter().any(|p| p.key == "selftune.translation.alpha" && p.max > p.min));
-    let bad = station.params("bad-1", &[("selftune.translation.alpha", -1.0), ("no.such.key", 1.0)], None)?;
+    ensure!(
+        all.params
+            .iter()
+            .any(|p| p.key == "selftune.translation.alpha" && p.max > p.min)
+    );
+    let bad = station.params(
+        "bad-1",
+        &[("selftune.translation.alpha", -1.0), ("no.such.key", 1.0)],
+        None,
+    )?;
     ensure!(!bad.accepted && bad.params_version == 0, "{bad:?}");
     let named: Vec<&str> = bad.problems.iter().map(|p| p.key.as_str()).collect();
-    ensure!(named == ["selftune.translation.alpha", "no.such.key"], "{bad:?}");
+    ensure!(
+        named == ["selftune.translation.alpha", "no.such.key"],
+        "{bad:?}"
+    );
     let set = station.params("set-1", &[("fsm.hold.duration_s", 2.0)], Some(0))?;
     ensure!(set.accepted && set.params_version == 1, "{set:?}");
     let again = station.params("set-1", &[("fsm.hold.duration_s", 2.0)], Some(0))?;
-    ensure!(again.accepted && again.params_version == 1, "a repeated id is applied once: {again:?}");
+    ensure!(
+        again.accepted && again.params_version == 1,
+        "a repeated id is applied once: {again:?}"
+    );
     let stale = station.params("set-2", &[("fsm.hold.duration_s", 3.0)], Some(0))?;
     ensure!(!stale.accepted && stale.params_version == 1, "{stale:?}");
     let persisted = std::fs::read_to_string(&params_file)?;
     ensure!(persisted.contains("duration_s = 2.0"), "{persisted}");
-    state_until(&states, ANSWER, "params version 1 in the state", |s| s.params_version == 1)?;
+    state_until(&states, ANSWER, "params version 1 in the state", |s| {
+        s.params_version == 1
+    })?;
 
     // One fine cloud for perception, far smaller than the frame.
     let deadline = Instant::now() + START;
@@ -247,7 +272,9 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
     // Targets: a stale camera frame is refused, a fresh one accepted.
     wait_for_file(&truth, START)?;
     let mut targets = TargetSet::from_json(&std::fs::read_to_string(&truth)?)?;
-    let now = state_until(&states, START, "robot time past 6 s", |s| s.stamp_ns > 6_000_000_000)?;
+    let now = state_until(&states, START, "robot time past 6 s", |s| {
+        s.stamp_ns > 6_000_000_000
+    })?;
     targets.frame_stamp_ns = 0;
     let old = station.targets("t-old", &targets)?;
     ensure!(!old.accepted && old.reason.contains("old"), "{old:?}");
@@ -259,14 +286,24 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
     // Start, then abort: a safe hold, then Homing, and the task ends aborted.
     let start = station.command("c-start", TaskCommandKind::Start)?;
     ensure!(start.accepted, "{start:?}");
-    state_until(&states, Duration::from_secs(30), "Reach", |s| s.fsm_state == "Reach")?;
+    state_until(&states, Duration::from_secs(30), "Reach", |s| {
+        s.fsm_state == "Reach"
+    })?;
     let abort = station.command("c-abort", TaskCommandKind::Abort)?;
     ensure!(abort.accepted, "{abort:?}");
     state_until(&states, ANSWER, "SafeHold", |s| s.fsm_state == "SafeHold")?;
-    let ended = state_until(&states, Duration::from_secs(30), "the abort to end", |s| !s.outcome.is_empty())?;
-    ensure!(ended.outcome == "aborted" && ended.fsm_state == "Idle", "{ended:?}");
+    let ended = state_until(&states, Duration::from_secs(30), "the abort to end", |s| {
+        !s.outcome.is_empty()
+    })?;
+    ensure!(
+        ended.outcome == "aborted" && ended.fsm_state == "Idle",
+        "{ended:?}"
+    );
     let refused = station.command("c-pause", TaskCommandKind::Pause)?;
-    ensure!(!refused.accepted && refused.reason.contains("no task"), "{refused:?}");
+    ensure!(
+        !refused.accepted && refused.reason.contains("no task"),
+        "{refused:?}"
+    );
 
     // A malformed request is answered with an error, and nothing else happens.
     let junk = station.query::<Ack>(keys::command(&robot), Some(vec![0xff, 0x01, 0x02]))?;
@@ -281,8 +318,15 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
         .query::<EventHistory>(format!("{}?after=0", keys::event_history(&robot)), None)?
         .map_err(|e| anyhow!("history: {e}"))?;
     let seqs: Vec<u64> = history.events.iter().map(|e| e.seq).collect();
-    ensure!(seqs.first() == Some(&1), "history starts at {:?}", seqs.first());
-    ensure!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "gaps in {seqs:?}");
+    ensure!(
+        seqs.first() == Some(&1),
+        "history starts at {:?}",
+        seqs.first()
+    );
+    ensure!(
+        seqs.windows(2).all(|w| w[1] == w[0] + 1),
+        "gaps in {seqs:?}"
+    );
     let live_seqs: Vec<u64> = live.iter().map(|e| e.seq).collect();
     ensure!(
         live_seqs.iter().all(|s| seqs.contains(s)),
@@ -295,9 +339,17 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
         .map(|e| e.to.clone())
         .collect();
     for state in ["Homing", "Reach", "SafeHold", "Idle"] {
-        ensure!(kinds.iter().any(|k| k == state), "no move to {state}: {kinds:?}");
+        ensure!(
+            kinds.iter().any(|k| k == state),
+            "no move to {state}: {kinds:?}"
+        );
     }
-    ensure!(history.events.iter().any(|e| e.kind == "params" && e.text.contains("version 1")));
+    ensure!(
+        history
+            .events
+            .iter()
+            .any(|e| e.kind == "params" && e.text.contains("version 1"))
+    );
 
     beating.store(false, Ordering::Relaxed);
     let _ = heart.join();

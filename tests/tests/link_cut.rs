@@ -51,7 +51,12 @@ impl Observer {
         Ok(self.last.as_ref().expect("just set"))
     }
 
-    fn until(&mut self, within: Duration, what: &str, done: impl Fn(&EdgeState) -> bool) -> Result<EdgeState> {
+    fn until(
+        &mut self,
+        within: Duration,
+        what: &str,
+        done: impl Fn(&EdgeState) -> bool,
+    ) -> Result<EdgeState> {
         let deadline = Instant::now() + within;
         loop {
             ensure!(Instant::now() < deadline, "no {what} within {within:?}");
@@ -70,7 +75,9 @@ impl Observer {
 fn cut_once(proxy: &TcpProxy, watch: &mut Observer) -> Result<(f64, f64, Vec<EdgeState>)> {
     let cut_at = Instant::now();
     proxy.cut();
-    let lost = watch.until(Duration::from_secs(5), "LOST after the cut", |s| s.link == "LOST")?;
+    let lost = watch.until(Duration::from_secs(5), "LOST after the cut", |s| {
+        s.link == "LOST"
+    })?;
     let to_lost = cut_at.elapsed().as_secs_f64();
     let mut during = vec![lost];
     while cut_at.elapsed() < CUT {
@@ -79,7 +86,9 @@ fn cut_once(proxy: &TcpProxy, watch: &mut Observer) -> Result<(f64, f64, Vec<Edg
     }
     let back_at = Instant::now();
     proxy.restore();
-    watch.until(Duration::from_secs(20), "UP after the return", |s| s.link == "UP")?;
+    watch.until(Duration::from_secs(20), "UP after the return", |s| {
+        s.link == "UP"
+    })?;
     Ok((to_lost, back_at.elapsed().as_secs_f64(), during))
 }
 
@@ -163,9 +172,15 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
     })?;
     let (reach_lost_s, reach_up_s, during) = cut_once(&proxy, &mut watch)?;
     ensure!(
-        during.iter().skip(2).all(|s| s.paused && s.fsm_state == "Reach"),
+        during
+            .iter()
+            .skip(2)
+            .all(|s| s.paused && s.fsm_state == "Reach"),
         "Reach must hold still while the link is LOST: {:?}",
-        during.iter().map(|s| (&s.fsm_state, s.paused)).collect::<Vec<_>>()
+        during
+            .iter()
+            .map(|s| (&s.fsm_state, s.paused))
+            .collect::<Vec<_>>()
     );
     watch.until(Duration::from_secs(10), "Reach to resume", |s| !s.paused)?;
 
@@ -174,15 +189,25 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
     ensure!(
         during.iter().all(|s| !s.paused && s.last_trip.is_empty()),
         "with the object grasped the task goes on: {:?}",
-        during.iter().map(|s| (&s.fsm_state, s.paused, &s.last_trip)).collect::<Vec<_>>()
+        during
+            .iter()
+            .map(|s| (&s.fsm_state, s.paused, &s.last_trip))
+            .collect::<Vec<_>>()
     );
-    let moved_on = during.last().map(|s| s.stamp_ns > pick.stamp_ns + 5_000_000_000);
-    ensure!(moved_on == Some(true), "robot time went on during the Pick cut");
+    let moved_on = during
+        .last()
+        .map(|s| s.stamp_ns > pick.stamp_ns + 5_000_000_000);
+    ensure!(
+        moved_on == Some(true),
+        "robot time went on during the Pick cut"
+    );
 
     let edge_status = edge.wait(Duration::from_secs(300))?;
     let station_status = station.wait(Duration::from_secs(60))?;
     let read = |p: &std::path::Path| -> Result<Value> {
-        Ok(serde_json::from_str(&std::fs::read_to_string(p).with_context(|| p.display().to_string())?)?)
+        Ok(serde_json::from_str(
+            &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
+        )?)
     };
     let e = read(&edge_summary)?;
     let s = read(&station_summary)?;
@@ -205,15 +230,26 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
         eprintln!("outcome {outcome} after {reached:?}");
     }
     ensure!(
-        placed && (outcome == "done" || outcome == "safety_stop" && reached.last() == Some(&"Idle")),
+        placed
+            && (outcome == "done" || outcome == "safety_stop" && reached.last() == Some(&"Idle")),
         "edge: {e:#}"
     );
-    ensure!(edge_status.success() == (outcome == "done"), "edge exit {edge_status} for {outcome}");
+    ensure!(
+        edge_status.success() == (outcome == "done"),
+        "edge exit {edge_status} for {outcome}"
+    );
     ensure!(s["outcome"].as_str() == Some(outcome), "station: {s:#}");
     let _ = station_status;
-    ensure!(e["counters"]["dropped_records"].as_u64() == Some(0), "the flight log dropped cycles: {e:#}");
+    ensure!(
+        e["counters"]["dropped_records"].as_u64() == Some(0),
+        "the flight log dropped cycles: {e:#}"
+    );
     let lost = s["link"]["lost_periods"].as_array().map_or(0, Vec::len);
-    ensure!(lost == 2, "the station saw {lost} LOST periods: {:#}", s["link"]);
+    ensure!(
+        lost == 2,
+        "the station saw {lost} LOST periods: {:#}",
+        s["link"]
+    );
     ensure!(
         s["link"]["events_recovered"].as_u64().unwrap_or(0) >= 2
             && s["link"]["events_lost"].as_u64() == Some(0),
@@ -231,6 +267,9 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
         .arg("--json")
         .output()?;
     let report: Value = serde_json::from_slice(&replay.stdout)?;
-    ensure!(report["max_torque_difference"].as_f64() == Some(0.0), "{report:#}");
+    ensure!(
+        report["max_torque_difference"].as_f64() == Some(0.0),
+        "{report:#}"
+    );
     Ok(())
 }

@@ -26,7 +26,9 @@ use common::wire::{
     self, Ack, CommandRequest, EdgeState, EventHistory, Heartbeat, ParamValue, ParamsRequest,
     ReducedCloud, TargetsRequest, TaskCommandKind, WireMessage, keys,
 };
-use system_tests::{Process, binary, config_dir, free_tcp_port, free_udp_port, scratch, wait_for_file};
+use system_tests::{
+    Process, binary, config_dir, free_tcp_port, free_udp_port, scratch, wait_for_file,
+};
 use zenoh::Wait;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::session::ZenohId;
@@ -117,20 +119,32 @@ struct Station {
 
 impl Station {
     fn seen<T>(&self, read: impl FnOnce(&Seen) -> T) -> T {
-        read(&self.seen.lock().unwrap_or_else(|poisoned| poisoned.into_inner()))
+        read(
+            &self
+                .seen
+                .lock()
+                .unwrap_or_else(|poisoned| poisoned.into_inner()),
+        )
     }
 
     /// Waits until the state heard so far satisfies `done`.
     fn wait_for(&self, what: &str, within: Duration, done: impl Fn(&Seen) -> bool) -> Result<()> {
         let deadline = Instant::now() + within;
         while !self.seen(&done) {
-            ensure!(Instant::now() < deadline, "timed out after {within:?} waiting for {what}");
+            ensure!(
+                Instant::now() < deadline,
+                "timed out after {within:?} waiting for {what}"
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
         Ok(())
     }
 
-    fn query<R: WireMessage>(&self, key: String, payload: Option<Vec<u8>>) -> Result<Result<R, String>> {
+    fn query<R: WireMessage>(
+        &self,
+        key: String,
+        payload: Option<Vec<u8>>,
+    ) -> Result<Result<R, String>> {
         let mut get = self.session.get(key.clone()).timeout(ANSWER);
         if let Some(p) = payload {
             get = get.payload(p);
@@ -160,8 +174,11 @@ impl Station {
     }
 
     fn targets(&self, id: &str, set: &TargetSet) -> Result<Ack> {
-        self.query::<Ack>(keys::targets(&self.robot), Some(wire::encode(&targets_request(id, set))))?
-            .map_err(|e| anyhow!("targets answered with an error: {e}"))
+        self.query::<Ack>(
+            keys::targets(&self.robot),
+            Some(wire::encode(&targets_request(id, set))),
+        )?
+        .map_err(|e| anyhow!("targets answered with an error: {e}"))
     }
 }
 
@@ -207,7 +224,11 @@ fn param(ack: &Ack, key: &str) -> Result<f64> {
 
 /// The station's session: state watched, token declared, heartbeat at 10 Hz
 /// until `beating` clears.
-fn station(config: zenoh::Config, robot: &keys::RobotId, beating: Arc<AtomicBool>) -> Result<(Station, std::thread::JoinHandle<()>)> {
+fn station(
+    config: zenoh::Config,
+    robot: &keys::RobotId,
+    beating: Arc<AtomicBool>,
+) -> Result<(Station, std::thread::JoinHandle<()>)> {
     let session = zenoh::open(config)
         .wait()
         .map_err(|e| anyhow!("opening the station session: {e}"))?;
@@ -289,14 +310,23 @@ fn unanswered(session: &zenoh::Session, what: &str, key: String, payload: Vec<u8
 
 /// `intruder` sends targets (valid and fresh), START, a parameter change and
 /// heartbeats; none is answered, and nothing the edge publishes reaches it.
-fn intrude(intruder: Intruder, edge: ZenohId, station: &Station, targets: &TargetSet) -> Result<()> {
+fn intrude(
+    intruder: Intruder,
+    edge: ZenohId,
+    station: &Station,
+    targets: &TargetSet,
+) -> Result<()> {
     let robot = &station.robot;
     let name = intruder.name;
     let session = zenoh::open(intruder.config)
         .wait()
         .map_err(|e| anyhow!("opening the {name} session: {e}"))?;
     let heard = Arc::new(AtomicUsize::new(0));
-    for key in [keys::state(robot), keys::events(robot), keys::camera_reduced(robot)] {
+    for key in [
+        keys::state(robot),
+        keys::events(robot),
+        keys::camera_reduced(robot),
+    ] {
         let count = heard.clone();
         session
             .declare_subscriber(key)
@@ -310,7 +340,10 @@ fn intrude(intruder: Intruder, edge: ZenohId, station: &Station, targets: &Targe
     if intruder.connects {
         let deadline = Instant::now() + START;
         while !connected(&session, edge) {
-            ensure!(Instant::now() < deadline, "{name} did not connect to the edge");
+            ensure!(
+                Instant::now() < deadline,
+                "{name} did not connect to the edge"
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
     } else {
@@ -327,12 +360,22 @@ fn intrude(intruder: Intruder, edge: ZenohId, station: &Station, targets: &Targe
     };
     // Targets first: were they let through, START would then move the robot.
     let attempts = [
-        ("targets", keys::targets(robot), wire::encode(&targets_request(&format!("{name}-targets"), &station.fresh(targets)))),
+        (
+            "targets",
+            keys::targets(robot),
+            wire::encode(&targets_request(
+                &format!("{name}-targets"),
+                &station.fresh(targets),
+            )),
+        ),
         ("START", keys::command(robot), wire::encode(&start)),
         (
             "a parameter change",
             keys::params(robot),
-            wire::encode(&params_request(&format!("{name}-params"), &[(PARAM, INTRUDER_VALUE)])),
+            wire::encode(&params_request(
+                &format!("{name}-params"),
+                &[(PARAM, INTRUDER_VALUE)],
+            )),
         ),
     ];
     for (what, key, payload) in attempts {
@@ -413,7 +456,11 @@ fn only_the_station_changes_the_edge(setup: Setup) -> Result<()> {
     let before = station.read_params("get-before")?;
     ensure!(before.accepted && before.params_version == 0, "{before:?}");
     let value = param(&before, PARAM)?;
-    let info = before.params.iter().find(|p| p.key == PARAM).context("the parameter")?;
+    let info = before
+        .params
+        .iter()
+        .find(|p| p.key == PARAM)
+        .context("the parameter")?;
     ensure!(
         value != INTRUDER_VALUE && (info.min..=info.max).contains(&INTRUDER_VALUE),
         "{PARAM}: the intruders' value must be a valid change: {info:?}"
@@ -431,7 +478,11 @@ fn only_the_station_changes_the_edge(setup: Setup) -> Result<()> {
             Err(e) => bail!("no snapshot: {e}"),
         }
     };
-    ensure!(cloud.point_count > 0, "an empty snapshot: {} points", cloud.point_count);
+    ensure!(
+        cloud.point_count > 0,
+        "an empty snapshot: {} points",
+        cloud.point_count
+    );
 
     // The simulator's stick: fresh, the edge would take these targets.
     wait_for_file(&truth, START)?;
@@ -448,9 +499,21 @@ fn only_the_station_changes_the_edge(setup: Setup) -> Result<()> {
     station.seen(|s| -> Result<()> {
         let latest = s.latest.as_ref().context("a state")?;
         ensure!(latest.link == "UP", "the link dropped: {latest:?}");
-        ensure!(s.fsm_states == BTreeSet::from(["Idle".to_owned()]), "the FSM moved: {:?}", s.fsm_states);
-        ensure!(s.max_targets == 0, "the edge held {} targets", s.max_targets);
-        ensure!(s.max_params_version == 0, "parameters reached version {}", s.max_params_version);
+        ensure!(
+            s.fsm_states == BTreeSet::from(["Idle".to_owned()]),
+            "the FSM moved: {:?}",
+            s.fsm_states
+        );
+        ensure!(
+            s.max_targets == 0,
+            "the edge held {} targets",
+            s.max_targets
+        );
+        ensure!(
+            s.max_params_version == 0,
+            "parameters reached version {}",
+            s.max_params_version
+        );
         ensure!(
             s.max_heartbeat_seq < INTRUDER_BEAT,
             "the edge echoed an intruder's heartbeat {}",
@@ -471,7 +534,10 @@ fn only_the_station_changes_the_edge(setup: Setup) -> Result<()> {
         .iter()
         .filter(|e| e.kind == "command" || e.kind == "params")
         .collect();
-    ensure!(changes.is_empty(), "the edge acted on requests: {changes:?}");
+    ensure!(
+        changes.is_empty(),
+        "the edge acted on requests: {changes:?}"
+    );
 
     // The same targets from the station are taken: what the intruders sent was
     // refused for who sent it.
@@ -551,14 +617,21 @@ fn with_user_and_password_only_the_station_login_changes_the_edge() -> Result<()
     let dir = samples("link-security-usrpwd")?;
     let robot_id = format!("security-usrpwd-{}", std::process::id());
     let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port()?);
-    let station_args = common_args(&robot_id, Some(&dir.join("station-usrpwd.json5")), &endpoint);
+    let station_args = common_args(
+        &robot_id,
+        Some(&dir.join("station-usrpwd.json5")),
+        &endpoint,
+    );
     let station = peer_config(&station_args, Role::Spoke)?;
     let mut guesser = station.clone();
     guesser
         .insert_json5("transport/auth/usrpwd/password", r#""guess""#)
         .map_err(|e| anyhow!("the wrong password: {e}"))?;
     let sim_config = dir.join("sim-usrpwd.json5");
-    let sim_login = peer_config(&common_args(&robot_id, Some(&sim_config), &endpoint), Role::Spoke)?;
+    let sim_login = peer_config(
+        &common_args(&robot_id, Some(&sim_config), &endpoint),
+        Role::Spoke,
+    )?;
     only_the_station_changes_the_edge(Setup {
         edge_link: vec![
             "--zenoh-config".into(),
@@ -566,7 +639,12 @@ fn with_user_and_password_only_the_station_login_changes_the_edge() -> Result<()
             "--listen".into(),
             endpoint.clone(),
         ],
-        sim_link: vec!["--zenoh-config".into(), utf8(&sim_config)?, "--connect".into(), endpoint],
+        sim_link: vec![
+            "--zenoh-config".into(),
+            utf8(&sim_config)?,
+            "--connect".into(),
+            endpoint,
+        ],
         dir,
         robot_id,
         station,

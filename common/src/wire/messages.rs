@@ -380,7 +380,11 @@ impl WireMessage for ReducedCloud {
             field,
             reason,
         };
-        pose(REDUCED_CLOUD, "base_from_camera", self.base_from_camera.as_ref())?;
+        pose(
+            REDUCED_CLOUD,
+            "base_from_camera",
+            self.base_from_camera.as_ref(),
+        )?;
         let min = vector(REDUCED_CLOUD, "box_min", self.box_min.as_ref())?;
         let max = vector(REDUCED_CLOUD, "box_max", self.box_max.as_ref())?;
         if (0..3).any(|i| max[i] <= min[i]) {

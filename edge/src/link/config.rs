@@ -3,8 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use common::config::{Validate, Validator};
 use common::cloud::BudgetParams;
+use common::config::{Validate, Validator};
 use common::monitor::MonitorConfig;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -62,7 +62,13 @@ pub enum OnLoss {
 impl Validate for LinkConfig {
     fn validate(&self, v: &mut Validator) {
         v.range("state_rate_hz", self.state_rate_hz, 1.0, 1000.0, "Hz");
-        v.range("event_cache", self.event_cache as f64, 16.0, 100_000.0, "events");
+        v.range(
+            "event_cache",
+            self.event_cache as f64,
+            16.0,
+            100_000.0,
+            "events",
+        );
         v.nested("heartbeat", &self.heartbeat);
         v.nested("camera", &self.camera);
     }

@@ -31,7 +31,14 @@ impl EventLog {
     }
 
     /// Numbers and caches one event; returns it for publishing.
-    pub fn push(&mut self, stamp_ns: u64, kind: &str, text: String, from: &str, to: &str) -> &EdgeEvent {
+    pub fn push(
+        &mut self,
+        stamp_ns: u64,
+        kind: &str,
+        text: String,
+        from: &str,
+        to: &str,
+    ) -> &EdgeEvent {
         let event = EdgeEvent {
             schema_version: EdgeEvent::SCHEMA_VERSION,
             seq: self.next_seq,
@@ -126,7 +133,10 @@ mod tests {
                 to: FsmState::Adjust,
             },
         );
-        assert_eq!((e.kind.as_str(), e.from.as_str(), e.to.as_str()), ("state", "Reach", "Adjust"));
+        assert_eq!(
+            (e.kind.as_str(), e.from.as_str(), e.to.as_str()),
+            ("state", "Reach", "Adjust")
+        );
         assert_eq!(e.stamp_ns, 7);
     }
 }

@@ -7,7 +7,7 @@
 use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::sync::mpsc::Receiver;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -92,7 +92,14 @@ impl LinkNode {
         let counters = Arc::new(NodeCounters::default());
         let quality = Arc::new(AtomicU8::new(LinkState::Lost as u8));
         let camera = CameraThread::new(&session, &settings, quality.clone(), counters.clone())?;
-        let main = MainThread::new(session, settings, controls, events, quality, counters.clone())?;
+        let main = MainThread::new(
+            session,
+            settings,
+            controls,
+            events,
+            quality,
+            counters.clone(),
+        )?;
         let s = stop.clone();
         let main = std::thread::Builder::new()
             .name("edge-link".into())
@@ -176,9 +183,7 @@ impl MainThread {
                 .congestion_control(CongestionControl::Block)
                 .wait(),
         )?;
-        let queryable = |key: String| {
-            declare(&key.clone(), session.declare_queryable(key).wait())
-        };
+        let queryable = |key: String| declare(&key.clone(), session.declare_queryable(key).wait());
         let command_q = queryable(keys::command(r))?;
         let targets_q = queryable(keys::targets(r))?;
         let params_q = queryable(keys::params(r))?;
@@ -197,7 +202,10 @@ impl MainThread {
         )?;
         let token = declare(
             "the edge liveliness token",
-            session.liveliness().declare_token(keys::edge_alive(r)).wait(),
+            session
+                .liveliness()
+                .declare_token(keys::edge_alive(r))
+                .wait(),
         )?;
         let started = Instant::now();
         Ok(MainThread {
@@ -298,7 +306,13 @@ impl MainThread {
             self.quality.store(state as u8, Ordering::Relaxed);
             // The RT thread reports the change in its own events, at robot time.
             if self.controls.send_link(state).is_err() {
-                self.note("fault", format!("link {} not passed to the controller: queue full", state.name()));
+                self.note(
+                    "fault",
+                    format!(
+                        "link {} not passed to the controller: queue full",
+                        state.name()
+                    ),
+                );
             }
         }
     }
@@ -375,8 +389,15 @@ impl MainThread {
 
     /// Decodes a request, answers a repeated id with its first answer, and
     /// refuses what does not decode.
-    fn answer<R: WireMessage + RequestId>(&mut self, q: &Query, handle: impl FnOnce(&mut Self, &R) -> Ack) {
-        let bytes = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+    fn answer<R: WireMessage + RequestId>(
+        &mut self,
+        q: &Query,
+        handle: impl FnOnce(&mut Self, &R) -> Ack,
+    ) {
+        let bytes = q
+            .payload()
+            .map(|p| p.to_bytes().into_owned())
+            .unwrap_or_default();
         let req = match wire::decode::<R>(&bytes) {
             Ok(req) => req,
             Err(e) => {
@@ -440,10 +461,21 @@ impl MainThread {
             format!(
                 "{} {}",
                 kind.word(),
-                if accepted { "accepted".to_owned() } else { format!("refused: {}", refusal.unwrap_or("")) }
+                if accepted {
+                    "accepted".to_owned()
+                } else {
+                    format!("refused: {}", refusal.unwrap_or(""))
+                }
             ),
         );
-        if accepted { Ack { accepted: true, ..Ack::default() } } else { refused(refusal.unwrap_or("")) }
+        if accepted {
+            Ack {
+                accepted: true,
+                ..Ack::default()
+            }
+        } else {
+            refused(refusal.unwrap_or(""))
+        }
     }
 
     fn targets(&mut self, req: &TargetsRequest) -> Ack {
@@ -464,9 +496,9 @@ impl MainThread {
             Ok(()) => {
                 self.targets_sent = true;
                 Ack {
-                accepted: true,
-                reason: format!("{n} targets"),
-                ..Ack::default()
+                    accepted: true,
+                    reason: format!("{n} targets"),
+                    ..Ack::default()
                 }
             }
             Err(e) => refused(&e.to_string()),
@@ -494,7 +526,8 @@ impl MainThread {
                 ..Ack::default()
             };
         }
-        let changes: Vec<(String, f64)> = req.set.iter().map(|p| (p.key.clone(), p.value)).collect();
+        let changes: Vec<(String, f64)> =
+            req.set.iter().map(|p| (p.key.clone(), p.value)).collect();
         let if_version = req.check_version.then_some(req.if_version);
         let before = self.params.config().clone();
         match self.params.set(&changes, if_version) {
@@ -502,7 +535,10 @@ impl MainThread {
                 if let Some(path) = &self.params_file
                     && let Err(e) = self.params.save_overlay(path)
                 {
-                    self.note("fault", format!("parameters applied but not persisted: {e}"));
+                    self.note(
+                        "fault",
+                        format!("parameters applied but not persisted: {e}"),
+                    );
                 }
                 let text = crate::params::diff(&before, &config)
                     .iter()
@@ -511,7 +547,10 @@ impl MainThread {
                     .join(", ");
                 self.monitor.set_config(config.link.heartbeat);
                 if let Err(e) = self.controls.send_config(config, version) {
-                    self.note("fault", format!("parameters version {version} not applied: {e}"));
+                    self.note(
+                        "fault",
+                        format!("parameters version {version} not applied: {e}"),
+                    );
                 }
                 self.note("params", format!("version {version}: {text}"));
                 Ack {
@@ -679,9 +718,13 @@ impl CameraThread {
                 fresh = false;
                 let cloud = cloud::reduce(frame, &params);
                 let bytes = wire::encode(&cloud);
-                if self.governor.admit(now, bytes.len()) && self.cloud_pub.put(bytes.clone()).wait().is_ok() {
+                if self.governor.admit(now, bytes.len())
+                    && self.cloud_pub.put(bytes.clone()).wait().is_ok()
+                {
                     self.counters.clouds_sent.fetch_add(1, Ordering::Relaxed);
-                    self.counters.cloud_bytes.fetch_add(bytes.len() as u64, Ordering::Relaxed);
+                    self.counters
+                        .cloud_bytes
+                        .fetch_add(bytes.len() as u64, Ordering::Relaxed);
                     self.counters
                         .raw_frame_bytes
                         .fetch_add(cloud.source_frame_bytes, Ordering::Relaxed);

@@ -13,7 +13,9 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use serde_json::Value;
-use system_tests::{Process, RUN_TIMEOUT, binary, config_dir, free_tcp_port, free_udp_port, workspace};
+use system_tests::{
+    Process, RUN_TIMEOUT, binary, config_dir, free_tcp_port, free_udp_port, workspace,
+};
 
 const EXAMPLES: &str = "\
 Examples:
@@ -91,7 +93,8 @@ struct Binaries {
 /// so the seconds the station takes to perceive age its targets by minutes of
 /// robot time: the freshness limits are widened for that run only (an overlay,
 /// as `station params set` would leave).
-const MAX_SPEED_OVERLAY: &str = "version = 0\n[targets]\nmax_age_s = 600.0\n[link]\ntarget_valid_s = 600.0\n";
+const MAX_SPEED_OVERLAY: &str =
+    "version = 0\n[targets]\nmax_age_s = 600.0\n[link]\ntarget_valid_s = 600.0\n";
 /// The simulation runs until the demo stops it after the task, not to the
 /// scenario's end: the task starts whenever the station is ready, and a loaded
 /// machine may not keep the simulator at real time.
@@ -172,11 +175,15 @@ fn run_experiment(bins: &Binaries, name: &str, speed: &str, dir: &Path) -> Resul
         .output()
         .context("running station plot")?;
     if !plot.status.success() {
-        eprintln!("demo: station plot failed: {}", String::from_utf8_lossy(&plot.stderr));
+        eprintln!(
+            "demo: station plot failed: {}",
+            String::from_utf8_lossy(&plot.stderr)
+        );
     }
     let read = |path: &Path| -> Result<Value> {
         Ok(serde_json::from_str(
-            &std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?,
+            &std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?,
         )?)
     };
     let summary = read(&summary_path)?;
