@@ -1,7 +1,8 @@
 //! Everything the edge, the station and the simulator agree on: the robot model,
 //! the FRI codec, the wire contract, configuration with validation, and the
-//! shared command line. No sockets, threads or clocks live here; the `zenoh`
-//! feature adds the session configuration, not the session.
+//! shared command line. No sockets, threads or clocks live here (`priority`
+//! only sets the calling thread's scheduling); the `zenoh` feature adds the
+//! session configuration, not the session.
 
 pub mod alloc_count;
 pub mod cli;
@@ -13,5 +14,6 @@ pub mod geometry;
 pub mod link;
 pub mod model;
 pub mod monitor;
+pub mod priority;
 pub mod robot;
 pub mod wire;

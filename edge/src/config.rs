@@ -252,7 +252,7 @@ pub struct MoveAwayConfig {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlaceDownConfig {
-    /// Upper end tilted away from the robot by this angle, rad.
+    /// Upper end tilted by this angle the way Move Away went, rad.
     pub tilt: f64,
     /// Lowering speed, m/s.
     pub lower_speed: f64,
@@ -288,14 +288,16 @@ pub struct SafetyConfig {
     pub position_limits: [f64; 7],
     /// Repulsion starts this far from a position limit, rad.
     pub position_margin: f64,
-    /// Spring of the repulsion, Nm/rad.
-    pub position_stiffness: f64,
+    /// Spring of the repulsion per joint, Nm/rad.
+    pub position_stiffness: [f64; 7],
     /// Joint velocity limits used, rad/s; exceeding one trips the hold.
     pub velocity_limits: [f64; 7],
     /// Damping is added above this fraction of the velocity limit.
     pub velocity_soft_fraction: f64,
-    /// Nm s/rad
-    pub velocity_damping: f64,
+    /// Per joint, Nm s/rad. Applied once per cycle and held, a joint damping
+    /// is stable only below 2 M_ii / period: the wrist's small inertia needs a
+    /// small one.
+    pub velocity_damping: [f64; 7],
     /// TCP speed that trips the hold, m/s.
     pub cartesian_speed_limit: f64,
     /// |F_ext| (force part) that trips the hold, N.
@@ -303,9 +305,10 @@ pub struct SafetyConfig {
     /// |F_ext| (moment part) that trips the hold, Nm.
     pub external_torque_limit: f64,
     /// Joint spring of the compliant hold toward the posture at the trip, Nm/rad.
-    pub hold_stiffness: f64,
-    /// Joint damping of the compliant hold, Nm s/rad.
-    pub hold_damping: f64,
+    pub hold_stiffness: [f64; 7],
+    /// Joint damping of the compliant hold, Nm s/rad (the same bound as
+    /// `velocity_damping`).
+    pub hold_damping: [f64; 7],
 }
 
 /// Which target sets `Edge::set_targets` accepts.
@@ -484,9 +487,9 @@ impl Validate for SafetyConfig {
             "Nm/s",
         );
         v.range("position_margin", self.position_margin, 0.0, 0.5, "rad");
-        v.range(
+        v.range_each(
             "position_stiffness",
-            self.position_stiffness,
+            &self.position_stiffness,
             0.0,
             1000.0,
             "Nm/rad",
@@ -498,9 +501,9 @@ impl Validate for SafetyConfig {
             1.0,
             "",
         );
-        v.range(
+        v.range_each(
             "velocity_damping",
-            self.velocity_damping,
+            &self.velocity_damping,
             0.0,
             100.0,
             "Nm s/rad",
@@ -526,8 +529,8 @@ impl Validate for SafetyConfig {
             300.0,
             "Nm",
         );
-        v.range("hold_stiffness", self.hold_stiffness, 0.0, 500.0, "Nm/rad");
-        v.range("hold_damping", self.hold_damping, 0.0, 100.0, "Nm s/rad");
+        v.range_each("hold_stiffness", &self.hold_stiffness, 0.0, 500.0, "Nm/rad");
+        v.range_each("hold_damping", &self.hold_damping, 0.0, 100.0, "Nm s/rad");
     }
 }
 

@@ -170,7 +170,9 @@ enum Stage {
     MoveAway {
         light_since: Option<u64>,
     },
-    PlaceTilt,
+    PlaceTilt {
+        baseline_z: f64,
+    },
     PlaceLower {
         baseline_z: f64,
     },
@@ -193,7 +195,7 @@ impl Stage {
             Stage::Pick { .. } => FsmState::Pick,
             Stage::Hold => FsmState::Hold,
             Stage::MoveAway { .. } => FsmState::MoveAway,
-            Stage::PlaceTilt | Stage::PlaceLower { .. } | Stage::PlaceSettle { .. } => {
+            Stage::PlaceTilt { .. } | Stage::PlaceLower { .. } | Stage::PlaceSettle { .. } => {
                 FsmState::PlaceDown
             }
             Stage::UngraspOpen | Stage::UngraspRetreat => FsmState::Ungrasp,
@@ -512,13 +514,25 @@ impl Fsm {
                 self.stage = Stage::MoveAway { light_since: light };
                 if self.segment.finished(t) {
                     let start = *self.segment.end();
-                    let end = tilted_away(&start, self.cfg.place_down.tilt);
-                    self.enter(Stage::PlaceTilt, t, inp.robot_ns, events);
+                    let away = tilt_direction(self.cfg.move_away.offset, &start.translation.vector);
+                    let end = tilted_away(&start, self.cfg.place_down.tilt, &away);
+                    self.enter(
+                        Stage::PlaceTilt {
+                            baseline_z: inp.force[2],
+                        },
+                        t,
+                        inp.robot_ns,
+                        events,
+                    );
                     self.segment = PoseSegment::timed(start, end, t, &m);
                 }
             }
-            Stage::PlaceTilt => {
-                if self.segment.finished(t) {
+            Stage::PlaceTilt { baseline_z } => {
+                // A low grasp or a short arm can put the lower end on the ground
+                // while the stick still tilts: that is the ground contact too.
+                if inp.force[2] - baseline_z > self.cfg.place_down.contact_force {
+                    self.touch_ground(inp, t, true, events);
+                } else if self.segment.finished(t) {
                     let start = *self.segment.end();
                     let d = &self.cfg.place_down;
                     let end = Isometry3::translation(0.0, 0.0, -d.max_lower) * start;
@@ -531,13 +545,7 @@ impl Fsm {
             Stage::PlaceLower { baseline_z } => {
                 let contact = inp.force[2] - baseline_z > self.cfg.place_down.contact_force;
                 if contact || self.segment.finished(t) {
-                    events.push(Event::GroundContact {
-                        t_ns: inp.robot_ns,
-                        found: contact,
-                    });
-                    let here = self.segment.sample(t).pose;
-                    self.segment = PoseSegment::hold(here, t);
-                    self.stage = Stage::PlaceSettle { since: t };
+                    self.touch_ground(inp, t, contact, events);
                 }
             }
             Stage::PlaceSettle { since: from } => {
@@ -720,6 +728,18 @@ impl Fsm {
         self.enter_ungrasp(inp, events);
     }
 
+    /// Ends the lowering where the hand is (`found`: by contact, else at the end
+    /// of travel) and lets the law soften before the hand opens.
+    fn touch_ground(&mut self, inp: &FsmInput, t: u64, found: bool, events: &mut impl EventSink) {
+        events.push(Event::GroundContact {
+            t_ns: inp.robot_ns,
+            found,
+        });
+        let here = self.segment.sample(t).pose;
+        self.segment = PoseSegment::hold(here, t);
+        self.stage = Stage::PlaceSettle { since: t };
+    }
+
     fn lose_object(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
         events.push(Event::ObjectLost { t_ns: inp.robot_ns });
         self.pending_field = FieldOp::Release;
@@ -794,17 +814,28 @@ impl Fsm {
 }
 
 /// `pose` turned about its own origin so that the base's up direction, carried
-/// by the hand, tips away from the robot (horizontally outward from the base) by
-/// `angle`: the stick's upper end points away from the robot.
-pub fn tilted_away(pose: &Isometry3<f64>, angle: f64) -> Isometry3<f64> {
-    let p = pose.translation.vector;
-    let outward = Vector3::new(p.x, p.y, 0.0);
-    if outward.norm() < 1e-6 {
+/// by the hand, tips toward the horizontal direction `away` by `angle`: the
+/// stick's upper end points there.
+pub fn tilted_away(pose: &Isometry3<f64>, angle: f64, away: &Vector3<f64>) -> Isometry3<f64> {
+    let away = Vector3::new(away.x, away.y, 0.0);
+    if away.norm() < 1e-6 {
         return *pose;
     }
-    let axis = Unit::new_normalize(Vector3::z().cross(&outward));
+    let axis = Unit::new_normalize(Vector3::z().cross(&away));
     let turn = UnitQuaternion::from_axis_angle(&axis, angle);
     Isometry3::from_parts(pose.translation, turn * pose.rotation)
+}
+
+/// Where Place Down points the upper end: the way Move Away went, off the
+/// site the robot works next (a tilt radially outward swings a stick picked off a
+/// wall back into it), or outward from the base when Move Away went straight up.
+pub fn tilt_direction(move_away: [f64; 3], hand: &Vector3<f64>) -> Vector3<f64> {
+    let side = Vector3::new(move_away[0], move_away[1], 0.0);
+    if side.norm() > 1e-6 {
+        side
+    } else {
+        Vector3::new(hand.x, hand.y, 0.0)
+    }
 }
 
 #[cfg(test)]
@@ -853,6 +884,8 @@ mod tests {
         weight: f64,
         drop_after_s: Option<f64>,
         ground_drop: f64,
+        /// The lower end is on the ground this long after Place Down begins.
+        ground_after_place_s: Option<f64>,
     }
 
     impl Default for World {
@@ -864,6 +897,7 @@ mod tests {
                 weight: 19.6,
                 drop_after_s: None,
                 ground_drop: 0.3,
+                ground_after_place_s: None,
             }
         }
     }
@@ -890,6 +924,7 @@ mod tests {
         let mut last_cmd = 0.0;
         let mut picked_z: Option<f64> = None;
         let mut grasped_at: Option<u64> = None;
+        let mut placing_since: Option<u64> = None;
         let tgt = target();
         let grasp_tcp = fsm.grasp_pose_of(&tgt);
         let approach = grasp_tcp.rotation * Vector3::z();
@@ -942,7 +977,14 @@ mod tests {
                 && !dropped
                 && let Some(z0) = picked_z
             {
-                let on_ground = x_a.translation.z < z0 + 0.25 - world.ground_drop;
+                if fsm.state() == FsmState::PlaceDown {
+                    placing_since.get_or_insert(t);
+                }
+                let set_down = world
+                    .ground_after_place_s
+                    .zip(placing_since)
+                    .is_some_and(|(after, since)| (t - since) as f64 * 1e-9 > after);
+                let on_ground = set_down || x_a.translation.z < z0 + 0.25 - world.ground_drop;
                 let lifted = (x_a.translation.z - z0).clamp(0.0, 0.02) / 0.02;
                 if !on_ground {
                     force[2] = -world.weight * lifted;
@@ -994,6 +1036,44 @@ mod tests {
                 .any(|e| matches!(e, Event::GroundContact { found: true, .. }))
         );
         assert!(r.fsm.target().is_none());
+    }
+
+    #[test]
+    fn ground_met_while_the_stick_still_tilts_ends_the_lowering_there() {
+        let r = run(
+            World {
+                ground_after_place_s: Some(0.2),
+                ..World::default()
+            },
+            200.0,
+        );
+        assert_eq!(r.outcome, Some(Outcome::Done));
+        let entered = r
+            .events
+            .iter()
+            .find_map(|e| match e {
+                Event::StateChanged {
+                    t_ns,
+                    to: PlaceDown,
+                    ..
+                } => Some(*t_ns),
+                _ => None,
+            })
+            .expect("Place Down");
+        let contact = r
+            .events
+            .iter()
+            .find_map(|e| match e {
+                Event::GroundContact { t_ns, found: true } => Some(*t_ns),
+                _ => None,
+            })
+            .expect("ground contact found");
+        // The tilt takes at least the minimum segment time (0.5 s here).
+        let after_s = (contact - entered) as f64 * 1e-9;
+        assert!(
+            (0.2..0.3).contains(&after_s),
+            "contact {after_s} s into Place Down"
+        );
     }
 
     #[test]
@@ -1172,11 +1252,21 @@ mod tests {
     }
 
     #[test]
-    fn tilting_turns_the_upper_end_away_from_the_robot() {
+    fn tilting_turns_the_upper_end_the_way_move_away_went() {
         let pose = Isometry3::translation(0.5, 0.3, 0.6);
-        let up = tilted_away(&pose, 0.5).rotation * Vector3::z();
+        let away = tilt_direction([-0.04, 0.4, 0.1], &pose.translation.vector);
+        let up = tilted_away(&pose, 0.5, &away).rotation * Vector3::z();
+        let side = Vector3::new(-0.04, 0.4, 0.0).normalize();
+        assert!((up.dot(&side) - 0.5f64.sin()).abs() < 1e-12);
+        assert!((up.z - 0.5f64.cos()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_move_away_straight_up_tilts_outward_from_the_base() {
+        let pose = Isometry3::translation(0.5, 0.3, 0.6);
+        let away = tilt_direction([0.0, 0.0, 0.2], &pose.translation.vector);
+        let up = tilted_away(&pose, 0.5, &away).rotation * Vector3::z();
         let outward = Vector3::new(0.5, 0.3, 0.0).normalize();
         assert!((up.dot(&outward) - 0.5f64.sin()).abs() < 1e-12);
-        assert!((up.z - 0.5f64.cos()).abs() < 1e-12);
     }
 }

@@ -21,6 +21,7 @@ use common::config::{FieldError, Validate, Validator};
 use serde::Serialize;
 
 use crate::config::EdgeConfig;
+use crate::link::config::OnLoss;
 
 /// One tunable parameter and where it lives in [`EdgeConfig`].
 pub struct Param {
@@ -29,6 +30,8 @@ pub struct Param {
     pub unit: &'static str,
     pub min: f64,
     pub max: f64,
+    /// For a choice, its words: the value is the index of one (0 ..= max).
+    pub choices: &'static [&'static str],
     get: fn(&EdgeConfig) -> f64,
     set: fn(&mut EdgeConfig, f64),
 }
@@ -41,6 +44,50 @@ impl Param {
     pub fn set_value(&self, cfg: &mut EdgeConfig, value: f64) {
         (self.set)(cfg, value)
     }
+
+    /// The word of a choice's `value`, `None` for a number.
+    pub fn word(&self, value: f64) -> Option<&'static str> {
+        if self.choices.is_empty() {
+            return None;
+        }
+        self.choices.get(value as usize).copied()
+    }
+
+    /// `value` as it reads in the config file: a number or a choice's word.
+    pub fn display(&self, value: f64) -> String {
+        self.word(value)
+            .map_or_else(|| value.to_string(), str::to_string)
+    }
+
+    /// What a set may give this parameter: a finite number, or one of the words.
+    fn resolve(&self, value: &Value) -> Result<f64, String> {
+        match (value, self.choices.is_empty()) {
+            (Value::Number(v), true) if v.is_finite() => Ok(*v),
+            (Value::Number(_), true) => Err("not a finite number".into()),
+            (Value::Word(w), true) => Err(format!("`{w}` is not a number")),
+            (Value::Word(w), false) => match self.choices.iter().position(|c| c == w) {
+                Some(i) => Ok(i as f64),
+                None => Err(format!("`{w}` is not one of {}", self.choices.join("|"))),
+            },
+            (Value::Number(_), false) => Err(format!("not one of {}", self.choices.join("|"))),
+        }
+    }
+}
+
+/// A value a set gives: a number, or the word of a choice.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Value {
+    Number(f64),
+    Word(String),
+}
+
+impl fmt::Display for Value {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Value::Number(v) => write!(f, "{v}"),
+            Value::Word(w) => write!(f, "{w}"),
+        }
+    }
 }
 
 /// `param!(a.b.c, unit, min, max)`: the key is the field's path.
@@ -51,8 +98,25 @@ macro_rules! param {
             unit: $unit,
             min: $min,
             max: $max,
+            choices: &[],
             get: |c| c.$first $(.$rest)*,
             set: |c, v| c.$first $(.$rest)* = v,
+        }
+    };
+}
+
+/// `choice!(a.b.c, Enum)`: a field of an enum with `WORDS`, `index` and
+/// `from_index`.
+macro_rules! choice {
+    ($first:ident $(. $rest:ident)*, $enum:ty) => {
+        Param {
+            key: concat!(stringify!($first) $(, ".", stringify!($rest))*),
+            unit: "",
+            min: 0.0,
+            max: (<$enum>::WORDS.len() - 1) as f64,
+            choices: <$enum>::WORDS,
+            get: |c| c.$first $(.$rest)*.index() as f64,
+            set: |c, v| c.$first $(.$rest)* = <$enum>::from_index(v),
         }
     };
 }
@@ -126,6 +190,8 @@ pub const PARAMS: &[Param] = &[
     param!(link.heartbeat.lost_after_s, "s", 0.02, 600.0),
     param!(link.heartbeat.degraded_loss, "", 0.0, 1.0),
     param!(link.heartbeat.window_s, "s", 0.1, 60.0),
+    choice!(link.policy.approach, OnLoss),
+    choice!(link.policy.grasped, OnLoss),
 ];
 
 /// The registry entry for `key`.
@@ -158,22 +224,28 @@ pub struct ParamEntry {
     pub unit: &'static str,
     pub min: f64,
     pub max: f64,
+    pub choices: &'static [&'static str],
 }
 
 /// Why one key of a set was refused.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Rejection {
     pub key: String,
-    pub value: f64,
+    /// As given.
+    pub value: String,
     /// The allowed range (min, max, unit); `None` for a key that is not tunable.
     pub allowed: Option<(f64, f64, &'static str)>,
+    /// A choice's words, empty for a number.
+    pub choices: &'static [&'static str],
     pub reason: String,
 }
 
 impl fmt::Display for Rejection {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "`{}` = {}: {}", self.key, self.value, self.reason)?;
-        if let Some((min, max, unit)) = self.allowed {
+        if !self.choices.is_empty() {
+            write!(f, " (allowed {})", self.choices.join("|"))?;
+        } else if let Some((min, max, unit)) = self.allowed {
             write!(f, " (allowed [{min}, {max}]")?;
             if !unit.is_empty() {
                 write!(f, " {unit}")?;
@@ -259,6 +331,7 @@ impl Params {
                 unit: p.unit,
                 min: p.min,
                 max: p.max,
+                choices: p.choices,
             })
             .collect()
     }
@@ -267,7 +340,7 @@ impl Params {
     /// (any version when `None`); returns the new configuration and version.
     pub fn set(
         &mut self,
-        changes: &[(String, f64)],
+        changes: &[(String, Value)],
         if_version: Option<u64>,
     ) -> Result<(EdgeConfig, u64), SetError> {
         if let Some(expected) = if_version
@@ -289,9 +362,12 @@ impl Params {
         let version = i64::try_from(self.version).expect("fewer than 2^63 sets");
         root.insert("version".into(), toml::Value::Integer(version));
         for key in &self.set_keys {
-            let value = find(key)
-                .expect("set keys are registered")
-                .value(&self.config);
+            let param = find(key).expect("set keys are registered");
+            let value = param.value(&self.config);
+            let value = match param.word(value) {
+                Some(word) => toml::Value::String(word.into()),
+                None => toml::Value::Float(value),
+            };
             let mut parts: Vec<&str> = key.split('.').collect();
             let leaf = parts.pop().expect("keys are not empty");
             let mut table = &mut root;
@@ -302,9 +378,9 @@ impl Params {
                     .as_table_mut()
                     .expect("sections are tables");
             }
-            table.insert(leaf.into(), toml::Value::Float(value));
+            table.insert(leaf.into(), value);
         }
-        let body = toml::to_string(&root).expect("a table of numbers serializes");
+        let body = toml::to_string(&root).expect("a table of numbers and words serializes");
         format!(
             "# Parameters set remotely, applied over edge.toml on start; written by the edge.\n{body}"
         )
@@ -374,7 +450,7 @@ impl Params {
     }
 
     /// Checks `changes` and applies them all, or returns every refused key.
-    fn apply(&mut self, changes: &[(String, f64)]) -> Result<(), Vec<Rejection>> {
+    fn apply(&mut self, changes: &[(String, Value)]) -> Result<(), Vec<Rejection>> {
         let mut rejections = Vec::new();
         let mut accepted: Vec<(&'static Param, f64)> = Vec::new();
         for (i, (key, value)) in changes.iter().enumerate() {
@@ -385,16 +461,20 @@ impl Params {
             let param = find(key);
             let duplicate = changes[i + 1..].iter().any(|(k, _)| k == key);
             let reason = match param {
-                _ if duplicate => "given more than once",
-                None if key.starts_with("safety.") => "safety limits are not remotely tunable",
-                None => "not a tunable parameter",
-                Some(_) if !value.is_finite() => "not a finite number",
-                Some(p) => {
-                    accepted.push((p, *value));
-                    continue;
+                _ if duplicate => "given more than once".to_string(),
+                None if key.starts_with("safety.") => {
+                    "safety limits are not remotely tunable".to_string()
                 }
+                None => "not a tunable parameter".to_string(),
+                Some(p) => match p.resolve(value) {
+                    Ok(v) => {
+                        accepted.push((p, v));
+                        continue;
+                    }
+                    Err(reason) => reason,
+                },
             };
-            rejections.push(rejection(key, *value, param, reason.into()));
+            rejections.push(rejection(key, value.to_string(), param, reason));
         }
         let mut candidate = self.config.clone();
         for (p, value) in &accepted {
@@ -432,7 +512,12 @@ impl Params {
             }
             for ((p, value), reasons) in accepted.iter().zip(reasons) {
                 if !reasons.is_empty() {
-                    rejections.push(rejection(p.key, *value, Some(p), reasons.join("; ")));
+                    rejections.push(rejection(
+                        p.key,
+                        p.display(*value),
+                        Some(p),
+                        reasons.join("; "),
+                    ));
                 }
             }
         }
@@ -446,11 +531,12 @@ impl Params {
     }
 }
 
-fn rejection(key: &str, value: f64, param: Option<&Param>, reason: String) -> Rejection {
+fn rejection(key: &str, value: String, param: Option<&Param>, reason: String) -> Rejection {
     Rejection {
         key: key.to_string(),
         value,
         allowed: param.map(|p| (p.min, p.max, p.unit)),
+        choices: param.map_or(&[], |p| p.choices),
         reason,
     }
 }
@@ -461,11 +547,11 @@ fn validate(cfg: &EdgeConfig) -> Vec<FieldError> {
     v.finish()
 }
 
-/// The overlay's numbers as (dotted key, value); anything else is refused.
+/// The overlay's numbers and words as (dotted key, value); anything else is refused.
 fn flatten(
     table: &toml::Table,
     prefix: &str,
-    out: &mut Vec<(String, f64)>,
+    out: &mut Vec<(String, Value)>,
     rejections: &mut Vec<Rejection>,
 ) {
     for (name, value) in table {
@@ -476,16 +562,12 @@ fn flatten(
         };
         match value {
             toml::Value::Table(inner) => flatten(inner, &key, out, rejections),
-            toml::Value::Float(v) => out.push((key, *v)),
-            toml::Value::Integer(v) => out.push((key, *v as f64)),
+            toml::Value::Float(v) => out.push((key, Value::Number(*v))),
+            toml::Value::Integer(v) => out.push((key, Value::Number(*v as f64))),
+            toml::Value::String(w) => out.push((key, Value::Word(w.clone()))),
             other => {
-                let allowed = find(&key).map(|p| (p.min, p.max, p.unit));
-                rejections.push(Rejection {
-                    key,
-                    value: f64::NAN,
-                    allowed,
-                    reason: format!("{other} is not a number"),
-                });
+                let reason = format!("{other} is not a number or a word");
+                rejections.push(rejection(&key, other.to_string(), find(&key), reason));
             }
         }
     }
@@ -496,8 +578,12 @@ mod tests {
     use super::*;
     use crate::config::tests::sample;
 
-    fn set(key: &str, value: f64) -> (String, f64) {
-        (key.to_string(), value)
+    fn set(key: &str, value: f64) -> (String, Value) {
+        (key.to_string(), Value::Number(value))
+    }
+
+    fn set_word(key: &str, word: &str) -> (String, Value) {
+        (key.to_string(), Value::Word(word.to_string()))
     }
 
     fn scratch(name: &str) -> PathBuf {
@@ -549,7 +635,10 @@ mod tests {
                     .get(part)
                     .unwrap_or_else(|| panic!("{} is in the file", p.key));
             }
-            let in_file = value.as_float().or(value.as_integer().map(|i| i as f64));
+            let in_file = match value.as_str() {
+                Some(word) => p.choices.iter().position(|c| *c == word).map(|i| i as f64),
+                None => value.as_float().or(value.as_integer().map(|i| i as f64)),
+            };
             assert_eq!(in_file, Some(p.value(&cfg)), "{}", p.key);
         }
     }
@@ -777,11 +866,63 @@ mod tests {
         let old = sample();
         let mut new = old.clone();
         new.selftune.rotation.beta = 1.0;
-        new.safety.hold_damping = 1.0;
+        new.safety.hold_damping = [1.0; 7];
         assert_eq!(
             diff(&old, &new),
             [("selftune.rotation.beta", 20000.0, 1.0)],
             "only tunable keys"
         );
+    }
+
+    #[test]
+    fn a_policy_is_set_by_its_word_and_persists_as_one() {
+        let mut params = Params::new(sample());
+        let key = "link.policy.grasped";
+        let entry = params
+            .list()
+            .into_iter()
+            .find(|e| e.key == key)
+            .expect("listed");
+        assert_eq!(entry.choices, ["continue", "hold", "home"]);
+        assert_eq!(find(key).unwrap().display(entry.value), "continue");
+        params
+            .set(&[set_word(key, "home")], None)
+            .expect("a word applies");
+        assert_eq!(params.config().link.policy.grasped, OnLoss::Home);
+        let overlay = params.overlay_toml();
+        assert!(overlay.contains("grasped = \"home\""), "{overlay}");
+        let mut loaded = Params::new(sample());
+        loaded
+            .apply_overlay(&overlay, Path::new("params.toml"))
+            .expect("reloads");
+        assert_eq!(loaded.config().link.policy.grasped, OnLoss::Home);
+    }
+
+    #[test]
+    fn a_policy_refuses_other_words_and_numbers_naming_its_choices() {
+        let mut params = Params::new(sample());
+        let r = rejected(
+            params
+                .set(
+                    &[
+                        set_word("link.policy.approach", "wait"),
+                        set("link.policy.grasped", 1.0),
+                        set_word("fsm.pick.speed", "fast"),
+                    ],
+                    None,
+                )
+                .unwrap_err(),
+        );
+        let text: Vec<String> = r.iter().map(Rejection::to_string).collect();
+        assert_eq!(
+            text,
+            [
+                "`link.policy.approach` = wait: `wait` is not one of continue|hold|home (allowed continue|hold|home)",
+                "`link.policy.grasped` = 1: not one of continue|hold|home (allowed continue|hold|home)",
+                "`fsm.pick.speed` = fast: `fast` is not a number (allowed [0.005, 1] m/s)",
+            ]
+        );
+        assert_eq!(params.version(), 0);
+        assert_eq!(params.config(), &sample());
     }
 }

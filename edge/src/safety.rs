@@ -137,9 +137,13 @@ impl Safety {
         }
         let mut tau = match self.hold {
             Some((_, q_hold)) if finite(q_hold.as_slice()) => {
-                (q_hold - s.q) * self.cfg.hold_stiffness - s.qd * self.cfg.hold_damping
+                (q_hold - s.q).component_mul(&JointVector::from(self.cfg.hold_stiffness))
+                    - s.qd
+                        .component_mul(&JointVector::from(self.cfg.hold_damping))
             }
-            Some(_) => -s.qd * self.cfg.hold_damping,
+            Some(_) => -s
+                .qd
+                .component_mul(&JointVector::from(self.cfg.hold_damping)),
             None => *proposed,
         };
         let mut active = 0u32;
@@ -149,17 +153,17 @@ impl Safety {
             let upper_gap = limit - s.q[i];
             let lower_gap = s.q[i] + limit;
             if upper_gap < margin {
-                tau[i] -= self.cfg.position_stiffness * (margin - upper_gap)
-                    + self.cfg.velocity_damping * s.qd[i].max(0.0);
+                tau[i] -= self.cfg.position_stiffness[i] * (margin - upper_gap)
+                    + self.cfg.velocity_damping[i] * s.qd[i].max(0.0);
                 active |= bit(2, i);
             } else if lower_gap < margin {
-                tau[i] += self.cfg.position_stiffness * (margin - lower_gap)
-                    - self.cfg.velocity_damping * s.qd[i].min(0.0);
+                tau[i] += self.cfg.position_stiffness[i] * (margin - lower_gap)
+                    - self.cfg.velocity_damping[i] * s.qd[i].min(0.0);
                 active |= bit(2, i);
             }
             let soft = self.cfg.velocity_soft_fraction * self.cfg.velocity_limits[i];
             if s.qd[i].abs() > soft {
-                tau[i] -= self.cfg.velocity_damping * (s.qd[i] - soft * s.qd[i].signum());
+                tau[i] -= self.cfg.velocity_damping[i] * (s.qd[i] - soft * s.qd[i].signum());
                 active |= bit(3, i);
             }
             let step = self.cfg.torque_rate_limit * s.dt.max(0.0);

@@ -54,7 +54,13 @@ fn a_config_applied_between_steps_takes_effect_without_allocating() {
     );
     let mut params = Params::new(support::edge_config());
     let (tuned_config, _) = params
-        .set(&[("controller.nullspace.stiffness".into(), 40.0)], Some(0))
+        .set(
+            &[(
+                "controller.nullspace.stiffness".into(),
+                edge::params::Value::Number(40.0),
+            )],
+            Some(0),
+        )
         .expect("in range");
     let mut tuned = support::started_edge();
     let mut reference = support::started_edge();

@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use common::cli::CommonArgs;
 use common::fri::{MAX_DATAGRAM_LEN, SessionState};
+use edge::params::Value;
 use edge::recorder::{Topic, proto};
 use edge::runtime::Running;
 use edge::runtime::cli::{RunArgs, settings};
@@ -232,7 +233,10 @@ fn a_parameter_change_persists_is_recorded_and_replays_exactly() {
     for i in 0..100u64 {
         if i == 50 {
             let (config, version) = params
-                .set(&[("controller.nullspace.stiffness".into(), 40.0)], Some(3))
+                .set(
+                    &[("controller.nullspace.stiffness".into(), Value::Number(40.0))],
+                    Some(3),
+                )
                 .expect("in range");
             params.save_overlay(&overlay).expect("persisted");
             running.send_config(config, version).expect("queued");

@@ -17,6 +17,7 @@ use crate::output::{
     CameraDriver, FrameFiles, FrameSink, FrameSinks, Outputs, RunLog, Status, final_json,
 };
 use crate::publish;
+use crate::relay::{self, LinkRelay, RobotClock};
 use crate::scenario::{self, Scenario};
 use crate::server::{Server, Speed, Stop};
 use crate::simulation::Simulation;
@@ -33,6 +34,10 @@ Examples:
   # Depth frames and ground truth on Zenoh for subscribers that connect to port 7450
   # (by default the simulator connects to the edge on tcp/127.0.0.1:7447)
   sim --scenario config/scenarios/two-debris.toml --listen tcp/127.0.0.1:7450
+
+  # The station reaches the edge through port 7448, cut by the scenario's outages
+  sim --scenario config/scenarios/smoke-heavy.toml --link-relay 127.0.0.1:7448=127.0.0.1:7447
+  station run --connect tcp/127.0.0.1:7448
 
   # A random scenario, then run it with a 1 ms send period
   sim generate --seed 7 --out random-7.toml
@@ -101,6 +106,12 @@ pub struct RunArgs {
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
 
+    /// Relay the station's link through LISTEN to UPSTREAM (the edge's Zenoh
+    /// endpoint), applying the scenario's link events (outage, loss, delay) at
+    /// robot time; the station then connects to LISTEN.
+    #[arg(long, value_name = "LISTEN=UPSTREAM", value_parser = relay::parse_relay)]
+    pub link_relay: Option<(SocketAddr, SocketAddr)>,
+
     /// Do not render camera frames into --out (rendering dominates a `--speed max` run).
     /// Frames on Zenoh are rendered only while someone subscribes, whatever this says.
     #[arg(long)]
@@ -168,8 +179,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     frame_sinks.push(Box::new(camera));
     outputs.camera = Some(CameraDriver::new(
         cfg.camera.period_ns(),
+        sim.camera_config().clone(),
         Box::new(FrameSinks(frame_sinks)),
-    ));
+        args.speed == Speed::Max,
+    )?);
     outputs.truth = Some(truth);
     if std::io::stderr().is_terminal() {
         outputs.status = Some(Status::new());
@@ -181,6 +194,21 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
             .context("installing the Ctrl-C handler")?;
     }
+    let relay = match args.link_relay {
+        Some((listen, upstream)) => {
+            let clock = RobotClock::default();
+            outputs.clock = Some(clock.clone());
+            let events = &sim.scenario().link_events;
+            let relay = LinkRelay::start(listen, upstream, events, seed, clock)?;
+            eprintln!(
+                "sim: link relay {} -> {upstream}, {} scripted link events",
+                relay.local_addr(),
+                events.len()
+            );
+            Some(relay)
+        }
+        None => None,
+    };
     let server = Server::bind(&cfg.fri, args.fri_client, args.speed)?;
     eprintln!(
         "sim: scenario {} ({:.0} s), FRI {} -> {}, period {} ms, {} substeps, speed {:?}, seed {}",
@@ -193,17 +221,22 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         args.speed,
         seed
     );
+    // The controller's side of FRI runs on a real-time OS; this thread stands in.
+    if let Err(e) = common::priority::real_time(common::priority::FRI_LOOP) {
+        eprintln!("sim: the FRI server runs at normal priority ({e})");
+    }
     let started = Instant::now();
     let stopped = server.run(&mut sim, &stop, &mut outputs)?;
     let wall = started.elapsed().as_secs_f64();
     outputs.finish()?;
     let frames = outputs.camera.as_ref().map_or(0, CameraDriver::frames);
+    let skipped = outputs.camera.as_ref().map_or(0, CameraDriver::skipped);
     let summary = final_json(&sim, stopped, wall, frames);
     if let Some(dir) = &args.out {
         write_json(&dir.join("final.json"), &summary)?;
     }
     eprintln!(
-        "sim: {} at t = {:.3} s after {wall:.2} s wall ({:.1}x), {} commands, {} bad datagrams, session {:?}",
+        "sim: {} at t = {:.3} s after {wall:.2} s wall ({:.1}x), {} commands, {} bad datagrams, {frames} camera frames ({skipped} skipped: renderer busy), session {:?}",
         if stopped == Stop::Finished {
             "finished"
         } else {
@@ -215,6 +248,13 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         sim.counters.bad_datagrams,
         sim.session().state(),
     );
+    if let Some(relay) = relay {
+        let c = relay.counters();
+        eprintln!(
+            "sim: link relay: {} connections, {} bytes, {} chunks held by link events",
+            c.connections, c.bytes, c.held_chunks
+        );
+    }
     Ok(())
 }
 

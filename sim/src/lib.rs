@@ -14,6 +14,7 @@ pub mod hand;
 pub mod output;
 pub mod probe;
 pub mod publish;
+pub mod relay;
 pub mod scenario;
 pub mod server;
 pub mod session;

@@ -4,17 +4,22 @@
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
+use std::thread::JoinHandle;
 use std::time::Instant;
 
 use anyhow::Context;
 use common::cloud::{Cloud, DepthFrame, write_ply};
 use serde_json::{Value, json};
 
+use crate::camera::CameraConfig;
 use crate::server::{Observer, Stop};
-use crate::simulation::{SimEvent, Simulation};
+use crate::simulation::{FrameRequest, SimEvent, Simulation};
 
 /// Where rendered depth frames go: files, Zenoh.
-pub trait FrameSink {
+pub trait FrameSink: Send {
     /// Whether the frame of this camera instant should be rendered at all.
     fn wants_frame(&self) -> bool {
         true
@@ -40,45 +45,113 @@ impl FrameSink for FrameSinks {
     }
 }
 
-/// Renders a frame whenever robot time passes the next camera instant and the
-/// sink wants it.
+/// Takes the world's state whenever robot time passes the next camera instant
+/// and renders it on a thread of its own, as a camera is a device of its own: a
+/// 20 ms frame rendered in the cycle loop would stall the FRI server past the
+/// client's deadline. In real time a frame that finds the renderer busy is
+/// skipped (and counted); at `--speed max` the loop waits, so every instant is
+/// rendered and a run stays reproducible.
 pub struct CameraDriver {
-    sink: Box<dyn FrameSink>,
+    requests: Option<SyncSender<FrameRequest>>,
+    renderer: Option<JoinHandle<anyhow::Result<()>>>,
+    rendered: Arc<AtomicU64>,
+    skipped: u64,
+    wait_for_renderer: bool,
     next_ns: u64,
     period_ns: u64,
     /// Camera instants so far, rendered or not: the frame's noise seed, so a
     /// frame does not depend on whether earlier ones were watched.
     instant: u64,
-    rendered: u64,
 }
 
 impl CameraDriver {
-    pub fn new(period_ns: u64, sink: Box<dyn FrameSink>) -> Self {
-        CameraDriver {
-            sink,
+    pub fn new(
+        period_ns: u64,
+        camera: CameraConfig,
+        mut sink: Box<dyn FrameSink>,
+        wait_for_renderer: bool,
+    ) -> anyhow::Result<Self> {
+        let (requests, inbox) = sync_channel::<FrameRequest>(1);
+        let rendered = Arc::new(AtomicU64::new(0));
+        let count = Arc::clone(&rendered);
+        let renderer = std::thread::Builder::new()
+            .name("sim-camera".into())
+            .spawn(move || {
+                // Ray casting yields to the FRI loop; refused, it only competes.
+                let _ = common::priority::background();
+                for request in inbox {
+                    if sink.wants_frame() {
+                        sink.frame(&request.render(&camera))?;
+                        count.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                Ok(())
+            })
+            .context("starting the camera thread")?;
+        Ok(CameraDriver {
+            requests: Some(requests),
+            renderer: Some(renderer),
+            rendered,
+            skipped: 0,
+            wait_for_renderer,
             next_ns: 0,
             period_ns,
             instant: 0,
-            rendered: 0,
-        }
+        })
     }
 
+    /// Frames rendered and handed to the sinks.
     pub fn frames(&self) -> u64 {
-        self.rendered
+        self.rendered.load(Ordering::Relaxed)
+    }
+
+    /// Camera instants that found the renderer busy (real time only).
+    pub fn skipped(&self) -> u64 {
+        self.skipped
     }
 
     fn after_cycle(&mut self, sim: &Simulation) -> anyhow::Result<()> {
         if sim.time_ns() < self.next_ns {
             return Ok(());
         }
-        if self.sink.wants_frame() {
-            let frame = sim.render_frame(self.instant);
-            self.sink.frame(&frame)?;
-            self.rendered += 1;
+        let Some(requests) = &self.requests else {
+            return Ok(());
+        };
+        let request = sim.frame_request(self.instant);
+        let sent = if self.wait_for_renderer {
+            requests.send(request).map_err(|_| ())
+        } else {
+            match requests.try_send(request) {
+                Err(TrySendError::Full(_)) => {
+                    self.skipped += 1;
+                    Ok(())
+                }
+                other => other.map_err(|_| ()),
+            }
+        };
+        if sent.is_err() {
+            return Err(self.stop_renderer());
         }
         self.instant += 1;
         self.next_ns += self.period_ns;
         Ok(())
+    }
+
+    /// Lets the renderer finish what it holds; its error, if it had one.
+    pub fn finish(&mut self) -> anyhow::Result<()> {
+        self.requests = None;
+        match self.renderer.take().map(JoinHandle::join) {
+            None | Some(Ok(Ok(()))) => Ok(()),
+            Some(Ok(Err(e))) => Err(e.context("camera frame sink")),
+            Some(Err(_)) => Err(anyhow::anyhow!("the camera thread panicked")),
+        }
+    }
+
+    fn stop_renderer(&mut self) -> anyhow::Error {
+        match self.finish() {
+            Err(e) => e,
+            Ok(()) => anyhow::anyhow!("the camera thread ended"),
+        }
     }
 }
 
@@ -341,10 +414,15 @@ pub struct Outputs {
     pub camera: Option<CameraDriver>,
     pub truth: Option<crate::publish::TruthPublisher>,
     pub status: Option<Status>,
+    /// Robot time for the link relay's threads.
+    pub clock: Option<crate::relay::RobotClock>,
 }
 
 impl Outputs {
     pub fn finish(&mut self) -> anyhow::Result<()> {
+        if let Some(camera) = &mut self.camera {
+            camera.finish()?;
+        }
         if let Some(log) = &mut self.log {
             log.flush()?;
         }
@@ -367,6 +445,9 @@ impl Observer for Outputs {
         }
         if let Some(status) = &mut self.status {
             status.after_cycle(sim);
+        }
+        if let Some(clock) = &self.clock {
+            clock.set(sim.time_ns());
         }
         Ok(())
     }

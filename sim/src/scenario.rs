@@ -179,7 +179,8 @@ pub enum LinkEventKind {
     Delay,
 }
 
-/// A network impairment between edge and station, for the link tests to apply.
+/// A network impairment between edge and station, applied at robot time by
+/// `sim --link-relay` ([`crate::relay`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LinkEvent {
@@ -214,13 +215,6 @@ impl Scenario {
                 a.density + (b.density - a.density) * (t - a.t) / (b.t - a.t)
             }
         }
-    }
-
-    /// Link events in force at robot time `t`.
-    pub fn link_events_at(&self, t: f64) -> impl Iterator<Item = &LinkEvent> {
-        self.link_events
-            .iter()
-            .filter(move |e| (e.start..e.end).contains(&t))
     }
 
     pub fn to_toml(&self) -> Result<String, toml::ser::Error> {

@@ -466,13 +466,32 @@ impl Simulation {
 
     /// Renders the camera's view now, seeded by the run seed and the frame number.
     pub fn render_frame(&self, frame_index: u64) -> common::cloud::DepthFrame {
-        crate::camera::render(
-            &self.camera,
-            &self.scene(),
-            &self.smoke(),
-            self.time_ns,
-            crate::camera::frame_seed(self.seed, frame_index),
-        )
+        self.frame_request(frame_index).render(&self.camera)
+    }
+
+    /// What the camera's view now needs of the world, to render elsewhere.
+    pub fn frame_request(&self, frame_index: u64) -> FrameRequest {
+        FrameRequest {
+            scene: self.scene(),
+            smoke: self.smoke(),
+            stamp_ns: self.time_ns,
+            seed: crate::camera::frame_seed(self.seed, frame_index),
+        }
+    }
+}
+
+/// The world as one camera frame sees it: rendering it takes tens of
+/// milliseconds, which a thread of its own spends while the world moves on.
+pub struct FrameRequest {
+    scene: Scene,
+    smoke: Smoke,
+    stamp_ns: u64,
+    seed: u64,
+}
+
+impl FrameRequest {
+    pub fn render(&self, camera: &crate::camera::CameraConfig) -> common::cloud::DepthFrame {
+        crate::camera::render(camera, &self.scene, &self.smoke, self.stamp_ns, self.seed)
     }
 }
 

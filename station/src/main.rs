@@ -61,8 +61,8 @@ struct StatusArgs {
 Examples:
   station params
   station params --json
-  station params set stiffness.k_max_z=2500 damping.xi=0.8
-  station params set stiffness.k_max_z=2500 --if-version 7 --json"
+  station params set selftune.translation.k_max=2500 controller.damping_ratio=0.8
+  station params set link.policy.grasped=hold --if-version 7 --json"
 )]
 struct ParamsArgs {
     #[command(flatten)]
@@ -89,7 +89,7 @@ struct ParamsSetArgs {
 
     /// What to set.
     #[arg(value_name = "KEY=VALUE", required = true, value_parser = live::parse_assignment)]
-    assignments: Vec<(String, f64)>,
+    assignments: Vec<common::wire::ParamValue>,
 
     /// Apply only if the edge's parameter version is still N (compare-and-set).
     #[arg(long, value_name = "N")]

@@ -14,7 +14,7 @@ use common::cloud::{ExpandError, expand};
 use common::config::ConfigError;
 use common::geometry::TargetSet;
 use common::robot::RobotConfig;
-use common::wire::{Ack, ParamValue, ReducedCloud, TaskCommandKind};
+use common::wire::{Ack, ParamInfo, ParamValue, ReducedCloud, TASK_RUNNING, TaskCommandKind};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion};
 use serde::Serialize;
 
@@ -30,6 +30,9 @@ const POLL: Duration = Duration::from_millis(20);
 pub const MAX_REPERCEIVES: u32 = 3;
 /// After a frame that gave no targets, the next try.
 const PERCEIVE_RETRY: Duration = Duration::from_secs(1);
+/// A refused or unanswered start is sent again this often, this many times.
+const START_RETRY: Duration = Duration::from_secs(1);
+const START_ATTEMPTS: u32 = 10;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -110,46 +113,76 @@ pub fn params_get(common: &CommonArgs) -> Result<Ack, RunError> {
 /// `station params set`: all of `set` or nothing; the ack says which and why.
 pub fn params_set(
     common: &CommonArgs,
-    set: &[(String, f64)],
+    set: &[ParamValue],
     if_version: Option<u64>,
 ) -> Result<Ack, RunError> {
     let cfg = load_config(common)?;
     let edge = Edge::connect(common, cfg.link, &Options::default())?;
     wait_for_edge(&edge, cfg.link.request_timeout());
-    let values = set
-        .iter()
-        .map(|(key, value)| ParamValue {
-            key: key.clone(),
-            value: *value,
-        })
-        .collect();
-    let ack = edge.params(values, if_version)?;
+    let ack = edge.params(set.to_vec(), if_version)?;
     edge.close()?;
     Ok(ack)
 }
 
-/// `KEY=VALUE` of `station params set`.
-pub fn parse_assignment(text: &str) -> Result<(String, f64), String> {
+/// `KEY=VALUE` of `station params set`: a number, or the word of a choice
+/// (`link.policy.grasped=hold`); the edge checks which the key takes.
+pub fn parse_assignment(text: &str) -> Result<ParamValue, String> {
     let (key, value) = text
         .split_once('=')
         .ok_or_else(|| format!("`{text}` is not KEY=VALUE"))?;
-    let value: f64 = value
-        .trim()
-        .parse()
-        .map_err(|_| format!("`{}` is not a number", value.trim()))?;
-    Ok((key.trim().to_owned(), value))
+    let (key, value) = (key.trim(), value.trim());
+    if key.is_empty() {
+        return Err(format!("`{text}` has no key"));
+    }
+    let mut assignment = ParamValue {
+        key: key.to_owned(),
+        ..ParamValue::default()
+    };
+    match value.parse::<f64>() {
+        Ok(number) => assignment.value = number,
+        Err(_) if is_word(value) => assignment.word = value.to_owned(),
+        Err(_) => return Err(format!("`{value}` is neither a number nor a word")),
+    }
+    Ok(assignment)
 }
 
-/// `{"version": N, "params": {"KEY": {"value": V, "unit": "…", "min": A, "max": B}, …}}`.
+fn is_word(text: &str) -> bool {
+    !text.is_empty()
+        && text
+            .chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+}
+
+/// A parameter's value as the config file writes it: a choice's word, or the number.
+fn value_text(p: &ParamInfo) -> String {
+    p.choices
+        .get(p.value as usize)
+        .filter(|_| !p.choices.is_empty())
+        .cloned()
+        .unwrap_or_else(|| p.value.to_string())
+}
+
+fn allowed_text(min: f64, max: f64, choices: &[String]) -> String {
+    if choices.is_empty() {
+        format!("[{min}, {max}]")
+    } else {
+        choices.join("|")
+    }
+}
+
+/// `{"version": N, "params": {"KEY": {"value": V, "unit": "…", "min": A, "max": B}, …}}`;
+/// a choice has its word as the value and `"choices": [...]` instead of a range.
 pub fn params_json(ack: &Ack) -> serde_json::Value {
     let params: serde_json::Map<String, serde_json::Value> = ack
         .params
         .iter()
         .map(|p| {
-            (
-                p.key.clone(),
-                serde_json::json!({"value": p.value, "unit": p.unit, "min": p.min, "max": p.max}),
-            )
+            let entry = if p.choices.is_empty() {
+                serde_json::json!({"value": p.value, "unit": p.unit, "min": p.min, "max": p.max})
+            } else {
+                serde_json::json!({"value": value_text(p), "unit": p.unit, "choices": p.choices})
+            };
+            (p.key.clone(), entry)
         })
         .collect();
     serde_json::json!({"version": ack.params_version, "params": params})
@@ -161,20 +194,25 @@ pub fn params_text(ack: &Ack) -> String {
     let mut out = format!("params version {}\n", ack.params_version);
     for p in &ack.params {
         out.push_str(&format!(
-            "  {:<width$}  {:>12}  {:<8} [{}, {}]\n",
-            p.key, p.value, p.unit, p.min, p.max
+            "  {:<width$}  {:>12}  {:<8} {}\n",
+            p.key,
+            value_text(p),
+            p.unit,
+            allowed_text(p.min, p.max, &p.choices)
         ));
     }
     out
 }
 
-/// Why a set was refused: each offending key with its allowed range.
+/// Why a set was refused: each offending key with what it allows.
 pub fn refusal_text(ack: &Ack) -> String {
     let mut out = format!("refused, nothing applied: {}\n", ack.reason);
     for p in &ack.problems {
         out.push_str(&format!(
-            "  {}: {} (allowed [{}, {}])\n",
-            p.key, p.reason, p.min, p.max
+            "  {}: {} (allowed {})\n",
+            p.key,
+            p.reason,
+            allowed_text(p.min, p.max, &p.choices)
         ));
     }
     out
@@ -185,7 +223,13 @@ pub fn refusal_json(ack: &Ack) -> serde_json::Value {
     let problems: Vec<_> = ack
         .problems
         .iter()
-        .map(|p| serde_json::json!({"key": p.key, "reason": p.reason, "min": p.min, "max": p.max}))
+        .map(|p| {
+            if p.choices.is_empty() {
+                serde_json::json!({"key": p.key, "reason": p.reason, "min": p.min, "max": p.max})
+            } else {
+                serde_json::json!({"key": p.key, "reason": p.reason, "choices": p.choices})
+            }
+        })
         .collect();
     serde_json::json!({
         "accepted": false,
@@ -573,6 +617,55 @@ fn wait_for_start(shared: &Shared, mode: StartMode, tui: bool, start: &Receiver<
     go
 }
 
+/// Sends the start until the edge takes it, and returns the edge's time of it.
+/// Refusals pass (the last task still homing, targets on their way to the RT
+/// thread) and answers get lost on a bad link, so both are retried; a start
+/// whose answer was lost may have arrived, and then "a task is running" is it.
+fn start_task(shared: &Shared) -> Option<u64> {
+    let mut unanswered = false;
+    for attempt in 1..=START_ATTEMPTS {
+        let ack = shared.command(TaskCommandKind::Start);
+        match start_answer(ack.as_ref(), unanswered) {
+            StartAnswer::Started(stamp_ns) => return Some(stamp_ns),
+            StartAnswer::Refused(reason) => shared.log(format!(
+                "start refused: {reason} (attempt {attempt} of {START_ATTEMPTS})"
+            )),
+            StartAnswer::Unanswered => {
+                unanswered = true;
+                shared.log(format!(
+                    "start not answered (attempt {attempt} of {START_ATTEMPTS})"
+                ));
+            }
+        }
+        if attempt < START_ATTEMPTS && !pause(shared, START_RETRY) {
+            return None;
+        }
+    }
+    shared.log("the edge did not take the start; start it from the view".into());
+    None
+}
+
+#[derive(Debug, PartialEq)]
+enum StartAnswer<'a> {
+    /// The task runs, started at this robot time.
+    Started(u64),
+    Refused(&'a str),
+    Unanswered,
+}
+
+/// What one START's answer means. An edge that refuses because a task is
+/// running, after an attempt whose answer was lost, is running ours.
+fn start_answer(ack: Option<&Ack>, earlier_unanswered: bool) -> StartAnswer<'_> {
+    match ack {
+        Some(ack) if ack.accepted => StartAnswer::Started(ack.stamp_ns),
+        Some(ack) if earlier_unanswered && ack.reason == TASK_RUNNING => {
+            StartAnswer::Started(ack.stamp_ns)
+        }
+        Some(ack) => StartAnswer::Refused(&ack.reason),
+        None => StartAnswer::Unanswered,
+    }
+}
+
 /// Perceive, publish, start; again when the edge asks (at most
 /// [`MAX_REPERCEIVES`] times), until the task has an outcome. Without `--once`
 /// the operator stays in charge after that, through the view's keys.
@@ -590,10 +683,7 @@ fn sequence(
             return;
         }
         let started_at = if wait_for_start(shared, opts.start, opts.tui, start) {
-            match shared.command(TaskCommandKind::Start) {
-                Some(ack) if ack.accepted => Some(ack.stamp_ns),
-                _ => None,
-            }
+            start_task(shared)
         } else {
             None
         };
@@ -636,5 +726,41 @@ fn sequence(
             drop(client);
             std::thread::sleep(POLL);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ack(accepted: bool, reason: &str, stamp_ns: u64) -> Ack {
+        Ack {
+            accepted,
+            reason: reason.to_owned(),
+            stamp_ns,
+            ..Ack::default()
+        }
+    }
+
+    #[test]
+    fn an_accepted_start_gives_the_edges_time_of_it() {
+        let a = ack(true, "", 42);
+        assert_eq!(start_answer(Some(&a), false), StartAnswer::Started(42));
+    }
+
+    #[test]
+    fn a_running_task_after_a_lost_answer_is_our_start_and_otherwise_a_refusal() {
+        let running = ack(false, TASK_RUNNING, 7);
+        assert_eq!(start_answer(Some(&running), true), StartAnswer::Started(7));
+        assert_eq!(
+            start_answer(Some(&running), false),
+            StartAnswer::Refused(TASK_RUNNING)
+        );
+        let no_targets = ack(false, "no targets held", 7);
+        assert_eq!(
+            start_answer(Some(&no_targets), true),
+            StartAnswer::Refused("no targets held")
+        );
+        assert_eq!(start_answer(None, true), StartAnswer::Unanswered);
     }
 }

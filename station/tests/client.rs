@@ -89,10 +89,16 @@ fn params_table() -> Vec<ParamInfo> {
         unit: unit.into(),
         min,
         max,
+        choices: Vec::new(),
+    };
+    let policy = ParamInfo {
+        choices: vec!["continue".into(), "hold".into(), "home".into()],
+        ..p("link.policy.grasped", 0.0, "", 0.0, 2.0)
     };
     vec![
         p("stiffness.k_max_z", 2000.0, "N/m", 100.0, 5000.0),
         p("damping.xi", 0.7, "", 0.1, 2.0),
+        policy,
     ]
 }
 
@@ -109,12 +115,27 @@ fn answer_params(request: &ParamsRequest) -> Ack {
                 reason: "no such parameter".into(),
                 min: 0.0,
                 max: 0.0,
+                choices: Vec::new(),
+            }),
+            Some(p) if !p.choices.is_empty() => {
+                (!p.choices.contains(&v.word)).then(|| ParamProblem {
+                    key: v.key.clone(),
+                    reason: format!("`{}` is not a choice", v.word),
+                    choices: p.choices.clone(),
+                    ..ParamProblem::default()
+                })
+            }
+            Some(_) if !v.word.is_empty() => Some(ParamProblem {
+                key: v.key.clone(),
+                reason: format!("`{}` is not a number", v.word),
+                ..ParamProblem::default()
             }),
             Some(p) if !(p.min..=p.max).contains(&v.value) => Some(ParamProblem {
                 key: v.key.clone(),
                 reason: format!("{} is outside the allowed range", v.value),
                 min: p.min,
                 max: p.max,
+                choices: Vec::new(),
             }),
             Some(_) => None,
         })
@@ -416,6 +437,7 @@ fn params_json_lists_value_unit_and_range_under_the_version() {
             "params": {
                 "stiffness.k_max_z": {"value": 2000.0, "unit": "N/m", "min": 100.0, "max": 5000.0},
                 "damping.xi": {"value": 0.7, "unit": "", "min": 0.1, "max": 2.0},
+                "link.policy.grasped": {"value": "continue", "unit": "", "choices": ["continue", "hold", "home"]},
             }
         })
     );
@@ -457,6 +479,35 @@ fn a_refused_set_names_each_key_with_its_range_and_exits_2() {
     );
     let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(json["version"], PARAMS_VERSION + 1);
+}
+
+#[test]
+fn a_choice_is_set_by_its_word_and_a_wrong_word_names_the_choices() {
+    let edge = FakeEdge::start(&robot_id("choice"), false);
+    let out = station(&edge, &["params", "set", "link.policy.grasped=hold"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = station(&edge, &["params", "set", "link.policy.grasped=wait"]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("link.policy.grasped: `wait` is not a choice (allowed continue|hold|home)"),
+        "{stderr}"
+    );
+    let out = station(&edge, &["params", "set", "damping.xi=a b"]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "a value that is neither is refused locally"
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("`a b` is neither a number nor a word"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]

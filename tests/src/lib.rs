@@ -262,6 +262,41 @@ pub fn figure(summary: &Value, key: &str) -> Option<f64> {
     summary.get(key).and_then(Value::as_f64)
 }
 
+/// `config/sim.toml` with an FRI server that forgives what a loaded machine
+/// does: an answer is late only when it misses the whole send period, and a
+/// quality window may hold a few stalls' worth of late and missed answers. For
+/// tests about the link, not FRI timing: this machine has no real-time kernel
+/// and runs sim, edge, station and the camera on two cores, where stalls of
+/// several milliseconds happen and end commanding as a real controller would
+/// (that behaviour has its own tests).
+pub fn period_tolerant_sim_config() -> Result<String> {
+    let text = std::fs::read_to_string(config_dir().join("sim.toml"))?;
+    let mut doc: toml::Table = text.parse().context("parsing config/sim.toml")?;
+    // The copy lives elsewhere: its robot file by absolute path.
+    let robot = doc
+        .get("robot")
+        .and_then(toml::Value::as_str)
+        .context("config/sim.toml has no robot")?;
+    let robot = config_dir().join(robot).to_string_lossy().into_owned();
+    doc.insert("robot".into(), toml::Value::String(robot));
+    let fri = doc
+        .get_mut("fri")
+        .and_then(toml::Value::as_table_mut)
+        .context("config/sim.toml has no [fri]")?;
+    let period_ms = fri
+        .get("send_period_ms")
+        .and_then(toml::Value::as_integer)
+        .context("config/sim.toml has no fri.send_period_ms")?;
+    fri.insert(
+        "late_after_ms".into(),
+        toml::Value::Float(period_ms as f64 * 0.95),
+    );
+    fri.insert("good_max_late".into(), toml::Value::Integer(30));
+    fri.insert("good_max_missed".into(), toml::Value::Integer(15));
+    fri.insert("timeout_ms".into(), toml::Value::Float(100.0));
+    Ok(toml::to_string(&doc)?)
+}
+
 /// `config/edge.toml` with the translational stiffness fixed at `k` (N/m): the
 /// default set to `k` and the self-tuning law's α and β zeroed.
 pub fn fixed_stiffness_config(k: f64) -> Result<String> {

@@ -125,10 +125,12 @@ fn pipe(from: &TcpStream, to: &TcpStream, shared: &Arc<Shared>) {
             match from.read(&mut buf) {
                 Ok(0) => break,
                 Ok(n) => {
+                    // Counted before the write so that a peer that has read the
+                    // bytes also sees them counted.
+                    shared.bytes.fetch_add(n as u64, Ordering::Relaxed);
                     if to.write_all(&buf[..n]).is_err() {
                         break;
                     }
-                    shared.bytes.fetch_add(n as u64, Ordering::Relaxed);
                 }
                 Err(e)
                     if matches!(

@@ -64,6 +64,7 @@ impl Station {
                 .map(|(k, v)| ParamValue {
                     key: (*k).into(),
                     value: *v,
+                    ..ParamValue::default()
                 })
                 .collect(),
             check_version: if_version.is_some(),

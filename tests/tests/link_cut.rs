@@ -15,7 +15,9 @@ use common::link::{Role, peer_config};
 use common::wire::{self, EdgeState, keys};
 use serde_json::Value;
 use system_tests::proxy::TcpProxy;
-use system_tests::{Process, binary, config_dir, free_tcp_port, free_udp_port, scratch};
+use system_tests::{
+    Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config, scratch,
+};
 use zenoh::Wait;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
@@ -120,11 +122,13 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
             .args(["--timeout", "400"])
             .stdout(Stdio::null()),
     )?;
+    let sim_config = dir.join("sim.toml");
+    std::fs::write(&sim_config, period_tolerant_sim_config()?)?;
     let _sim = Process::spawn(
         "sim",
         Command::new(sim)
             .arg("--config")
-            .arg(config_dir().join("sim.toml"))
+            .arg(&sim_config)
             .arg("--scenario")
             .arg(config_dir().join("scenarios/paper-2kg.toml"))
             .args(["--duration", "300", "--fri-client"])
@@ -186,14 +190,26 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
 
     let pick = watch.until(PHASE, "Pick", |s| s.fsm_state == "Pick")?;
     let (pick_lost_s, pick_up_s, during) = cut_once(&proxy, &mut watch)?;
+    // A sample paused while FRI is not commanding is the FRI supervision holding
+    // the arm through a missed-cycle dropout of the loaded machine, not the link
+    // policy: the link policy pauses with FRI commanding.
     ensure!(
-        during.iter().all(|s| !s.paused && s.last_trip.is_empty()),
+        during
+            .iter()
+            .all(|s| !(s.paused && s.commanding) && s.last_trip.is_empty()),
         "with the object grasped the task goes on: {:?}",
         during
             .iter()
-            .map(|s| (&s.fsm_state, s.paused, &s.last_trip))
+            .map(|s| (&s.fsm_state, s.paused, s.commanding, &s.last_trip))
             .collect::<Vec<_>>()
     );
+    let dropouts = during.iter().filter(|s| !s.commanding).count();
+    if dropouts > 0 {
+        eprintln!(
+            "{dropouts} of {} samples in the Pick cut had FRI not commanding",
+            during.len()
+        );
+    }
     let moved_on = during
         .last()
         .map(|s| s.stamp_ns > pick.stamp_ns + 5_000_000_000);

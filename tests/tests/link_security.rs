@@ -191,6 +191,7 @@ fn params_request(id: &str, set: &[(&str, f64)]) -> ParamsRequest {
             .map(|(k, v)| ParamValue {
                 key: (*k).into(),
                 value: *v,
+                ..ParamValue::default()
             })
             .collect(),
         check_version: false,

@@ -45,6 +45,10 @@ pub use messages::*;
 /// schema a recorder embeds so any reader decodes the recorded messages.
 pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/wire.fds"));
 
+/// The reason of an [`Ack`] refusing a START because a task runs: a station whose
+/// earlier START went unanswered reads it as "that START arrived".
+pub const TASK_RUNNING: &str = "a task is running";
+
 use thiserror::Error;
 
 use crate::geometry::GeometryError;

@@ -59,6 +59,22 @@ pub enum OnLoss {
     Home,
 }
 
+impl OnLoss {
+    /// The config file's words, in index order (how the parameter registry
+    /// carries the choice as a number).
+    pub const WORDS: &'static [&'static str] = &["continue", "hold", "home"];
+    const ALL: [OnLoss; 3] = [OnLoss::Continue, OnLoss::Hold, OnLoss::Home];
+
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    /// The choice at `index`; the registry checks the range before it sets.
+    pub fn from_index(index: f64) -> Self {
+        Self::ALL[(index.max(0.0) as usize).min(Self::ALL.len() - 1)]
+    }
+}
+
 impl Validate for LinkConfig {
     fn validate(&self, v: &mut Validator) {
         v.range("state_rate_hz", self.state_rate_hz, 1.0, 1000.0, "Hz");

@@ -17,7 +17,7 @@ use common::geometry::TargetSet;
 use common::monitor::{LinkMonitor, LinkState};
 use common::wire::{
     self, Ack, CommandRequest, DepthFrame, EdgeState, Heartbeat, ParamInfo, ParamProblem,
-    ParamsRequest, TargetsRequest, TaskCommandKind, WireMessage, keys,
+    ParamsRequest, TASK_RUNNING, TargetsRequest, TaskCommandKind, WireMessage, keys,
 };
 use zenoh::Wait;
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
@@ -29,7 +29,7 @@ use zenoh::sample::{Sample, SampleKind};
 use super::config::LinkConfig;
 use super::events::EventLog;
 use crate::cycle::{TaskCommand, validate_targets};
-use crate::params::{Params, SetError};
+use crate::params::{Params, SetError, Value};
 use crate::runtime::{Controls, ForwardedEvent};
 
 /// How often the node looks at its queues: bounds the answer time of a request
@@ -433,7 +433,7 @@ impl MainThread {
         let running = status.fsm_state != "Idle";
         let paused = status.record.paused;
         let (command, refusal) = match kind {
-            TaskCommandKind::Start if running => (None, Some("a task is running")),
+            TaskCommandKind::Start if running => (None, Some(TASK_RUNNING)),
             // Targets acked a moment ago may not have reached the RT thread yet
             // (it takes them at its next cycle, before the start).
             TaskCommandKind::Start if status.targets == 0 && !self.targets_sent => {
@@ -515,6 +515,7 @@ impl MainThread {
                     unit: e.unit.to_owned(),
                     min: e.min,
                     max: e.max,
+                    choices: e.choices.iter().map(|c| c.to_string()).collect(),
                 })
                 .collect()
         };
@@ -526,8 +527,18 @@ impl MainThread {
                 ..Ack::default()
             };
         }
-        let changes: Vec<(String, f64)> =
-            req.set.iter().map(|p| (p.key.clone(), p.value)).collect();
+        let changes: Vec<(String, Value)> = req
+            .set
+            .iter()
+            .map(|p| {
+                let value = if p.word.is_empty() {
+                    Value::Number(p.value)
+                } else {
+                    Value::Word(p.word.clone())
+                };
+                (p.key.clone(), value)
+            })
+            .collect();
         let if_version = req.check_version.then_some(req.if_version);
         let before = self.params.config().clone();
         match self.params.set(&changes, if_version) {
@@ -542,7 +553,10 @@ impl MainThread {
                 }
                 let text = crate::params::diff(&before, &config)
                     .iter()
-                    .map(|(k, old, new)| format!("{k} {old} -> {new}"))
+                    .map(|(k, old, new)| {
+                        let p = crate::params::find(k).expect("diff names registered keys");
+                        format!("{k} {} -> {}", p.display(*old), p.display(*new))
+                    })
                     .collect::<Vec<_>>()
                     .join(", ");
                 self.monitor.set_config(config.link.heartbeat);
@@ -570,6 +584,7 @@ impl MainThread {
                             reason: r.reason.clone(),
                             min: r.allowed.map_or(f64::NAN, |a| a.0),
                             max: r.allowed.map_or(f64::NAN, |a| a.1),
+                            choices: r.choices.iter().map(|c| c.to_string()).collect(),
                         })
                         .collect(),
                 };

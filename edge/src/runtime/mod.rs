@@ -196,7 +196,14 @@ impl Running {
             .map_err(|e| RuntimeError::Spawn("recorder", e))?;
         let rt = std::thread::Builder::new()
             .name("edge-rt".into())
-            .spawn(move || fri.run())
+            .spawn(move || {
+                if let Err(e) = common::priority::real_time(common::priority::FRI_LOOP) {
+                    eprintln!(
+                        "edge: the FRI loop runs at normal priority ({e}); answers may come late under load"
+                    );
+                }
+                fri.run()
+            })
             .map_err(|e| RuntimeError::Spawn("RT", e))?;
         Ok(Running {
             port,
