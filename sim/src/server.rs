@@ -90,8 +90,8 @@ impl Server {
         let period = Duration::from_millis(u64::from(sim.period_ms()));
         let mut tx = [0u8; MAX_DATAGRAM_LEN];
         let mut rx = [0u8; MAX_DATAGRAM_LEN];
-        let start = Instant::now();
-        let mut cycle: u32 = 0;
+        // When this cycle's monitoring message is due.
+        let mut due = Instant::now();
         while !sim.finished() {
             if stop.load(Ordering::Relaxed) {
                 return Ok(Stop::Interrupted);
@@ -101,17 +101,18 @@ impl Server {
                 sim.counters.send_errors += 1;
             }
             let sent = Instant::now();
-            cycle = cycle.wrapping_add(1);
+            let next = due + period;
+            // Far behind (a stalled machine): the schedule restarts from now.
+            let next = if next + period * 10 < sent {
+                sent + period
+            } else {
+                next
+            };
             let deadline = match self.speed {
-                Speed::Realtime => {
-                    let due = start + period * cycle;
-                    // Far behind (a stalled machine): start counting from now again.
-                    if due + period * 10 < sent {
-                        sent + period
-                    } else {
-                        due
-                    }
-                }
+                // The client always has a whole period from the send: a simulator
+                // running behind its schedule must not count its own lateness as
+                // the client's missed answers.
+                Speed::Realtime => next.max(sent + period),
                 Speed::Max => sent + self.lockstep_wait,
             };
             let answer = self.collect(sim, &mut rx, sent, deadline)?;
@@ -120,10 +121,11 @@ impl Server {
             sim.finish_cycle(answer);
             observer.after_cycle(sim).map_err(ServerError::Observer)?;
             if self.speed == Speed::Realtime {
-                if let Some(rest) = deadline.checked_duration_since(Instant::now()) {
+                if let Some(rest) = next.checked_duration_since(Instant::now()) {
                     std::thread::sleep(rest);
                 }
             }
+            due = next;
         }
         Ok(Stop::Finished)
     }

@@ -202,3 +202,58 @@ fn in_real_time_a_prompt_client_reaches_commanding_active_on_the_wall_clock() {
         "paced by the wall clock"
     );
 }
+
+/// Stalls the simulator's own loop for longer than a period every `every` cycles.
+struct Stalling {
+    every: u64,
+    cycles: u64,
+    stalls: u64,
+}
+
+impl Observer for Stalling {
+    fn after_cycle(&mut self, sim: &mut Simulation) -> anyhow::Result<()> {
+        sim.drain_events().for_each(drop);
+        self.cycles += 1;
+        if self.cycles % self.every == 0 {
+            self.stalls += 1;
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn a_simulator_behind_its_schedule_does_not_count_its_lateness_as_missed_answers() {
+    let cfg = support::sim_config();
+    let mut sim = support::simulation(&cfg, "paper-2kg.toml");
+    let mut probe = Probe::bind().unwrap();
+    let stop = Arc::new(AtomicBool::new(false));
+    let server = Server::bind(&cfg.fri, probe.local_addr().unwrap(), Speed::Realtime).unwrap();
+    let flag = stop.clone();
+    let handle = std::thread::spawn(move || {
+        let mut observer = Stalling {
+            every: 25,
+            cycles: 0,
+            stalls: 0,
+        };
+        server.run(&mut sim, &flag, &mut observer).unwrap();
+        (sim, observer.stalls)
+    });
+    let started = Instant::now();
+    while started.elapsed() < Duration::from_secs(2) {
+        probe
+            .serve_one(Duration::from_millis(200))
+            .unwrap()
+            .expect("messages");
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let (sim, stalls) = handle.join().unwrap();
+    // Each stall leaves the next message due already: without a whole period to
+    // answer it, every stall would strand one answer as stale.
+    assert!(stalls >= 10, "{stalls} stalls");
+    assert!(
+        sim.counters.stale_commands * 4 < stalls,
+        "{} stale answers after {stalls} stalls",
+        sim.counters.stale_commands
+    );
+}

@@ -265,7 +265,7 @@ pub fn figure(summary: &Value, key: &str) -> Option<f64> {
 /// `config/sim.toml` with an FRI server that forgives what a loaded machine
 /// does: an answer is late only when it misses the whole send period, and a
 /// quality window may hold a few stalls' worth of late and missed answers. For
-/// tests about the link, not FRI timing: this machine has no real-time kernel
+/// the real-time demo and tests about the link, not FRI timing: a development machine has no real-time kernel
 /// and runs sim, edge, station and the camera on two cores, where stalls of
 /// several milliseconds happen and end commanding as a real controller would
 /// (that behaviour has its own tests).

@@ -14,7 +14,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use serde_json::Value;
 use system_tests::{
-    Process, RUN_TIMEOUT, binary, config_dir, free_tcp_port, free_udp_port, workspace,
+    Process, RUN_TIMEOUT, binary, config_dir, free_tcp_port, free_udp_port,
+    period_tolerant_sim_config, workspace,
 };
 
 const EXAMPLES: &str = "\
@@ -130,10 +131,21 @@ fn run_experiment(bins: &Binaries, name: &str, speed: &str, dir: &Path) -> Resul
             .stdout(std::fs::File::create(dir.join("edge.log"))?)
             .stderr(Stdio::null()),
     )?;
+    // Real time on a machine without a real-time kernel, with the camera, its
+    // reduction and perception on the same two cores: the FRI quality window
+    // tolerates the stalls that would end commanding under the strict defaults.
+    let sim_config = match speed {
+        "max" => config_dir().join("sim.toml"),
+        _ => {
+            let path = dir.join("sim.toml");
+            std::fs::write(&path, period_tolerant_sim_config()?)?;
+            path
+        }
+    };
     let mut sim_cmd = Command::new(&bins.sim);
     sim_cmd
         .arg("--config")
-        .arg(config_dir().join("sim.toml"))
+        .arg(&sim_config)
         .arg("--scenario")
         .arg(config_dir().join("scenarios").join(format!("{name}.toml")))
         .args(["--speed", speed, "--fri-client"])
