@@ -77,8 +77,12 @@ impl CameraDriver {
         let renderer = std::thread::Builder::new()
             .name("sim-camera".into())
             .spawn(move || {
-                // Ray casting yields to the FRI loop; refused, it only competes.
-                let _ = common::priority::background();
+                // In real time ray casting yields to the FRI loop (refused, it only
+                // competes). In lockstep the loop waits for each frame, so a
+                // low-priority renderer would only stall it behind everything else.
+                if !wait_for_renderer {
+                    let _ = common::priority::background();
+                }
                 for request in inbox {
                     if sink.wants_frame() {
                         sink.frame(&request.render(&camera))?;
