@@ -179,9 +179,17 @@ pub struct ReachConfig {
     pub grasp_from_tcp_rpy: [f64; 3],
 }
 
+fn enabled() -> bool {
+    true
+}
+
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AdjustConfig {
+    /// Off: the hand closes where vision put the target, whatever it touched
+    /// (the baseline the force-based correction is measured against).
+    #[serde(default = "enabled")]
+    pub enabled: bool,
     /// Directions to advance along, in the TCP frame at the grasp pose, unit
     /// vectors (at most 3).
     pub axes: Vec<[f64; 3]>,

@@ -1,15 +1,16 @@
-//! The FRI client loop, run on the RT thread: it owns the UDP socket and the
-//! [`Edge`], steps the controller on every monitoring message with the robot's
-//! time, and answers inside the cycle in TORQUE mode (torque only while the
-//! session is COMMANDING_WAIT or COMMANDING_ACTIVE).
+//! The FRI client: [`FriClient`], sans-IO, steps the controller on every
+//! monitoring datagram with the robot's time and encodes the answer in TORQUE
+//! mode (torque only while the session is COMMANDING_WAIT or COMMANDING_ACTIVE);
+//! [`FriLoop`], the RT thread's UDP shell around it, owns the socket and judges
+//! the answer's latency by the wall clock.
 //!
-//! It blocks only in `recv_from` (with a timeout, so it notices a stop request)
-//! and allocates nothing after [`FriLoop::new`]: the rings, buffers and histograms
-//! are all sized up front, and targets and configurations arrive boxed and leave
-//! boxed.
+//! The loop blocks only in `recv_from` (with a timeout, so it notices a stop
+//! request) and neither allocates after [`FriClient::new`]: the rings, buffers
+//! and histograms are all sized up front, and targets and configurations arrive
+//! boxed and leave boxed.
 
 use std::io;
-use std::net::{SocketAddr, UdpSocket};
+use std::net::UdpSocket;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -54,25 +55,6 @@ pub struct LoopChannels {
     pub inbound: rtrb::Consumer<Inbound>,
     pub log: rtrb::Producer<LogItem>,
     pub status: StatusCell,
-    pub stop: Arc<AtomicBool>,
-}
-
-pub struct FriLoop {
-    socket: UdpSocket,
-    port: u16,
-    edge: Edge,
-    channels: LoopChannels,
-    output: CycleOutput,
-    counters: LoopCounters,
-    step_time: Histogram,
-    answer_latency: Histogram,
-    allocations_in_step: u64,
-    receive: [u8; MAX_DATAGRAM_LEN],
-    send: [u8; MAX_DATAGRAM_LEN],
-    cycle: u64,
-    sequence_counter: u32,
-    last_monitoring_sequence: Option<u32>,
-    since_answer: u32,
 }
 
 /// Events go straight into the log ring; a full ring drops and counts.
@@ -129,14 +111,39 @@ fn commands_allowed(session: SessionState) -> bool {
     )
 }
 
-impl FriLoop {
-    /// Takes over a bound socket; everything the loop needs is allocated here.
-    pub fn new(socket: UdpSocket, edge: Edge, channels: LoopChannels) -> io::Result<Self> {
-        socket.set_read_timeout(Some(RECV_TIMEOUT))?;
-        let port = socket.local_addr()?.port();
-        Ok(FriLoop {
-            socket,
-            port,
+/// One monitoring datagram, stepped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stepped {
+    /// Bytes of the answer in [`FriClient::answer`]; 0 when nothing is sent
+    /// (IDLE, or between answers of a receive multiplier).
+    pub answer_len: usize,
+    /// The controller's send period: an answer later than that is late.
+    pub period: Duration,
+}
+
+/// The controller's side of one FRI connection, sans-IO: a monitoring datagram
+/// in, the answer out; the queued targets, commands and configurations are
+/// applied between two steps, everything the step did goes to the log ring.
+pub struct FriClient {
+    edge: Edge,
+    channels: LoopChannels,
+    output: CycleOutput,
+    counters: LoopCounters,
+    step_time: Histogram,
+    answer_latency: Histogram,
+    allocations_in_step: u64,
+    send: [u8; MAX_DATAGRAM_LEN],
+    cycle: u64,
+    sequence_counter: u32,
+    last_monitoring_sequence: Option<u32>,
+    since_answer: u32,
+    /// Bound FRI port, for the status; 0 when nothing is bound.
+    port: u16,
+}
+
+impl FriClient {
+    pub fn new(edge: Edge, channels: LoopChannels, port: u16) -> Self {
+        let mut client = FriClient {
             edge,
             channels,
             output: CycleOutput::default(),
@@ -144,52 +151,27 @@ impl FriLoop {
             step_time: Histogram::new(),
             answer_latency: Histogram::new(),
             allocations_in_step: 0,
-            receive: [0; MAX_DATAGRAM_LEN],
             send: [0; MAX_DATAGRAM_LEN],
             cycle: 0,
             sequence_counter: 0,
             last_monitoring_sequence: None,
             since_answer: 0,
-        })
+            port,
+        };
+        client.publish_status(0);
+        client
     }
 
-    pub fn port(&self) -> u16 {
-        self.port
-    }
-
-    /// Runs until the stop flag is set.
-    pub fn run(mut self) -> LoopReport {
-        self.publish_status(0);
-        while !self.channels.stop.load(Ordering::Relaxed) {
-            match self.socket.recv_from(&mut self.receive) {
-                Ok((len, from)) => {
-                    let arrived = Instant::now();
-                    self.on_datagram(len, from, arrived);
-                }
-                // Timeouts are the idle case; other errors (an ICMP "port
-                // unreachable" from a previous answer) say nothing about the next
-                // datagram.
-                Err(_) => continue,
-            }
-        }
-        LoopReport {
-            edge: self.edge,
-            counters: self.counters,
-            step_time: self.step_time,
-            answer_latency: self.answer_latency,
-            allocations_in_step: self.allocations_in_step,
-        }
-    }
-
-    fn on_datagram(&mut self, len: usize, from: SocketAddr, arrived: Instant) {
-        let (message, input) = match decode(&self.receive[..len]) {
+    /// Steps on one datagram; a malformed one is counted and dropped, unanswered.
+    pub fn receive(&mut self, datagram: &[u8]) -> Option<Stepped> {
+        let (message, input) = match decode(datagram) {
             Ok(decoded) => decoded,
             Err(_) => {
                 self.counters.malformed += 1;
                 let mut status = self.channels.status.load();
                 status.counters = self.counters;
                 self.channels.status.store(status);
-                return;
+                return None;
             }
         };
         self.count_missed(message.header.sequence_counter);
@@ -208,11 +190,58 @@ impl FriLoop {
         self.allocations_in_step += allocations() - before;
         self.step_time.record(step_ns);
 
-        self.answer(&message, &input, from, arrived);
+        let answer_len = self.encode_answer(&message, &input);
         self.log_cycle(input, step_ns);
         self.counters.cycles += 1;
         self.publish_status(input.robot_time_ns);
         self.cycle += 1;
+        Some(Stepped {
+            answer_len,
+            period: message
+                .send_period_ms()
+                .map_or(DEFAULT_PERIOD, |ms| Duration::from_millis(u64::from(ms))),
+        })
+    }
+
+    /// The encoded answer of the last [`FriClient::receive`].
+    pub fn answer(&self, stepped: &Stepped) -> &[u8] {
+        &self.send[..stepped.answer_len]
+    }
+
+    /// The answer went out `latency` after its datagram arrived (as the shell's
+    /// clock measured it).
+    pub fn answered(&mut self, latency: Duration, period: Duration) {
+        self.answer_latency.record(latency.as_nanos() as u64);
+        self.counters.answers += 1;
+        if latency > period {
+            self.counters.late_answers += 1;
+        }
+    }
+
+    pub fn edge(&self) -> &Edge {
+        &self.edge
+    }
+
+    pub fn counters(&self) -> LoopCounters {
+        self.counters
+    }
+
+    pub fn step_time(&self) -> &Histogram {
+        &self.step_time
+    }
+
+    pub fn allocations_in_step(&self) -> u64 {
+        self.allocations_in_step
+    }
+
+    pub fn finish(self) -> LoopReport {
+        LoopReport {
+            edge: self.edge,
+            counters: self.counters,
+            step_time: self.step_time,
+            answer_latency: self.answer_latency,
+            allocations_in_step: self.allocations_in_step,
+        }
     }
 
     fn count_missed(&mut self, sequence: u32) {
@@ -275,21 +304,15 @@ impl FriLoop {
 
     /// Answers every monitoring message but in IDLE (the controller grades the
     /// connection on these answers); only COMMANDING_WAIT/ACTIVE answers carry a
-    /// command: the measured position and the torque.
-    fn answer(
-        &mut self,
-        message: &MonitoringMessage,
-        input: &CycleInput,
-        to: SocketAddr,
-        arrived: Instant,
-    ) {
+    /// command: the measured position and the torque. Returns the answer's length.
+    fn encode_answer(&mut self, message: &MonitoringMessage, input: &CycleInput) -> usize {
         if input.session == SessionState::Idle {
-            return;
+            return 0;
         }
         let multiplier = message.receive_multiplier().unwrap_or(1).max(1);
         self.since_answer += 1;
         if self.since_answer < multiplier {
-            return;
+            return 0;
         }
         self.since_answer = 0;
         self.sequence_counter = self.sequence_counter.wrapping_add(1);
@@ -306,22 +329,7 @@ impl FriLoop {
             }
             .encode(&mut self.send)
         };
-        let sent = match encoded {
-            Ok(len) => self.socket.send_to(&self.send[..len], to).is_ok(),
-            Err(_) => false,
-        };
-        if !sent {
-            return;
-        }
-        self.counters.answers += 1;
-        let latency = arrived.elapsed();
-        self.answer_latency.record(latency.as_nanos() as u64);
-        let period = message
-            .send_period_ms()
-            .map_or(DEFAULT_PERIOD, |ms| Duration::from_millis(u64::from(ms)));
-        if latency > period {
-            self.counters.late_answers += 1;
-        }
+        encoded.unwrap_or(0)
     }
 
     fn torque_command(&self, header: Header, input: &CycleInput) -> ClientCommand {
@@ -382,5 +390,65 @@ impl FriLoop {
             }
         }
         self.channels.status.store(status);
+    }
+}
+
+/// The RT thread: the UDP socket around a [`FriClient`].
+pub struct FriLoop {
+    socket: UdpSocket,
+    client: FriClient,
+    stop: Arc<AtomicBool>,
+    receive: [u8; MAX_DATAGRAM_LEN],
+}
+
+impl FriLoop {
+    /// Takes over a bound socket; everything the loop needs is allocated here.
+    pub fn new(
+        socket: UdpSocket,
+        edge: Edge,
+        channels: LoopChannels,
+        stop: Arc<AtomicBool>,
+    ) -> io::Result<Self> {
+        socket.set_read_timeout(Some(RECV_TIMEOUT))?;
+        let port = socket.local_addr()?.port();
+        Ok(FriLoop {
+            socket,
+            client: FriClient::new(edge, channels, port),
+            stop,
+            receive: [0; MAX_DATAGRAM_LEN],
+        })
+    }
+
+    pub fn port(&self) -> u16 {
+        self.client.port
+    }
+
+    /// Runs until the stop flag is set.
+    pub fn run(mut self) -> LoopReport {
+        while !self.stop.load(Ordering::Relaxed) {
+            match self.socket.recv_from(&mut self.receive) {
+                Ok((len, from)) => {
+                    let arrived = Instant::now();
+                    let Some(stepped) = self.client.receive(&self.receive[..len]) else {
+                        continue;
+                    };
+                    if stepped.answer_len == 0 {
+                        continue;
+                    }
+                    if self
+                        .socket
+                        .send_to(self.client.answer(&stepped), from)
+                        .is_ok()
+                    {
+                        self.client.answered(arrived.elapsed(), stepped.period);
+                    }
+                }
+                // Timeouts are the idle case; other errors (an ICMP "port
+                // unreachable" from a previous answer) say nothing about the next
+                // datagram.
+                Err(_) => continue,
+            }
+        }
+        self.client.finish()
     }
 }

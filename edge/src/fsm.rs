@@ -620,6 +620,10 @@ impl Fsm {
     }
 
     fn enter_adjust(&mut self, axis: usize, inp: &FsmInput, events: &mut impl EventSink) {
+        if !self.cfg.adjust.enabled {
+            self.enter_grasp(inp, events);
+            return;
+        }
         let t = inp.task_ns;
         let mut axis = axis;
         // Axes already in contact (since free space) need no advance.

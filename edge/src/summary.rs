@@ -2,9 +2,11 @@
 //! accumulated cycle by cycle from the controller's records, plus the loop's timing
 //! and link counters.
 
+use std::collections::BTreeMap;
+
 use serde::Serialize;
 
-use crate::cycle::{CycleRecord, FsmState};
+use crate::cycle::{CycleRecord, Event, FsmState};
 use crate::runtime::histogram::Histogram;
 
 /// What the summary needs of one cycle.
@@ -70,6 +72,39 @@ pub struct LoopCounters {
     pub dropped_records: u64,
 }
 
+/// The figures of one task (one stick), from leaving Idle to its end.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct TaskSummary {
+    /// "done" or the failure; None when the run ended first.
+    pub outcome: Option<String>,
+    /// Where a failure was decided: the state the first failure arrow left.
+    pub failed_in: Option<String>,
+    /// Robot time, s.
+    pub started_s: f64,
+    pub ended_s: Option<f64>,
+    /// Robot time per FSM state, s.
+    pub phase_s: BTreeMap<String, f64>,
+    /// N/m
+    pub kz_max_pick: Option<f64>,
+    pub kz_end_pick: Option<f64>,
+    pub kz_end_place: Option<f64>,
+    /// Largest change of any K_c diagonal entry during Hold.
+    pub k_change_hold: Option<f64>,
+    /// Swing (max − min) of |F_ext| during Hold, N: what pushed the arm there.
+    pub force_swing_hold: Option<f64>,
+    /// Largest |X_d − X_a| in Pick, m.
+    pub tracking_error_pick_max: Option<f64>,
+    /// Largest |F_ext| in Place Down, N (the hanging weight included).
+    pub peak_force_place: Option<f64>,
+    /// Largest rise of F_z over the hanging weight in Place Down, N: what the
+    /// ground contact pressed on the hand.
+    pub contact_force_place: Option<f64>,
+    /// Largest |F_ext| over the task, N.
+    pub max_force: Option<f64>,
+    /// How far X_d advanced in Adjust, m.
+    pub adjust_travel: Option<f64>,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {
     pub outcome: String,
@@ -82,6 +117,8 @@ pub struct Summary {
     pub peak_force_place: Option<f64>,
     /// m.
     pub tracking_error_pick_max: Option<f64>,
+    /// One entry per task the run started, in order.
+    pub tasks: Vec<TaskSummary>,
     pub step_time_us: Percentiles,
     pub answer_latency_us: Percentiles,
     pub late_answers: u64,
@@ -100,6 +137,121 @@ pub struct SummaryBuilder {
     hold_k_range: Option<([f64; 6], [f64; 6])>,
     peak_force_place: Option<f64>,
     tracking_error_pick_max: Option<f64>,
+    tasks: Vec<TaskSummary>,
+    task: Option<TaskBuilder>,
+}
+
+/// How long the hanging weight is averaged at the start of Place Down, s.
+const HANGING_WINDOW_S: f64 = 0.5;
+
+/// The task under way.
+#[derive(Debug, Clone, Default)]
+struct TaskBuilder {
+    figures: TaskSummary,
+    last: Option<(u64, FsmState)>,
+    hold_k: Option<([f64; 6], [f64; 6])>,
+    hold_force: Option<(f64, f64)>,
+    place_since_ns: Option<u64>,
+    hanging: (f64, u32),
+    adjust_from: Option<[f64; 3]>,
+}
+
+/// The task FSM's successful arrows: any other transition is a failure arrow.
+fn nominal(from: FsmState, to: FsmState) -> bool {
+    use FsmState::*;
+    matches!(
+        (from, to),
+        (Idle, Homing)
+            | (Homing, Reach)
+            | (Reach, Adjust)
+            | (Reach, Grasp)
+            | (Adjust, Grasp)
+            | (Grasp, Pick)
+            | (Pick, Hold)
+            | (Pick, MoveAway)
+            | (Hold, MoveAway)
+            | (MoveAway, PlaceDown)
+            | (PlaceDown, Ungrasp)
+            | (Ungrasp, Homing)
+            | (Homing, Idle)
+    )
+}
+
+impl TaskBuilder {
+    fn observe(&mut self, o: &Observation) {
+        let f = &mut self.figures;
+        if let Some((t_prev, state)) = self.last {
+            *f.phase_s.entry(state.name().to_owned()).or_default() +=
+                o.t_ns.saturating_sub(t_prev) as f64 * 1e-9;
+            if state == FsmState::Adjust
+                && o.state != FsmState::Adjust
+                && let Some(from) = self.adjust_from.take()
+            {
+                let travel = norm3(&std::array::from_fn::<f64, 3, _>(|i| o.x_d[i] - from[i]));
+                f.adjust_travel = Some(f.adjust_travel.unwrap_or(0.0) + travel);
+            }
+        }
+        self.last = Some((o.t_ns, o.state));
+        let force = norm3(&o.f_ext);
+        max_into(&mut f.max_force, force);
+        let kz = o.k_diag[2];
+        match o.state {
+            FsmState::Adjust => {
+                self.adjust_from.get_or_insert(o.x_d);
+            }
+            FsmState::Pick => {
+                max_into(&mut f.kz_max_pick, kz);
+                f.kz_end_pick = Some(kz);
+                let error: [f64; 3] = std::array::from_fn(|i| o.x_d[i] - o.x_a[i]);
+                max_into(&mut f.tracking_error_pick_max, norm3(&error));
+            }
+            FsmState::Hold => {
+                let (lo, hi) = self.hold_k.get_or_insert((o.k_diag, o.k_diag));
+                for i in 0..6 {
+                    lo[i] = lo[i].min(o.k_diag[i]);
+                    hi[i] = hi[i].max(o.k_diag[i]);
+                }
+                let (lo, hi) = self.hold_force.get_or_insert((force, force));
+                *lo = lo.min(force);
+                *hi = hi.max(force);
+            }
+            FsmState::PlaceDown => {
+                f.kz_end_place = Some(kz);
+                max_into(&mut f.peak_force_place, force);
+                let since = *self.place_since_ns.get_or_insert(o.t_ns);
+                if (o.t_ns - since) as f64 * 1e-9 < HANGING_WINDOW_S {
+                    self.hanging.0 += o.f_ext[2];
+                    self.hanging.1 += 1;
+                } else {
+                    let hanging = self.hanging.0 / f64::from(self.hanging.1.max(1));
+                    max_into(&mut f.contact_force_place, o.f_ext[2] - hanging);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn transition(&mut self, from: FsmState, to: FsmState) {
+        if !nominal(from, to) && self.figures.failed_in.is_none() {
+            self.figures.failed_in = Some(from.name().to_owned());
+        }
+    }
+
+    fn finish(mut self, outcome: Option<&str>, ended_s: Option<f64>) -> TaskSummary {
+        let f = &mut self.figures;
+        f.outcome = outcome.map(str::to_owned);
+        f.ended_s = ended_s;
+        if outcome.is_none_or(|o| o == "done") {
+            f.failed_in = None;
+        } else if f.failed_in.is_none() {
+            f.failed_in = self.last.map(|(_, s)| s.name().to_owned());
+        }
+        f.k_change_hold = self
+            .hold_k
+            .map(|(lo, hi)| (0..6).map(|i| hi[i] - lo[i]).fold(0.0_f64, f64::max));
+        f.force_swing_hold = self.hold_force.map(|(lo, hi)| hi - lo);
+        self.figures
+    }
 }
 
 fn max_into(slot: &mut Option<f64>, value: f64) {
@@ -111,7 +263,42 @@ fn norm3(v: &[f64]) -> f64 {
 }
 
 impl SummaryBuilder {
+    /// A controller event, in order with the cycles: task boundaries.
+    pub fn observe_event(&mut self, t_ns: u64, event: &Event) {
+        let t = t_ns as f64 * 1e-9;
+        match event {
+            Event::StateChanged { from, to, .. } => {
+                if *from == FsmState::Idle && self.task.is_none() {
+                    self.task = Some(TaskBuilder {
+                        figures: TaskSummary {
+                            started_s: t,
+                            ..TaskSummary::default()
+                        },
+                        ..TaskBuilder::default()
+                    });
+                }
+                if let Some(task) = &mut self.task {
+                    task.transition(*from, *to);
+                }
+            }
+            Event::TaskEnded { outcome, .. } => {
+                let task = self.task.take().unwrap_or(TaskBuilder {
+                    figures: TaskSummary {
+                        started_s: t,
+                        ..TaskSummary::default()
+                    },
+                    ..TaskBuilder::default()
+                });
+                self.tasks.push(task.finish(Some(outcome.name()), Some(t)));
+            }
+            _ => {}
+        }
+    }
+
     pub fn observe(&mut self, o: &Observation) {
+        if let Some(task) = &mut self.task {
+            task.observe(o);
+        }
         let t0 = *self.t0_ns.get_or_insert(o.t_ns);
         let t = o.t_ns.saturating_sub(t0) as f64 * 1e-9;
         match self.states.last_mut() {
@@ -140,13 +327,16 @@ impl SummaryBuilder {
     }
 
     pub fn finish(
-        self,
+        mut self,
         outcome: String,
         step_time: &Histogram,
         answer_latency: &Histogram,
         allocations_in_step: Option<u64>,
         counters: LoopCounters,
     ) -> Summary {
+        if let Some(task) = self.task.take() {
+            self.tasks.push(task.finish(None, None));
+        }
         let k_change_hold = self
             .hold_k_range
             .map(|(lo, hi)| (0..6).map(|i| hi[i] - lo[i]).fold(0.0_f64, |a, b| a.max(b)));
@@ -158,6 +348,7 @@ impl SummaryBuilder {
             k_change_hold,
             peak_force_place: self.peak_force_place,
             tracking_error_pick_max: self.tracking_error_pick_max,
+            tasks: self.tasks,
             step_time_us: Percentiles::micros(step_time),
             answer_latency_us: Percentiles::micros(answer_latency),
             late_answers: counters.late_answers,
@@ -214,6 +405,73 @@ mod tests {
         assert_eq!(names, ["Reach", "Pick", "Hold", "PlaceDown", "Homing"]);
         assert_eq!(s.states[1].t_start, 0.001);
         assert_eq!(s.states[1].t_end, 0.002);
+    }
+
+    fn change(b: &mut SummaryBuilder, t_ms: u64, from: FsmState, to: FsmState) {
+        b.observe_event(
+            5_000_000_000 + t_ms * 1_000_000,
+            &Event::StateChanged { t_ns: 0, from, to },
+        );
+    }
+
+    #[test]
+    fn each_task_gets_its_own_figures_and_a_failure_names_where_it_was_decided() {
+        use crate::fsm::Outcome;
+        let mut b = SummaryBuilder::default();
+        change(&mut b, 0, FsmState::Idle, FsmState::Homing);
+        b.observe(&obs(0, FsmState::Homing, 100.0, 0.0, 0.0));
+        change(&mut b, 1, FsmState::Homing, FsmState::Reach);
+        b.observe(&obs(1, FsmState::Reach, 100.0, 0.0, 0.0));
+        change(&mut b, 2, FsmState::Reach, FsmState::Pick);
+        b.observe(&obs(2, FsmState::Pick, 1500.0, -15.0, 0.02));
+        b.observe(&obs(3, FsmState::Pick, 1600.0, -15.0, 0.01));
+        change(&mut b, 4, FsmState::Pick, FsmState::PlaceDown);
+        // Hanging at -15 N, then the ground pushes up 8 N above it.
+        for i in 0..600 {
+            b.observe(&obs(4 + i, FsmState::PlaceDown, 1600.0, -15.0, 0.0));
+        }
+        b.observe(&obs(604, FsmState::PlaceDown, 100.0, -7.0, 0.0));
+        b.observe_event(
+            5_700_000_000,
+            &Event::TaskEnded {
+                t_ns: 0,
+                outcome: Outcome::Done,
+            },
+        );
+        b.observe(&obs(700, FsmState::Idle, 100.0, 0.0, 0.0));
+        change(&mut b, 800, FsmState::Idle, FsmState::Homing);
+        change(&mut b, 801, FsmState::Homing, FsmState::Reach);
+        b.observe(&obs(801, FsmState::Reach, 100.0, 0.0, 0.0));
+        change(&mut b, 900, FsmState::Reach, FsmState::Homing);
+        b.observe(&obs(900, FsmState::Homing, 100.0, 0.0, 0.0));
+        b.observe_event(
+            6_000_000_000,
+            &Event::TaskEnded {
+                t_ns: 0,
+                outcome: Outcome::ReachTimeout,
+            },
+        );
+        let s = b.finish(
+            "reach_timeout".into(),
+            &Histogram::new(),
+            &Histogram::new(),
+            None,
+            LoopCounters::default(),
+        );
+        assert_eq!(s.tasks.len(), 2);
+        let (first, second) = (&s.tasks[0], &s.tasks[1]);
+        assert_eq!(first.outcome.as_deref(), Some("done"));
+        assert_eq!(first.failed_in, None);
+        assert_eq!(first.kz_max_pick, Some(1600.0));
+        assert_eq!(first.kz_end_pick, Some(1600.0));
+        assert_eq!(first.kz_end_place, Some(100.0));
+        assert!((first.tracking_error_pick_max.unwrap() - 0.02).abs() < 1e-12);
+        assert!((first.contact_force_place.unwrap() - 8.0).abs() < 1e-9);
+        assert_eq!(first.ended_s, Some(5.7));
+        assert_eq!(second.outcome.as_deref(), Some("reach_timeout"));
+        assert_eq!(second.failed_in.as_deref(), Some("Reach"));
+        assert_eq!(second.kz_max_pick, None);
+        assert!((second.phase_s["Reach"] - 0.099).abs() < 1e-9);
     }
 
     #[test]

@@ -39,6 +39,9 @@ Examples:
   sim --scenario config/scenarios/smoke-heavy.toml --link-relay 127.0.0.1:7448=127.0.0.1:7447
   station run --connect tcp/127.0.0.1:7448
 
+  # The camera's view of a scenario at its start, for station perceive
+  sim frame --scenario config/scenarios/smoke-heavy.toml --out frame.ply
+
   # A random scenario, then run it with a 1 ms send period
   sim generate --seed 7 --out random-7.toml
   sim --scenario random-7.toml --send-period-ms 1";
@@ -61,6 +64,25 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Render the camera's view of a scenario at its start (sticks as placed, the
+    /// arm at its initial pose, the smoke of t = 0) into an organised PLY, the
+    /// cloud `station perceive --cloud` reads, without an FRI client.
+    Frame {
+        /// Scenario file (TOML).
+        #[arg(long, value_name = "FILE")]
+        scenario: PathBuf,
+        /// PLY file to write (camera frame, organised).
+        #[arg(long, value_name = "FILE.ply")]
+        out: PathBuf,
+        /// Seed of the sensor noise (default: the scenario's).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Which frame of the run: the noise differs from frame to frame.
+        #[arg(long, default_value_t = 0)]
+        index: u64,
+        #[command(flatten)]
+        common: CommonArgs,
+    },
     /// Write a random but valid scenario (1–3 sticks, a push, smoke) from a seed.
     Generate {
         #[arg(long)]
@@ -126,6 +148,13 @@ pub fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Generate { seed, out }) => generate(seed, &out),
+        Some(Command::Frame {
+            scenario,
+            out,
+            seed,
+            index,
+            common,
+        }) => frame(&common, &scenario, &out, seed, index),
         None => run(&cli.run),
     }
 }
@@ -138,6 +167,33 @@ fn generate(seed: u64, out: &PathBuf) -> anyhow::Result<()> {
     );
     std::fs::write(out, text).with_context(|| format!("writing {}", out.display()))?;
     println!("wrote {} ({} sticks)", out.display(), s.sticks.len());
+    Ok(())
+}
+
+fn frame(
+    common: &CommonArgs,
+    scenario: &std::path::Path,
+    out: &std::path::Path,
+    seed: Option<u64>,
+    index: u64,
+) -> anyhow::Result<()> {
+    let cfg = SimConfig::load(&common.config_path("sim.toml"))?;
+    let robot = cfg.load_robot()?;
+    let scenario = Scenario::load(scenario)?;
+    let seed = seed.unwrap_or(scenario.seed);
+    let sim = Simulation::new(&cfg, &robot, scenario, seed, cfg.fri.send_period_ms)?;
+    let frame = sim.render_frame(index);
+    let cloud = common::cloud::Cloud::Organized(frame.to_cloud());
+    std::fs::write(out, common::cloud::write_ply(&cloud, true))
+        .with_context(|| format!("writing {}", out.display()))?;
+    let valid = frame.depth_m.iter().filter(|d| d.is_finite()).count();
+    println!(
+        "wrote {} ({}x{}, {valid} returns, smoke {:.2} /m)",
+        out.display(),
+        frame.intrinsics.width,
+        frame.intrinsics.height,
+        sim.scenario().smoke_density(0.0)
+    );
     Ok(())
 }
 

@@ -36,6 +36,34 @@ pub struct Scenario {
     pub smoke: Vec<SmokeKey>,
     #[serde(default, rename = "link_event")]
     pub link_events: Vec<LinkEvent>,
+    /// How far the camera's true mount is from the calibrated one its frames
+    /// report: perception then sees the scene through a bad extrinsic calibration.
+    #[serde(default)]
+    pub camera_error: CameraError,
+}
+
+/// An extrinsic calibration error: the camera's true optical frame is the
+/// calibrated one moved by this (in the calibrated frame).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraError {
+    /// m
+    #[serde(default)]
+    pub xyz: [f64; 3],
+    /// Roll, pitch, yaw, degrees.
+    #[serde(default)]
+    pub rpy_deg: [f64; 3],
+}
+
+impl CameraError {
+    /// calibrated_from_true.
+    pub fn isometry(&self) -> nalgebra::Isometry3<f64> {
+        let [r, p, y] = self.rpy_deg.map(f64::to_radians);
+        nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(self.xyz[0], self.xyz[1], self.xyz[2]),
+            nalgebra::UnitQuaternion::from_euler_angles(r, p, y),
+        )
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -308,6 +336,12 @@ impl PushSchedule {
         w
     }
 
+    /// A push scheduled while the run goes (by whoever supervises it).
+    pub fn add(&mut self, push: PushEvent, seed: u64) {
+        let mut added = PushSchedule::new(std::slice::from_ref(&push), seed);
+        self.pushes.append(&mut added.pushes);
+    }
+
     pub fn is_active(&self, t: f64) -> bool {
         self.pushes
             .iter()
@@ -427,6 +461,14 @@ impl Validate for Scenario {
             );
             v.range(&format!("{field}.density"), k.density, 0.0, 20.0, "1/m");
         }
+        v.range_each("camera_error.xyz", &self.camera_error.xyz, -0.2, 0.2, "m");
+        v.range_each(
+            "camera_error.rpy_deg",
+            &self.camera_error.rpy_deg,
+            -20.0,
+            20.0,
+            "deg",
+        );
         for (i, e) in self.link_events.iter().enumerate() {
             let field = format!("link_event[{i}]");
             v.range(
@@ -535,6 +577,7 @@ pub fn generate(seed: u64) -> Scenario {
             ramp: 0.5,
         }],
         mass_changes: Vec::new(),
+        camera_error: CameraError::default(),
         smoke: vec![
             SmokeKey {
                 t: 0.0,

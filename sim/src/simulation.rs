@@ -308,6 +308,23 @@ impl Simulation {
         fit
     }
 
+    /// How an answer received in lockstep (the controller waits for it)
+    /// grades: on time when it decodes and answers this cycle; a datagram that
+    /// does not decode is counted and dropped.
+    pub fn lockstep_answer(&mut self, datagram: &[u8]) -> Answer {
+        if datagram.is_empty() {
+            return Answer::Missed;
+        }
+        match CommandMessage::decode(datagram) {
+            Ok(cmd) if self.handle_command(&cmd) == CommandFit::Current => Answer::OnTime,
+            Ok(_) => Answer::Missed,
+            Err(_) => {
+                self.counters.bad_datagrams += 1;
+                Answer::Missed
+            }
+        }
+    }
+
     /// Ends the cycle: grades the answer, then runs the physics for one period.
     pub fn finish_cycle(&mut self, answer: Answer) {
         let t = self.time();
@@ -407,6 +424,13 @@ impl Simulation {
         }
     }
 
+    /// Schedules a push from now on (robot time in `push` counts from the
+    /// scenario's start); its human profile, if any, is seeded by the run.
+    pub fn add_push(&mut self, push: crate::scenario::PushEvent) {
+        self.push
+            .add(push, self.seed.wrapping_add(self.counters.cycles));
+    }
+
     /// The current wrench of the scripted push (force, torque at the TCP).
     pub fn push_wrench(&self) -> [f64; 6] {
         self.push.wrench(self.time())
@@ -471,11 +495,14 @@ impl Simulation {
 
     /// What the camera's view now needs of the world, to render elsewhere.
     pub fn frame_request(&self, frame_index: u64) -> FrameRequest {
+        let calibrated = self.camera.base_from_camera();
         FrameRequest {
             scene: self.scene(),
             smoke: self.smoke(),
             stamp_ns: self.time_ns,
             seed: crate::camera::frame_seed(self.seed, frame_index),
+            calibrated,
+            true_pose: calibrated * self.scenario.camera_error.isometry(),
         }
     }
 }
@@ -487,11 +514,24 @@ pub struct FrameRequest {
     smoke: Smoke,
     stamp_ns: u64,
     seed: u64,
+    /// The pose the frame reports (the camera's calibration)…
+    calibrated: nalgebra::Isometry3<f64>,
+    /// …and the one it is seen from.
+    true_pose: nalgebra::Isometry3<f64>,
 }
 
 impl FrameRequest {
     pub fn render(&self, camera: &crate::camera::CameraConfig) -> common::cloud::DepthFrame {
-        crate::camera::render(camera, &self.scene, &self.smoke, self.stamp_ns, self.seed)
+        let mut frame = crate::camera::render_from(
+            camera,
+            &self.true_pose,
+            &self.scene,
+            &self.smoke,
+            self.stamp_ns,
+            self.seed,
+        );
+        frame.base_from_camera = common::cloud::Pose::from_isometry(&self.calibrated);
+        frame
     }
 }
 

@@ -26,6 +26,19 @@ fn seconds(ns: u64) -> f64 {
     ns as f64 / 1e9
 }
 
+/// The newest task end the edge reported.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskEnd {
+    pub seq: u64,
+    /// Robot time, ns.
+    pub stamp_ns: u64,
+    /// "done" or the failure.
+    pub outcome: String,
+}
+
+/// The event kind with which the edge reports a task's end.
+pub const TASK_ENDED_KIND: &str = "task_ended";
+
 /// One event in sequence order, as the station logs and records it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Applied {
@@ -321,6 +334,7 @@ pub struct Client {
     recent: Vec<RecentEvent>,
     recorder: view::Recorder,
     reperceive_requests: u64,
+    last_task_end: Option<TaskEnd>,
     undecodable: u64,
     /// Lines for the log, oldest first, until taken.
     lines: Vec<String>,
@@ -351,6 +365,7 @@ impl Client {
             recent: Vec::new(),
             recorder: view::Recorder::default(),
             reperceive_requests: 0,
+            last_task_end: None,
             undecodable: 0,
             lines: Vec::new(),
         }
@@ -431,6 +446,13 @@ impl Client {
             if a.event.kind == REPERCEIVE_KIND {
                 self.reperceive_requests += 1;
             }
+            if a.event.kind == TASK_ENDED_KIND {
+                self.last_task_end = Some(TaskEnd {
+                    seq: a.event.seq,
+                    stamp_ns: a.event.stamp_ns,
+                    outcome: a.event.outcome.clone(),
+                });
+            }
             self.recent.push(RecentEvent {
                 t_s: seconds(a.event.stamp_ns),
                 text: if a.recovered {
@@ -503,6 +525,11 @@ impl Client {
 
     pub fn latest_rtt_ms(&self) -> Option<f64> {
         self.rtt_ms.last().copied()
+    }
+
+    /// The newest task end among the events applied so far.
+    pub fn last_task_end(&self) -> Option<&TaskEnd> {
+        self.last_task_end.as_ref()
     }
 
     /// How many times the edge asked for new targets.
@@ -643,6 +670,7 @@ mod tests {
             text: format!("e{seq}"),
             from: String::new(),
             to: String::new(),
+            outcome: String::new(),
         }
     }
 

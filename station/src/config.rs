@@ -8,6 +8,7 @@ use common::monitor::MonitorConfig;
 use common::robot::PoseConfig;
 use serde::Deserialize;
 
+use crate::ops::SequenceConfig;
 use crate::perception::PerceptionConfig;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -21,6 +22,9 @@ pub struct StationConfig {
     pub camera: PoseConfig,
     pub perception: PerceptionConfig,
     pub link: LinkConfig,
+    /// How `station run` clears a scene: views, retries, bounds.
+    #[serde(default)]
+    pub sequence: SequenceConfig,
 }
 
 /// How the station talks to the edge over Zenoh.
@@ -79,6 +83,7 @@ impl Validate for StationConfig {
         v.range_each("camera.rpy", &self.camera.rpy, -tau, tau, "rad");
         v.nested("perception", &self.perception);
         v.nested("link", &self.link);
+        v.nested("sequence", &self.sequence);
     }
 }
 

@@ -4,6 +4,7 @@
 
 pub mod client;
 pub mod config;
+pub mod ops;
 pub mod perceive;
 pub mod perception;
 pub mod plot;

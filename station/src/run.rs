@@ -5,34 +5,25 @@ use std::collections::BTreeMap;
 use std::io::{BufRead as _, Write as _};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use common::cli::CommonArgs;
-use common::cloud::{ExpandError, expand};
 use common::config::ConfigError;
-use common::geometry::TargetSet;
 use common::robot::RobotConfig;
-use common::wire::{Ack, ParamInfo, ParamValue, ReducedCloud, TASK_RUNNING, TaskCommandKind};
-use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion};
+use common::wire::{Ack, ParamInfo, ParamValue, TaskCommandKind};
 use serde::Serialize;
 
 use crate::client::{CameraFigures, LinkFigures};
 use crate::config::StationConfig;
-use crate::perception::{self, Cloud, Hand, MonotonicClock, PerceptionError, Request};
+use crate::ops::{Perceiver, Request, Sequencer};
+use crate::perception::Hand;
 use crate::session::{Edge, Options, RequestError, SessionError, lock};
 use crate::view::{self, Action, Snapshot};
 
 /// Poll period of the waits below: fine against a 100 Hz state, cheap on a CPU.
 const POLL: Duration = Duration::from_millis(20);
-/// How often the edge may ask for new targets in one run.
-pub const MAX_REPERCEIVES: u32 = 3;
-/// After a frame that gave no targets, the next try.
-const PERCEIVE_RETRY: Duration = Duration::from_secs(1);
-/// A refused or unanswered start is sent again this often, this many times.
-const START_RETRY: Duration = Duration::from_secs(1);
-const START_ATTEMPTS: u32 = 10;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -265,11 +256,17 @@ pub struct RunOptions {
 /// What `station run --summary-json` writes.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
-    /// "done" or the failure; None if the task never ended in the run.
+    /// "done" once the scene is clear, or what stopped the sequence; None if it
+    /// was still under way when the run ended.
     pub outcome: Option<String>,
+    /// Why the sequence stopped short, for the operator.
+    pub reason: Option<String>,
+    /// Sticks removed (tasks that ended done).
+    pub removed: u32,
     pub timed_out: bool,
-    /// Frames perceived and target sets accepted by the edge.
+    /// Frames that gave targets.
     pub perceptions: u32,
+    /// Fresh views the edge asked for.
     pub reperceives: u32,
     /// Robot time per FSM state, from the edge's events, s.
     pub state_times_s: BTreeMap<String, f64>,
@@ -284,93 +281,32 @@ impl Summary {
     }
 }
 
-/// The targets of one reduced cloud.
-pub fn perceive_cloud(
-    cloud: &ReducedCloud,
-    cfg: &StationConfig,
-    hand: Hand,
-) -> Result<TargetSet, PerceiveCloudError> {
-    let base_points = expand(cloud)?;
-    // Perception needs the viewpoint; a cloud without one was seen from the configured mount.
-    let base_from_camera = cloud
-        .base_from_camera
-        .as_ref()
-        .and_then(pose_of)
-        .unwrap_or_else(|| cfg.camera.isometry());
-    let camera_from_base = base_from_camera.inverse();
-    let points: Vec<[f32; 3]> = base_points
-        .iter()
-        .map(|p| {
-            let q =
-                camera_from_base * Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-            [q.x as f32, q.y as f32, q.z as f32]
-        })
-        .collect();
-    let request = Request {
-        base_from_camera,
-        hand,
-        grasp_height: cfg.grasp_height,
-        config: &cfg.perception,
-    };
-    let result = perception::perceive(
-        Cloud {
-            points: &points,
-            grid: None,
-        },
-        &request,
-        &mut MonotonicClock::new(),
-    )?;
-    Ok(crate::perceive::target_set(&result, cloud.stamp_ns))
-}
-
-#[derive(Debug, thiserror::Error)]
-pub enum PerceiveCloudError {
-    #[error(transparent)]
-    Expand(#[from] ExpandError),
-    #[error(transparent)]
-    Perception(#[from] PerceptionError),
-}
-
-fn pose_of(pose: &common::wire::Pose) -> Option<Isometry3<f64>> {
-    let p = pose.position.as_ref()?;
-    let q = pose.orientation.as_ref()?;
-    let values = [p.x, p.y, p.z, q.w, q.x, q.y, q.z];
-    if !values.iter().all(|v| v.is_finite()) || [q.w, q.x, q.y, q.z].iter().all(|v| *v == 0.0) {
-        return None;
-    }
-    Some(Isometry3::from_parts(
-        Translation3::new(p.x, p.y, p.z),
-        UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z)),
-    ))
-}
-
 /// What the operator thread and the sequencer share.
 struct Shared {
     edge: Edge,
+    sequencer: Mutex<Sequencer>,
     stop: AtomicBool,
-    waiting_for_start: AtomicBool,
-    start: Mutex<Sender<()>>,
-    outcome: Mutex<Option<String>>,
-    perceptions: Mutex<(u32, u32)>,
     lines: Mutex<Vec<String>>,
 }
 
 impl Shared {
-    fn log(&self, line: String) {
-        lock(&self.lines).push(line);
-    }
-
     fn stopped(&self) -> bool {
         self.stop.load(Ordering::Relaxed)
     }
 
     /// Sends a task command, showing it pending and then its answer.
-    fn command(&self, kind: TaskCommandKind) -> Option<Ack> {
+    fn command(&self, kind: TaskCommandKind) -> Result<Ack, String> {
         let word = kind.word();
         self.edge.client().begin_request(word);
         let answer = self.edge.command(kind).map_err(|e| e.to_string());
         self.edge.client().finish_request(word, &answer);
-        answer.ok()
+        answer
+    }
+
+    fn verdict_outcome(&self) -> Option<String> {
+        lock(&self.sequencer)
+            .verdict()
+            .map(|v| v.outcome().to_owned())
     }
 }
 
@@ -383,38 +319,52 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
         record: opts.record.clone(),
     };
     let edge = Edge::connect(common, cfg.link, &options)?;
-    let (start_tx, start_rx) = mpsc::channel();
+    let perceiver = Perceiver {
+        config: cfg.perception.clone(),
+        camera: cfg.camera.isometry(),
+        hand,
+        grasp_height: cfg.grasp_height,
+    };
+    let sequencer = Sequencer::new(
+        cfg.sequence,
+        perceiver,
+        opts.start != StartMode::Auto,
+        &edge.client(),
+    );
     let shared = Arc::new(Shared {
         edge,
+        sequencer: Mutex::new(sequencer),
         stop: AtomicBool::new(false),
-        waiting_for_start: AtomicBool::new(false),
-        start: Mutex::new(start_tx),
-        outcome: Mutex::new(None),
-        perceptions: Mutex::new((0, 0)),
         lines: Mutex::new(Vec::new()),
     });
+    if opts.start == StartMode::Key && !opts.tui {
+        lock(&shared.lines).push(
+            "start the task from a station with a terminal, or with --auto-start or --confirm"
+                .into(),
+        );
+    }
     if opts.start == StartMode::Confirm && !opts.tui {
-        let start = lock(&shared.start).clone();
+        let shared = shared.clone();
         // Detached: a blocked read of stdin must not hold up the exit.
         std::thread::spawn(move || {
             for line in std::io::stdin().lock().lines() {
-                if line.is_err() || start.send(()).is_err() {
+                if line.is_err() || shared.stopped() {
                     return;
                 }
+                lock(&shared.sequencer).go();
             }
         });
     }
     let sequencer = {
         let shared = shared.clone();
-        let (cfg, opts) = (cfg.clone(), opts.clone());
-        std::thread::spawn(move || sequence(&shared, &cfg, hand, &opts, &start_rx))
+        std::thread::spawn(move || sequence(&shared))
     };
     let (commands_tx, commands_rx) = mpsc::channel::<TaskCommandKind>();
     let commander = {
         let shared = shared.clone();
         std::thread::spawn(move || {
             for kind in commands_rx {
-                shared.command(kind);
+                let _ = shared.command(kind);
             }
         })
     };
@@ -425,7 +375,7 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
     let ui = if opts.tui {
         view::run_tui_while(
             || {
-                if lock(&shared.outcome).is_some() && opts.once || shared.stopped() {
+                if shared.verdict_outcome().is_some() && opts.once || shared.stopped() {
                     return None;
                 }
                 if timed_out(&shared) {
@@ -437,11 +387,14 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
                 Some(shared.edge.snapshot())
             },
             |action| match action {
-                Action::Start if shared.waiting_for_start.load(Ordering::Relaxed) => {
-                    let _ = lock(&shared.start).send(());
-                }
                 Action::Start => {
-                    let _ = commands_tx.send(TaskCommandKind::Start);
+                    let mut sequencer = lock(&shared.sequencer);
+                    if sequencer.awaiting_go() {
+                        sequencer.go();
+                    } else {
+                        drop(sequencer);
+                        let _ = commands_tx.send(TaskCommandKind::Start);
+                    }
                 }
                 Action::Pause => {
                     let _ = commands_tx.send(TaskCommandKind::Pause);
@@ -471,7 +424,7 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
                 next_line += Duration::from_secs(1);
             }
             let _ = out.flush();
-            let done = opts.once && lock(&shared.outcome).is_some();
+            let done = opts.once && shared.verdict_outcome().is_some();
             if done || shared.stopped() || interrupted.load(Ordering::Relaxed) {
                 break;
             }
@@ -494,12 +447,18 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
     let _ = sequencer.join();
     let summary = {
         let client = shared.edge.client();
-        let (perceptions, reperceives) = *lock(&shared.perceptions);
+        let sequencer = lock(&shared.sequencer);
+        let verdict = sequencer.verdict();
         Summary {
-            outcome: lock(&shared.outcome).clone(),
+            outcome: verdict.map(|v| v.outcome().to_owned()),
+            reason: verdict.and_then(|v| match v {
+                crate::ops::Verdict::GaveUp { reason, .. } => Some(reason.clone()),
+                crate::ops::Verdict::Clear { .. } => None,
+            }),
+            removed: sequencer.removed(),
             timed_out: timed_out_flag,
-            perceptions,
-            reperceives,
+            perceptions: sequencer.perceptions,
+            reperceives: sequencer.reperceives_total,
             state_times_s: client.state_times(),
             link: client.link_figures(shared.edge.clock().now_ns()),
             camera: client.camera.clone(),
@@ -532,235 +491,41 @@ fn interrupt_flag() -> Arc<AtomicBool> {
     flag
 }
 
-/// Sleeps up to `d`, in steps, unless stopped; false when stopped.
-fn pause(shared: &Shared, d: Duration) -> bool {
-    let until = Instant::now() + d;
-    while Instant::now() < until {
-        if shared.stopped() {
-            return false;
-        }
-        std::thread::sleep(POLL.min(until.saturating_duration_since(Instant::now())));
-    }
-    !shared.stopped()
-}
-
-/// Perceives a fresh frame until it gives targets the edge accepts.
-fn publish_targets(shared: &Shared, cfg: &StationConfig, hand: Hand) -> bool {
+/// Runs the sequencer against the edge until it has a verdict or the run stops:
+/// its requests go out one at a time, with the session's timeouts and retries,
+/// and the lock on it is never held while one is under way.
+fn sequence(shared: &Shared) {
     while !shared.stopped() {
-        let cloud = match shared.edge.camera_snapshot() {
-            Ok(cloud) => cloud,
-            Err(e) => {
-                shared.log(format!("camera snapshot: {e}; retrying"));
-                continue;
-            }
-        };
-        let set = match perceive_cloud(&cloud, cfg, hand) {
-            Ok(set) if !set.targets.is_empty() => set,
-            Ok(_) => {
-                shared.log("perception: no targets in the frame; trying a new one".into());
-                pause(shared, PERCEIVE_RETRY);
-                continue;
-            }
-            Err(e) => {
-                shared.log(format!("perception: {e}; trying a new frame"));
-                pause(shared, PERCEIVE_RETRY);
-                continue;
-            }
-        };
-        lock(&shared.perceptions).0 += 1;
-        shared.edge.client().begin_request("targets");
-        let answer = shared.edge.send_targets(&set).map_err(|e| e.to_string());
-        shared.edge.client().finish_request("targets", &answer);
-        match answer {
-            Ok(ack) if ack.accepted => {
-                shared.log(format!(
-                    "{} target(s) from the frame at t={:.3}s on the edge",
-                    set.targets.len(),
-                    set.frame_stamp_ns as f64 / 1e9
-                ));
-                return true;
-            }
-            _ => {
-                pause(shared, PERCEIVE_RETRY);
-            }
-        }
-    }
-    false
-}
-
-/// Waits for the operator's go; true once given.
-fn wait_for_start(shared: &Shared, mode: StartMode, tui: bool, start: &Receiver<()>) -> bool {
-    if mode == StartMode::Auto {
-        return true;
-    }
-    if mode == StartMode::Key && !tui {
-        shared.log("targets are on the edge; start the task from a station with a terminal or --auto-start".into());
-        return false;
-    }
-    shared.log(if tui {
-        "press s to start the task".into()
-    } else {
-        "press Enter to start the task".into()
-    });
-    // Keys pressed before the targets were there do not count.
-    while start.try_recv().is_ok() {}
-    shared.waiting_for_start.store(true, Ordering::Relaxed);
-    let go = loop {
-        if shared.stopped() {
-            break false;
-        }
-        if start.recv_timeout(POLL * 5).is_ok() {
-            break true;
-        }
-    };
-    shared.waiting_for_start.store(false, Ordering::Relaxed);
-    go
-}
-
-/// Sends the start until the edge takes it, and returns the edge's time of it.
-/// Refusals pass (the last task still homing, targets on their way to the RT
-/// thread) and answers get lost on a bad link, so both are retried; a start
-/// whose answer was lost may have arrived, and then "a task is running" is it.
-fn start_task(shared: &Shared) -> Option<u64> {
-    let mut unanswered = false;
-    for attempt in 1..=START_ATTEMPTS {
-        let ack = shared.command(TaskCommandKind::Start);
-        match start_answer(ack.as_ref(), unanswered) {
-            StartAnswer::Started(stamp_ns) => return Some(stamp_ns),
-            StartAnswer::Refused(reason) => shared.log(format!(
-                "start refused: {reason} (attempt {attempt} of {START_ATTEMPTS})"
-            )),
-            StartAnswer::Unanswered => {
-                unanswered = true;
-                shared.log(format!(
-                    "start not answered (attempt {attempt} of {START_ATTEMPTS})"
-                ));
-            }
-        }
-        if attempt < START_ATTEMPTS && !pause(shared, START_RETRY) {
-            return None;
-        }
-    }
-    shared.log("the edge did not take the start; start it from the view".into());
-    None
-}
-
-#[derive(Debug, PartialEq)]
-enum StartAnswer<'a> {
-    /// The task runs, started at this robot time.
-    Started(u64),
-    Refused(&'a str),
-    Unanswered,
-}
-
-/// What one START's answer means. An edge that refuses because a task is
-/// running, after an attempt whose answer was lost, is running ours.
-fn start_answer(ack: Option<&Ack>, earlier_unanswered: bool) -> StartAnswer<'_> {
-    match ack {
-        Some(ack) if ack.accepted => StartAnswer::Started(ack.stamp_ns),
-        Some(ack) if earlier_unanswered && ack.reason == TASK_RUNNING => {
-            StartAnswer::Started(ack.stamp_ns)
-        }
-        Some(ack) => StartAnswer::Refused(&ack.reason),
-        None => StartAnswer::Unanswered,
-    }
-}
-
-/// Perceive, publish, start; again when the edge asks (at most
-/// [`MAX_REPERCEIVES`] times), until the task has an outcome. Without `--once`
-/// the operator stays in charge after that, through the view's keys.
-fn sequence(
-    shared: &Shared,
-    cfg: &StationConfig,
-    hand: Hand,
-    opts: &RunOptions,
-    start: &Receiver<()>,
-) {
-    let mut reperceives = 0;
-    let mut handled_requests = shared.edge.client().reperceive_requests();
-    loop {
-        if !publish_targets(shared, cfg, hand) {
-            return;
-        }
-        let started_at = if wait_for_start(shared, opts.start, opts.tui, start) {
-            start_task(shared)
-        } else {
-            None
-        };
-        // Watch the task: a request for new targets, or its end.
-        loop {
-            if shared.stopped() {
+        let now = shared.edge.clock().now_ns();
+        let request = {
+            let client = shared.edge.client();
+            let mut sequencer = lock(&shared.sequencer);
+            let request = sequencer.poll(now, &client);
+            lock(&shared.lines).extend(sequencer.take_lines());
+            if sequencer.verdict().is_some() {
                 return;
             }
-            let client = shared.edge.client();
-            if client.reperceive_requests() > handled_requests {
-                handled_requests = client.reperceive_requests();
-                drop(client);
-                if reperceives < MAX_REPERCEIVES {
-                    reperceives += 1;
-                    lock(&shared.perceptions).1 = reperceives;
-                    shared.log(format!(
-                        "the edge asks for new targets ({reperceives} of {MAX_REPERCEIVES})"
-                    ));
-                    break;
-                }
-                shared.log(format!(
-                    "the edge asks for new targets again; not after {MAX_REPERCEIVES} times"
-                ));
-                continue;
+            request
+        };
+        match request {
+            Some(Request::Snapshot) => {
+                let answer = shared.edge.camera_snapshot().map_err(|e| e.to_string());
+                let now = shared.edge.clock().now_ns();
+                lock(&shared.sequencer).on_snapshot(now, answer);
             }
-            if let (Some(since), Some(state)) = (started_at, client.state()) {
-                // Ended after our start, and every event up to then is in, so a
-                // request for new targets just before is not taken for the end.
-                let ended = !state.outcome.is_empty()
-                    && state.stamp_ns >= since
-                    && client.events.last_seq() >= state.last_event_seq;
-                if ended && client.reperceive_requests() == handled_requests {
-                    let outcome = state.outcome.clone();
-                    drop(client);
-                    shared.log(format!("task ended: {outcome}"));
-                    *lock(&shared.outcome) = Some(outcome);
-                    return;
-                }
+            Some(Request::Targets(set)) => {
+                shared.edge.client().begin_request("targets");
+                let answer = shared.edge.send_targets(&set).map_err(|e| e.to_string());
+                shared.edge.client().finish_request("targets", &answer);
+                let now = shared.edge.clock().now_ns();
+                lock(&shared.sequencer).on_ack(now, answer);
             }
-            drop(client);
-            std::thread::sleep(POLL);
+            Some(Request::Command(kind)) => {
+                let answer = shared.command(kind);
+                let now = shared.edge.clock().now_ns();
+                lock(&shared.sequencer).on_ack(now, answer);
+            }
+            None => std::thread::sleep(POLL),
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn ack(accepted: bool, reason: &str, stamp_ns: u64) -> Ack {
-        Ack {
-            accepted,
-            reason: reason.to_owned(),
-            stamp_ns,
-            ..Ack::default()
-        }
-    }
-
-    #[test]
-    fn an_accepted_start_gives_the_edges_time_of_it() {
-        let a = ack(true, "", 42);
-        assert_eq!(start_answer(Some(&a), false), StartAnswer::Started(42));
-    }
-
-    #[test]
-    fn a_running_task_after_a_lost_answer_is_our_start_and_otherwise_a_refusal() {
-        let running = ack(false, TASK_RUNNING, 7);
-        assert_eq!(start_answer(Some(&running), true), StartAnswer::Started(7));
-        assert_eq!(
-            start_answer(Some(&running), false),
-            StartAnswer::Refused(TASK_RUNNING)
-        );
-        let no_targets = ack(false, "no targets held", 7);
-        assert_eq!(
-            start_answer(Some(&no_targets), true),
-            StartAnswer::Refused("no targets held")
-        );
-        assert_eq!(start_answer(None, true), StartAnswer::Unanswered);
     }
 }

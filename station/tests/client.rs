@@ -77,6 +77,7 @@ fn event(seq: u64) -> EdgeEvent {
         text: format!("event {seq}"),
         from: String::new(),
         to: String::new(),
+        outcome: String::new(),
     }
 }
 

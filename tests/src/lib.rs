@@ -3,6 +3,7 @@
 //! processes that are killed when the test lets go of them. Every wait has a
 //! timeout.
 
+pub mod eval;
 pub mod proxy;
 
 use std::net::{TcpListener, UdpSocket};
@@ -67,7 +68,12 @@ fn built() -> Result<&'static Path> {
             } else {
                 cmd.args(["build", "--workspace", "--bins"]);
             }
-            cmd.args(["--quiet", "--target-dir"]).arg(target);
+            // The demo shows cargo's own progress (a first build takes many
+            // minutes); a test harness keeps its output for its results.
+            if from_test_harness {
+                cmd.arg("--quiet");
+            }
+            cmd.arg("--target-dir").arg(target);
             if release {
                 cmd.arg("--release");
             }

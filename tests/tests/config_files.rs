@@ -33,6 +33,9 @@ fn check(path: &Path, relative: &str) -> Result<&'static str, String> {
         "station.toml" => station::config::StationConfig::load(path)
             .map(|_| "station")
             .map_err(|e| fail(&e)),
+        "eval.toml" => system_tests::eval::world::Ranges::load(path)
+            .map(|_| "eval")
+            .map_err(|e| fail(&e)),
         r if r.starts_with("scenarios/") && r.ends_with(".toml") => {
             sim::scenario::Scenario::load(path)
                 .map(|_| "scenario")
@@ -130,7 +133,7 @@ fn every_file_in_config_is_valid_for_its_component() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     for kind in [
-        "edge", "sim", "station", "scenario", "robot", "urdf", "zenoh", "usrpwd", "script",
+        "edge", "sim", "station", "eval", "scenario", "robot", "urdf", "zenoh", "usrpwd", "script",
     ] {
         assert!(kinds.contains(&kind), "no {kind} file in config/");
     }

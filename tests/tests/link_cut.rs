@@ -114,7 +114,6 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
             .args(["--robot-id", &robot_id, "--listen", &edge_endpoint])
             .arg("--fri-port")
             .arg(fri.to_string())
-            .arg("--once")
             .arg("--record")
             .arg(dir.join("edge.mcap"))
             .arg("--summary-json")
@@ -218,8 +217,11 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
         "robot time went on during the Pick cut"
     );
 
-    let edge_status = edge.wait(Duration::from_secs(300))?;
-    let station_status = station.wait(Duration::from_secs(60))?;
+    // The station ends the run once a view shows the stick gone; the edge then
+    // stops as on Ctrl-C and finishes its log and summary.
+    let station_status = station.wait(Duration::from_secs(300))?;
+    edge.interrupt();
+    edge.wait(Duration::from_secs(30))?;
     let read = |p: &std::path::Path| -> Result<Value> {
         Ok(serde_json::from_str(
             &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
@@ -250,12 +252,11 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
             && (outcome == "done" || outcome == "safety_stop" && reached.last() == Some(&"Idle")),
         "edge: {e:#}"
     );
-    ensure!(
-        edge_status.success() == (outcome == "done"),
-        "edge exit {edge_status} for {outcome}"
-    );
     ensure!(s["outcome"].as_str() == Some(outcome), "station: {s:#}");
-    let _ = station_status;
+    ensure!(
+        station_status.success() == (outcome == "done"),
+        "station exit {station_status} for {outcome}"
+    );
     ensure!(
         e["counters"]["dropped_records"].as_u64() == Some(0),
         "the flight log dropped cycles: {e:#}"

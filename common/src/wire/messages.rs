@@ -167,6 +167,15 @@ impl From<&cloud::Pose> for Pose {
     }
 }
 
+/// A finite pose with a non-zero quaternion, normalised.
+impl TryFrom<&Pose> for nalgebra::Isometry3<f64> {
+    type Error = WireError;
+
+    fn try_from(p: &Pose) -> Result<Self, WireError> {
+        pose("pose", "pose", Some(p)).map(|p| p.isometry())
+    }
+}
+
 /// A present, finite pose with a non-zero quaternion (its length is not
 /// checked: [`cloud::Pose::isometry`] normalises).
 pub(super) fn pose(

@@ -47,6 +47,7 @@ impl EventLog {
             text,
             from: from.to_owned(),
             to: to.to_owned(),
+            outcome: String::new(),
         };
         self.next_seq += 1;
         if self.cache.len() == self.capacity {
@@ -62,7 +63,12 @@ impl EventLog {
             Event::StateChanged { from, to, .. } => (from.name(), to.name()),
             _ => ("", ""),
         };
-        self.push(stamp_ns, kind(event), format!("{event:?}"), from, to)
+        self.push(stamp_ns, kind(event), format!("{event:?}"), from, to);
+        let pushed = self.cache.back_mut().expect("just pushed");
+        if let Event::TaskEnded { outcome, .. } = event {
+            pushed.outcome = outcome.name().to_owned();
+        }
+        pushed
     }
 
     /// The cached events after `after_seq`, oldest first.

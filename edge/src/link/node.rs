@@ -4,7 +4,6 @@
 //! RT thread: it reaches the controller only through [`Controls`], which never
 //! blocks the RT thread, so the robot's safety never depends on the link.
 
-use std::collections::{HashMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
@@ -12,13 +11,9 @@ use std::sync::mpsc::Receiver;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use common::cloud::{self, Governor, ReduceParams};
-use common::geometry::TargetSet;
-use common::monitor::{LinkMonitor, LinkState};
-use common::wire::{
-    self, Ack, CommandRequest, DepthFrame, EdgeState, Heartbeat, ParamInfo, ParamProblem,
-    ParamsRequest, TASK_RUNNING, TargetsRequest, TaskCommandKind, WireMessage, keys,
-};
+use common::cloud;
+use common::monitor::LinkState;
+use common::wire::{self, DepthFrame, keys};
 use zenoh::Wait;
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -26,17 +21,15 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::{Query, Queryable};
 use zenoh::sample::{Sample, SampleKind};
 
+use super::camera::CameraLink;
 use super::config::LinkConfig;
-use super::events::EventLog;
-use crate::cycle::{TaskCommand, validate_targets};
-use crate::params::{Params, SetError, Value};
+use super::service::{LinkService, Persist, Service};
+use crate::params::Params;
 use crate::runtime::{Controls, ForwardedEvent};
 
 /// How often the node looks at its queues: bounds the answer time of a request
 /// and the delay of an event, well under the heartbeat period.
 const POLL: Duration = Duration::from_millis(2);
-/// Answers kept for repeated request ids.
-const ANSWERS_KEPT: usize = 256;
 
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
@@ -129,9 +122,8 @@ impl LinkNode {
 
 struct MainThread {
     session: zenoh::Session,
-    link: LinkConfig,
-    params: Params,
-    params_file: Option<PathBuf>,
+    state_rate_hz: f64,
+    service: LinkService,
     controls: Controls,
     events_in: Receiver<ForwardedEvent>,
     quality: Arc<AtomicU8>,
@@ -145,15 +137,7 @@ struct MainThread {
     heartbeats: Subscriber<FifoChannelHandler<Sample>>,
     station_alive: Subscriber<FifoChannelHandler<Sample>>,
     _token: zenoh::liveliness::LivelinessToken,
-    log: EventLog,
-    monitor: LinkMonitor,
     started: Instant,
-    heartbeat_echo: (u64, u64),
-    last_trip: String,
-    answers: HashMap<String, Ack>,
-    answer_order: VecDeque<String>,
-    /// A target set was passed to the controller by this node.
-    targets_sent: bool,
 }
 
 impl MainThread {
@@ -207,13 +191,12 @@ impl MainThread {
                 .declare_token(keys::edge_alive(r))
                 .wait(),
         )?;
-        let started = Instant::now();
+        let persist: Option<Persist> = settings.params_file.map(|path| -> Persist {
+            Box::new(move |params: &Params| params.save_overlay(&path).map_err(|e| e.to_string()))
+        });
         Ok(MainThread {
-            log: EventLog::new(settings.link.event_cache),
-            monitor: LinkMonitor::new(settings.link.heartbeat, 0),
-            link: settings.link,
-            params: settings.params,
-            params_file: settings.params_file,
+            service: LinkService::new(&settings.link, settings.params, persist, 0),
+            state_rate_hz: settings.link.state_rate_hz,
             session,
             controls,
             events_in,
@@ -228,12 +211,7 @@ impl MainThread {
             heartbeats,
             station_alive,
             _token: token,
-            started,
-            heartbeat_echo: (0, 0),
-            last_trip: String::new(),
-            answers: HashMap::new(),
-            answer_order: VecDeque::new(),
-            targets_sent: false,
+            started: Instant::now(),
         })
     }
 
@@ -242,7 +220,7 @@ impl MainThread {
     }
 
     fn run(mut self, stop: &AtomicBool) {
-        let period = Duration::from_secs_f64(1.0 / self.link.state_rate_hz);
+        let period = Duration::from_secs_f64(1.0 / self.state_rate_hz);
         let mut next_state = Instant::now();
         loop {
             let stopping = stop.load(Ordering::Relaxed);
@@ -252,6 +230,7 @@ impl MainThread {
             }
             self.watch_link();
             self.serve();
+            self.publish_events();
             if Instant::now() >= next_state {
                 self.publish_state();
                 next_state += period;
@@ -266,114 +245,62 @@ impl MainThread {
 
     fn forward_events(&mut self) {
         while let Ok((_, t_ns, event)) = self.events_in.try_recv() {
-            if let crate::cycle::Event::SafetyTrip { cause, .. } = event {
-                self.last_trip = format!("{cause:?}");
+            self.service.controller_event(t_ns, &event);
+        }
+        self.publish_events();
+    }
+
+    fn publish_events(&mut self) {
+        for bytes in self.service.take_events() {
+            if self.event_pub.put(bytes).wait().is_ok() {
+                self.counters.events_sent.fetch_add(1, Ordering::Relaxed);
             }
-            let msg = wire::encode(self.log.push_controller(t_ns, &event));
-            self.put_event(msg);
         }
-    }
-
-    fn put_event(&self, bytes: Vec<u8>) {
-        if self.event_pub.put(bytes).wait().is_ok() {
-            self.counters.events_sent.fetch_add(1, Ordering::Relaxed);
-        }
-    }
-
-    fn note(&mut self, kind: &str, text: String) {
-        let t = self.controls.status().t_ns;
-        let msg = wire::encode(self.log.push(t, kind, text, "", ""));
-        self.put_event(msg);
     }
 
     fn watch_link(&mut self) {
         let now = self.now_ns();
         while let Ok(Some(sample)) = self.station_alive.try_recv() {
-            self.monitor.liveliness(sample.kind() == SampleKind::Put);
+            self.service
+                .station_liveliness(sample.kind() == SampleKind::Put);
         }
         while let Ok(Some(sample)) = self.heartbeats.try_recv() {
-            match wire::decode::<Heartbeat>(&sample.payload().to_bytes()) {
-                Ok(hb) => {
-                    self.monitor.heard(now);
-                    self.heartbeat_echo = (hb.seq, hb.sent_ns);
-                }
-                Err(_) => {
-                    self.counters.malformed.fetch_add(1, Ordering::Relaxed);
-                }
-            }
+            self.service.heartbeat(&sample.payload().to_bytes(), now);
         }
-        if let Some(state) = self.monitor.tick(now) {
+        if let Some(state) = self.service.tick(now, &self.controls) {
             self.quality.store(state as u8, Ordering::Relaxed);
-            // The RT thread reports the change in its own events, at robot time.
-            if self.controls.send_link(state).is_err() {
-                self.note(
-                    "fault",
-                    format!(
-                        "link {} not passed to the controller: queue full",
-                        state.name()
-                    ),
-                );
-            }
         }
+        self.counters
+            .malformed
+            .store(self.service.malformed(), Ordering::Relaxed);
     }
 
     fn publish_state(&mut self) {
-        let s = self.controls.status();
-        let r = &s.record;
-        let pose = |x: &[f64; 7]| common::wire::Pose {
-            position: Some([x[0], x[1], x[2]].into()),
-            orientation: Some(common::wire::Quaternion {
-                x: x[4],
-                y: x[5],
-                z: x[6],
-                w: x[3],
-            }),
-        };
-        let msg = EdgeState {
-            schema_version: EdgeState::SCHEMA_VERSION,
-            stamp_ns: s.t_ns,
-            cycle: s.cycle,
-            fsm_state: s.fsm_state.to_owned(),
-            outcome: s.outcome.unwrap_or_default().to_owned(),
-            commanding: s.commanding,
-            paused: r.paused,
-            i_m: r.i_m,
-            i_f: r.i_f,
-            i_e: r.i_e,
-            stiffness: r.k_diag.to_vec(),
-            damping: r.d_diag.to_vec(),
-            f_ext: r.f_ext.to_vec(),
-            tcp: Some(pose(&r.x_a)),
-            tcp_desired: Some(pose(&r.x_d)),
-            q: r.q.to_vec(),
-            link: self.monitor.state().name().to_owned(),
-            params_version: self.params.version(),
-            heartbeat_seq: self.heartbeat_echo.0,
-            heartbeat_sent_ns: self.heartbeat_echo.1,
-            last_event_seq: self.log.last_seq(),
-            targets: u32::from(s.targets),
-            late_answers: s.counters.late_answers,
-            step_p99_ns: s.step_p99_ns,
-            last_trip: self.last_trip.clone(),
-        };
-        // Before the first cycle the record holds zero quaternions: nothing to say yet.
-        if msg.check().is_err() {
+        let Some(bytes) = self.service.state(&self.controls.status()) else {
             return;
-        }
-        if self.state_pub.put(wire::encode(&msg)).wait().is_ok() {
+        };
+        if self.state_pub.put(bytes).wait().is_ok() {
             self.counters.states_sent.fetch_add(1, Ordering::Relaxed);
         }
     }
 
     fn serve(&mut self) {
-        while let Ok(Some(q)) = self.command_q.try_recv() {
-            self.answer::<CommandRequest>(&q, |node, req| node.command(req));
-        }
-        while let Ok(Some(q)) = self.targets_q.try_recv() {
-            self.answer::<TargetsRequest>(&q, |node, req| node.targets(req));
-        }
-        while let Ok(Some(q)) = self.params_q.try_recv() {
-            self.answer::<ParamsRequest>(&q, |node, req| node.set_params(req));
+        let queues = [
+            (Service::Command, &self.command_q),
+            (Service::Targets, &self.targets_q),
+            (Service::Params, &self.params_q),
+        ];
+        for (service, queue) in queues {
+            while let Ok(Some(q)) = queue.try_recv() {
+                let payload = q
+                    .payload()
+                    .map(|p| p.to_bytes().into_owned())
+                    .unwrap_or_default();
+                let _ = match self.service.request(service, &payload, &self.controls) {
+                    Ok(ack) => q.reply(q.key_expr().clone(), ack).wait(),
+                    Err(e) => q.reply_err(e).wait(),
+                };
+            }
         }
         while let Ok(Some(q)) = self.history_q.try_recv() {
             let after = q
@@ -382,252 +309,9 @@ impl MainThread {
                 .and_then(|v| v.parse::<u64>().ok())
                 .unwrap_or(0);
             let _ = q
-                .reply(q.key_expr().clone(), wire::encode(&self.log.history(after)))
+                .reply(q.key_expr().clone(), self.service.history(after))
                 .wait();
         }
-    }
-
-    /// Decodes a request, answers a repeated id with its first answer, and
-    /// refuses what does not decode.
-    fn answer<R: WireMessage + RequestId>(
-        &mut self,
-        q: &Query,
-        handle: impl FnOnce(&mut Self, &R) -> Ack,
-    ) {
-        let bytes = q
-            .payload()
-            .map(|p| p.to_bytes().into_owned())
-            .unwrap_or_default();
-        let req = match wire::decode::<R>(&bytes) {
-            Ok(req) => req,
-            Err(e) => {
-                self.counters.malformed.fetch_add(1, Ordering::Relaxed);
-                let _ = q.reply_err(e.to_string()).wait();
-                return;
-            }
-        };
-        let id = req.request_id().to_owned();
-        let ack = match self.answers.get(&id) {
-            Some(ack) => ack.clone(),
-            None => {
-                let mut ack = handle(self, &req);
-                ack.request_id = id.clone();
-                ack.schema_version = Ack::SCHEMA_VERSION;
-                ack.stamp_ns = self.controls.status().t_ns;
-                if self.answer_order.len() == ANSWERS_KEPT
-                    && let Some(old) = self.answer_order.pop_front()
-                {
-                    self.answers.remove(&old);
-                }
-                self.answer_order.push_back(id.clone());
-                self.answers.insert(id, ack.clone());
-                ack
-            }
-        };
-        let _ = q.reply(q.key_expr().clone(), wire::encode(&ack)).wait();
-    }
-
-    fn command(&mut self, req: &CommandRequest) -> Ack {
-        let kind = TaskCommandKind::try_from(req.command).unwrap_or(TaskCommandKind::Unspecified);
-        let status = self.controls.status();
-        let running = status.fsm_state != "Idle";
-        let paused = status.record.paused;
-        let (command, refusal) = match kind {
-            TaskCommandKind::Start if running => (None, Some(TASK_RUNNING)),
-            // Targets acked a moment ago may not have reached the RT thread yet
-            // (it takes them at its next cycle, before the start).
-            TaskCommandKind::Start if status.targets == 0 && !self.targets_sent => {
-                (None, Some("no targets held"))
-            }
-            TaskCommandKind::Start => (Some(TaskCommand::Start), None),
-            TaskCommandKind::Pause if !running => (None, Some("no task is running")),
-            TaskCommandKind::Pause if paused => (None, Some("already paused")),
-            TaskCommandKind::Pause => (Some(TaskCommand::Pause), None),
-            TaskCommandKind::Resume if !paused => (None, Some("not paused")),
-            TaskCommandKind::Resume => (Some(TaskCommand::Resume), None),
-            TaskCommandKind::Abort if !running => (None, Some("no task is running")),
-            TaskCommandKind::Abort => (Some(TaskCommand::Abort), None),
-            TaskCommandKind::Unspecified => (None, Some("unknown command")),
-        };
-        let accepted = match command {
-            Some(c) => match self.controls.send_command(c) {
-                Ok(()) => true,
-                Err(e) => return refused(&e.to_string()),
-            },
-            None => false,
-        };
-        self.note(
-            "command",
-            format!(
-                "{} {}",
-                kind.word(),
-                if accepted {
-                    "accepted".to_owned()
-                } else {
-                    format!("refused: {}", refusal.unwrap_or(""))
-                }
-            ),
-        );
-        if accepted {
-            Ack {
-                accepted: true,
-                ..Ack::default()
-            }
-        } else {
-            refused(refusal.unwrap_or(""))
-        }
-    }
-
-    fn targets(&mut self, req: &TargetsRequest) -> Ack {
-        let Some(set) = req.targets.as_ref() else {
-            return refused("no targets");
-        };
-        let set = match TargetSet::try_from(set) {
-            Ok(set) => set,
-            Err(e) => return refused(&e.to_string()),
-        };
-        let now = self.controls.status().t_ns;
-        if let Err(e) = validate_targets(&self.params.config().targets, &set, now) {
-            self.note("targets_rejected", e.to_string());
-            return refused(&e.to_string());
-        }
-        let n = set.targets.len();
-        match self.controls.send_targets(set) {
-            Ok(()) => {
-                self.targets_sent = true;
-                Ack {
-                    accepted: true,
-                    reason: format!("{n} targets"),
-                    ..Ack::default()
-                }
-            }
-            Err(e) => refused(&e.to_string()),
-        }
-    }
-
-    fn set_params(&mut self, req: &ParamsRequest) -> Ack {
-        let list = |p: &Params| {
-            p.list()
-                .into_iter()
-                .map(|e| ParamInfo {
-                    key: e.key.to_owned(),
-                    value: e.value,
-                    unit: e.unit.to_owned(),
-                    min: e.min,
-                    max: e.max,
-                    choices: e.choices.iter().map(|c| c.to_string()).collect(),
-                })
-                .collect()
-        };
-        if req.set.is_empty() {
-            return Ack {
-                accepted: true,
-                params_version: self.params.version(),
-                params: list(&self.params),
-                ..Ack::default()
-            };
-        }
-        let changes: Vec<(String, Value)> = req
-            .set
-            .iter()
-            .map(|p| {
-                let value = if p.word.is_empty() {
-                    Value::Number(p.value)
-                } else {
-                    Value::Word(p.word.clone())
-                };
-                (p.key.clone(), value)
-            })
-            .collect();
-        let if_version = req.check_version.then_some(req.if_version);
-        let before = self.params.config().clone();
-        match self.params.set(&changes, if_version) {
-            Ok((config, version)) => {
-                if let Some(path) = &self.params_file
-                    && let Err(e) = self.params.save_overlay(path)
-                {
-                    self.note(
-                        "fault",
-                        format!("parameters applied but not persisted: {e}"),
-                    );
-                }
-                let text = crate::params::diff(&before, &config)
-                    .iter()
-                    .map(|(k, old, new)| {
-                        let p = crate::params::find(k).expect("diff names registered keys");
-                        format!("{k} {} -> {}", p.display(*old), p.display(*new))
-                    })
-                    .collect::<Vec<_>>()
-                    .join(", ");
-                self.monitor.set_config(config.link.heartbeat);
-                if let Err(e) = self.controls.send_config(config, version) {
-                    self.note(
-                        "fault",
-                        format!("parameters version {version} not applied: {e}"),
-                    );
-                }
-                self.note("params", format!("version {version}: {text}"));
-                Ack {
-                    accepted: true,
-                    params_version: version,
-                    params: list(&self.params),
-                    ..Ack::default()
-                }
-            }
-            Err(e) => {
-                let problems = match &e {
-                    SetError::VersionMismatch { .. } => Vec::new(),
-                    SetError::Rejected(rejections) => rejections
-                        .iter()
-                        .map(|r| ParamProblem {
-                            key: r.key.clone(),
-                            reason: r.reason.clone(),
-                            min: r.allowed.map_or(f64::NAN, |a| a.0),
-                            max: r.allowed.map_or(f64::NAN, |a| a.1),
-                            choices: r.choices.iter().map(|c| c.to_string()).collect(),
-                        })
-                        .collect(),
-                };
-                Ack {
-                    accepted: false,
-                    reason: e.to_string(),
-                    params_version: self.params.version(),
-                    problems,
-                    ..Ack::default()
-                }
-            }
-        }
-    }
-}
-
-fn refused(reason: &str) -> Ack {
-    Ack {
-        accepted: false,
-        reason: reason.to_owned(),
-        ..Ack::default()
-    }
-}
-
-/// Requests answered idempotently by their id.
-trait RequestId {
-    fn request_id(&self) -> &str;
-}
-
-impl RequestId for CommandRequest {
-    fn request_id(&self) -> &str {
-        &self.request_id
-    }
-}
-
-impl RequestId for TargetsRequest {
-    fn request_id(&self) -> &str {
-        &self.request_id
-    }
-}
-
-impl RequestId for ParamsRequest {
-    fn request_id(&self) -> &str {
-        &self.request_id
     }
 }
 
@@ -637,9 +321,7 @@ struct CameraThread {
     frames: Subscriber<RingChannelHandler<Sample>>,
     snapshot_q: Queryable<FifoChannelHandler<Query>>,
     cloud_pub: Publisher<'static>,
-    governor: Governor,
-    reduce: ReduceParams,
-    snapshot: ReduceParams,
+    camera: CameraLink,
     quality: Arc<AtomicU8>,
     counters: Arc<NodeCounters>,
     started: Instant,
@@ -653,13 +335,8 @@ impl CameraThread {
         counters: Arc<NodeCounters>,
     ) -> Result<Self, NodeError> {
         let r = &settings.robot;
-        let c = &settings.link.camera;
-        let reduce = ReduceParams::new(c.box_min, c.box_max, c.budget.voxel_max_m)
-            .map_err(|e| NodeError::Camera(format!("{e:?}")))?;
-        let snapshot = reduce
-            .with_voxel(c.snapshot_voxel_m)
-            .map_err(|e| NodeError::Camera(format!("{e:?}")))?;
-        let governor = Governor::new(c.budget).map_err(|e| NodeError::Camera(format!("{e:?}")))?;
+        let camera =
+            CameraLink::new(&settings.link.camera).map_err(|e| NodeError::Camera(e.to_string()))?;
         Ok(CameraThread {
             frames: declare(
                 "the camera subscriber",
@@ -680,9 +357,7 @@ impl CameraThread {
                     .congestion_control(CongestionControl::Drop)
                     .wait(),
             )?,
-            governor,
-            reduce,
-            snapshot,
+            camera,
             quality,
             counters,
             started: Instant::now(),
@@ -694,12 +369,12 @@ impl CameraThread {
         let mut fresh = false;
         while !stop.load(Ordering::Relaxed) {
             let now = self.started.elapsed().as_nanos() as u64;
-            let quality = match self.quality.load(Ordering::Relaxed) {
-                q if q == LinkState::Up as u8 => 1.0,
-                q if q == LinkState::Degraded as u8 => 0.3,
-                _ => 0.0,
+            let state = match self.quality.load(Ordering::Relaxed) {
+                q if q == LinkState::Up as u8 => LinkState::Up,
+                q if q == LinkState::Degraded as u8 => LinkState::Degraded,
+                _ => LinkState::Lost,
             };
-            self.governor.set_link_quality(now, quality);
+            self.camera.set_link(now, state);
             if let Ok(Some(sample)) = self.frames.try_recv() {
                 match wire::decode::<DepthFrame>(&sample.payload().to_bytes())
                     .and_then(|m| cloud::DepthFrame::try_from(&m))
@@ -717,7 +392,7 @@ impl CameraThread {
             while let Ok(Some(q)) = self.snapshot_q.try_recv() {
                 match &latest {
                     Some(frame) => {
-                        let cloud = cloud::reduce(frame, &self.snapshot);
+                        let cloud = self.camera.snapshot(frame);
                         let _ = q.reply(q.key_expr().clone(), wire::encode(&cloud)).wait();
                     }
                     None => {
@@ -727,13 +402,10 @@ impl CameraThread {
             }
             if fresh
                 && let Some(frame) = &latest
-                && self.governor.ready(now)
-                && let Ok(params) = self.reduce.with_voxel(self.governor.voxel_m())
+                && self.camera.ready(now)
             {
                 fresh = false;
-                let cloud = cloud::reduce(frame, &params);
-                let bytes = wire::encode(&cloud);
-                if self.governor.admit(now, bytes.len())
+                if let Some((bytes, raw)) = self.camera.stream(now, frame)
                     && self.cloud_pub.put(bytes.clone()).wait().is_ok()
                 {
                     self.counters.clouds_sent.fetch_add(1, Ordering::Relaxed);
@@ -742,7 +414,7 @@ impl CameraThread {
                         .fetch_add(bytes.len() as u64, Ordering::Relaxed);
                     self.counters
                         .raw_frame_bytes
-                        .fetch_add(cloud.source_frame_bytes, Ordering::Relaxed);
+                        .fetch_add(raw, Ordering::Relaxed);
                 }
             }
             std::thread::sleep(POLL);

@@ -20,7 +20,7 @@ use crossbeam_utils::atomic::AtomicCell;
 
 use crate::config::EdgeConfig;
 use crate::cycle::{Edge, EdgeError, Event, LinkState, TaskCommand};
-use crate::fri_loop::{FriLoop, LoopChannels, LoopReport};
+use crate::fri_loop::{FriClient, FriLoop, LoopChannels, LoopReport};
 use crate::params::Params;
 use crate::recorder::{FlightRecorder, RecorderError, Topic, proto};
 use crate::summary::{Summary, SummaryBuilder};
@@ -134,15 +134,19 @@ pub struct RunReport {
     pub recorder_error: Option<RecorderError>,
 }
 
-impl Running {
-    pub fn start(settings: RunSettings) -> Result<Running, RuntimeError> {
-        let socket =
-            UdpSocket::bind((Ipv4Addr::UNSPECIFIED, settings.fri_port)).map_err(|source| {
-                RuntimeError::Bind {
-                    port: settings.fri_port,
-                    source,
-                }
-            })?;
+/// The queues and the sink of one run, before any thread takes them.
+struct Wiring {
+    edge: Edge,
+    channels: LoopChannels,
+    controls: Controls,
+    status: StatusCell,
+    sink: Sink,
+    events: std::sync::mpsc::Receiver<ForwardedEvent>,
+    counter_installed: bool,
+}
+
+impl Wiring {
+    fn new(settings: RunSettings) -> Result<Wiring, RuntimeError> {
         let recorder = match &settings.record {
             Some(path) => {
                 let mut r = FlightRecorder::create(path)?;
@@ -161,26 +165,12 @@ impl Running {
             }
             None => None,
         };
-        // Probe before the RT thread counts, so the probe's own count is not mixed in.
+        // Probe before the RT side counts, so the probe's own count is not mixed in.
         let counter_installed = common::alloc_count::counter_installed();
         let edge = Edge::new(settings.params.config(), settings.model)?;
         let (log_tx, log_rx) = rtrb::RingBuffer::new(LOG_RING_CAPACITY);
         let (inbound_tx, inbound_rx) = rtrb::RingBuffer::new(INBOUND_RING_CAPACITY);
         let status: StatusCell = Arc::new(AtomicCell::new(Status::default()));
-        let stop = Arc::new(AtomicBool::new(false));
-        let sink_done = Arc::new(AtomicBool::new(false));
-        let fri = FriLoop::new(
-            socket,
-            edge,
-            LoopChannels {
-                inbound: inbound_rx,
-                log: log_tx,
-                status: status.clone(),
-                stop: stop.clone(),
-            },
-        )
-        .map_err(RuntimeError::Socket)?;
-        let port = fri.port();
         let (events_tx, events_rx) = std::sync::mpsc::sync_channel(EVENT_FORWARD_CAPACITY);
         let sink = Sink::new(
             log_rx,
@@ -189,7 +179,58 @@ impl Running {
             settings.params.config().clone(),
             events_tx,
         );
+        Ok(Wiring {
+            edge,
+            channels: LoopChannels {
+                inbound: inbound_rx,
+                log: log_tx,
+                status: status.clone(),
+            },
+            controls: Controls {
+                inbound: Arc::new(Mutex::new(inbound_tx)),
+                status: status.clone(),
+            },
+            status,
+            sink,
+            events: events_rx,
+            counter_installed,
+        })
+    }
+}
+
+fn report(loop_report: LoopReport, sink: SinkReport, counter_installed: bool) -> RunReport {
+    let outcome = loop_report.edge.outcome().map(|o| o.name());
+    let summary = sink.summary.finish(
+        outcome.unwrap_or("unfinished").to_string(),
+        &loop_report.step_time,
+        &loop_report.answer_latency,
+        counter_installed.then_some(loop_report.allocations_in_step),
+        loop_report.counters,
+    );
+    RunReport {
+        summary,
+        outcome,
+        recorder_error: sink.recorder_error,
+    }
+}
+
+impl Running {
+    pub fn start(settings: RunSettings) -> Result<Running, RuntimeError> {
+        let socket =
+            UdpSocket::bind((Ipv4Addr::UNSPECIFIED, settings.fri_port)).map_err(|source| {
+                RuntimeError::Bind {
+                    port: settings.fri_port,
+                    source,
+                }
+            })?;
+        let w = Wiring::new(settings)?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let sink_done = Arc::new(AtomicBool::new(false));
+        let fri =
+            FriLoop::new(socket, w.edge, w.channels, stop.clone()).map_err(RuntimeError::Socket)?;
+        let port = fri.port();
         let done = sink_done.clone();
+        let sink = w.sink;
         let sink = std::thread::Builder::new()
             .name("edge-recorder".into())
             .spawn(move || sink.run(done))
@@ -207,17 +248,14 @@ impl Running {
             .map_err(|e| RuntimeError::Spawn("RT", e))?;
         Ok(Running {
             port,
-            controls: Controls {
-                inbound: Arc::new(Mutex::new(inbound_tx)),
-                status: status.clone(),
-            },
-            events: Some(events_rx),
-            status,
+            controls: w.controls,
+            events: Some(w.events),
+            status: w.status,
             stop,
             sink_done,
             rt,
             sink,
-            counter_installed,
+            counter_installed: w.counter_installed,
         })
     }
 
@@ -288,24 +326,69 @@ impl Running {
     /// Stops both threads, finishes the flight log and builds the summary.
     pub fn finish(self) -> Result<RunReport, RuntimeError> {
         self.stop.store(true, Ordering::Relaxed);
-        let report = self.rt.join().map_err(|_| RuntimeError::Panicked("RT"))?;
+        let loop_report = self.rt.join().map_err(|_| RuntimeError::Panicked("RT"))?;
         self.sink_done.store(true, Ordering::Release);
         let sink = self
             .sink
             .join()
             .map_err(|_| RuntimeError::Panicked("recorder"))?;
-        let outcome = report.edge.outcome().map(|o| o.name());
-        let summary = sink.summary.finish(
-            outcome.unwrap_or("unfinished").to_string(),
-            &report.step_time,
-            &report.answer_latency,
-            self.counter_installed.then_some(report.allocations_in_step),
-            report.counters,
-        );
-        Ok(RunReport {
-            summary,
-            outcome,
-            recorder_error: sink.recorder_error,
+        Ok(report(loop_report, sink, self.counter_installed))
+    }
+}
+
+/// The same edge with no threads and no socket: the caller hands it each FRI
+/// datagram and drains its log, in one thread, in lockstep with whatever plays
+/// the controller (the evaluation runs the simulator this way).
+pub struct Lockstep {
+    fri: FriClient,
+    sink: Sink,
+    controls: Controls,
+    events: std::sync::mpsc::Receiver<ForwardedEvent>,
+    counter_installed: bool,
+}
+
+impl Lockstep {
+    pub fn new(settings: RunSettings) -> Result<Lockstep, RuntimeError> {
+        let w = Wiring::new(settings)?;
+        Ok(Lockstep {
+            fri: FriClient::new(w.edge, w.channels, 0),
+            sink: w.sink,
+            controls: w.controls,
+            events: w.events,
+            counter_installed: w.counter_installed,
         })
+    }
+
+    /// One monitoring datagram: the answer's bytes (empty when nothing is sent).
+    /// The answer counts as on time: in lockstep the controller waits for it.
+    pub fn receive(&mut self, datagram: &[u8]) -> &[u8] {
+        match self.fri.receive(datagram) {
+            Some(stepped) if stepped.answer_len > 0 => {
+                self.fri.answered(Duration::ZERO, stepped.period);
+                self.fri.answer(&stepped)
+            }
+            _ => &[],
+        }
+    }
+
+    /// Feeds the summary and the flight log with what the steps did, and
+    /// returns the events since the last call (what the link publishes).
+    pub fn drain(&mut self) -> impl Iterator<Item = ForwardedEvent> + '_ {
+        self.sink.drain();
+        self.events.try_iter()
+    }
+
+    pub fn controls(&self) -> &Controls {
+        &self.controls
+    }
+
+    pub fn status(&self) -> Status {
+        self.controls.status()
+    }
+
+    /// Finishes the flight log and builds the summary.
+    pub fn finish(self) -> RunReport {
+        let sink = self.sink.finish();
+        report(self.fri.finish(), sink, self.counter_installed)
     }
 }

@@ -61,12 +61,7 @@ impl Sink {
             // Read the flag before draining so nothing pushed before it was set
             // is left behind.
             let finishing = done.load(Ordering::Acquire);
-            let mut drained = 0;
-            while let Ok(item) = self.log.pop() {
-                self.handle(item);
-                drained += 1;
-            }
-            self.with_recorder(|r| r.flush_if_due());
+            let drained = self.drain();
             if finishing {
                 break;
             }
@@ -74,6 +69,23 @@ impl Sink {
                 std::thread::sleep(IDLE_SLEEP);
             }
         }
+        self.finish()
+    }
+
+    /// Handles what the ring holds now; returns how many items that was.
+    pub fn drain(&mut self) -> usize {
+        let mut drained = 0;
+        while let Ok(item) = self.log.pop() {
+            self.handle(item);
+            drained += 1;
+        }
+        self.with_recorder(|r| r.flush_if_due());
+        drained
+    }
+
+    /// Finishes the flight log.
+    pub fn finish(mut self) -> SinkReport {
+        self.drain();
         if let Some(recorder) = self.recorder.take()
             && let Err(e) = recorder.finish()
         {
@@ -105,6 +117,7 @@ impl Sink {
                 });
             }
             LogItem::Event { cycle, t_ns, event } => {
+                self.summary.observe_event(t_ns, &event);
                 // Full or unread: the link gets what it can, the log gets all.
                 let _ = self.events.try_send((cycle, t_ns, event));
                 let message = crate::recorder::event_message(cycle, t_ns, &event);

@@ -13,7 +13,8 @@ use super::series::{Marker, Phase, Traces, decimate};
 
 /// DejaVu Sans, under the Bitstream Vera licence beside it.
 const FONT: &[u8] = include_bytes!("font/DejaVuSans.ttf");
-const FAMILY: &str = "sans-serif";
+/// The family every figure draws its text in (the embedded font).
+pub const FAMILY: &str = "sans-serif";
 
 /// Width of both figures and heights of a panel of measurements and of one of a
 /// true/false value, px.
@@ -170,7 +171,8 @@ pub struct Annotations<'a> {
     pub markers: &'a [Marker],
 }
 
-fn font_registered() -> Result<(), DrawError> {
+/// Registers the embedded font with plotters, once per process.
+pub fn font_registered() -> Result<(), DrawError> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     if *REGISTERED.get_or_init(|| register_font(FAMILY, FontStyle::Normal, FONT).is_ok()) {
         Ok(())

@@ -111,13 +111,14 @@ fn run_experiment(bins: &Binaries, name: &str, speed: &str, dir: &Path) -> Resul
         std::fs::write(&params, MAX_SPEED_OVERLAY)?;
     }
     let summary_path = dir.join("summary.json");
+    // The edge serves every task the station starts; the station ends the run
+    // once the scene is clear (or it gives up), and the demo then stops the edge.
     let mut edge = Process::spawn(
         "edge",
         Command::new(&bins.edge)
             .arg("--config")
             .arg(config_dir().join("edge.toml"))
             .args(["--robot-id", &robot_id, "--listen", &endpoint])
-            .arg("--once")
             .arg("--fri-port")
             .arg(fri_port.to_string())
             .arg("--params-file")
@@ -174,9 +175,10 @@ fn run_experiment(bins: &Binaries, name: &str, speed: &str, dir: &Path) -> Resul
             .arg(RUN_TIMEOUT.as_secs().to_string())
             .stdout(std::fs::File::create(dir.join("station.log"))?),
     )?;
-    let status = edge.wait(RUN_TIMEOUT + Duration::from_secs(30))?;
-    let _ = station.wait(Duration::from_secs(30));
-    // The task is over; the simulator would otherwise run to its scenario's end.
+    let station_status = station.wait(RUN_TIMEOUT + Duration::from_secs(30));
+    edge.interrupt();
+    let status = edge.wait(Duration::from_secs(30))?;
+    // The tasks are over; the simulator would otherwise run to its scenario's end.
     sim.interrupt();
     let _ = sim.wait(Duration::from_secs(10));
     let plot = Command::new(&bins.station)
@@ -200,7 +202,9 @@ fn run_experiment(bins: &Binaries, name: &str, speed: &str, dir: &Path) -> Resul
     };
     let summary = read(&summary_path)?;
     let station = read(&station_summary).unwrap_or(Value::Null);
-    let outcome_ok = status.success() && summary["outcome"] == "done";
+    let outcome_ok = status.success()
+        && station_status.is_ok_and(|s| s.success())
+        && station["outcome"] == "done";
     Ok(Experiment {
         name: name.to_string(),
         summary,
@@ -214,58 +218,90 @@ fn print_table(experiments: &[Experiment]) {
         v.as_f64()
             .map_or("-".to_string(), |x| format!("{x:.digits$}"))
     };
+    let row = |cells: [&str; 11]| {
+        println!(
+            "{:<14} {:<16} {:>8} {:>8} {:>9} {:>9} {:>9} {:>10} {:>6} {:>6} {:>10}",
+            cells[0],
+            cells[1],
+            cells[2],
+            cells[3],
+            cells[4],
+            cells[5],
+            cells[6],
+            cells[7],
+            cells[8],
+            cells[9],
+            cells[10]
+        )
+    };
     println!();
-    println!(
-        "{:<12} {:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>6} {:>9}",
+    row([
         "experiment",
         "outcome",
         "Kz max",
         "dK Hold",
         "Kz end PD",
         "peak F PD",
+        "contact F",
         "track Pick",
         "late",
         "missed",
-        "step p99.9"
-    );
-    println!(
-        "{:<12} {:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>6} {:>9}",
-        "", "", "N/m", "N/m", "N/m", "N", "mm", "", "", "us"
-    );
+        "step p99.9",
+    ]);
+    row(["", "", "N/m", "N/m", "N/m", "N", "N", "mm", "", "", "us"]);
     for e in experiments {
         let s = &e.summary;
-        let tracking_mm = s["tracking_error_pick_max"].as_f64().map(|m| m * 1000.0);
-        println!(
-            "{:<12} {:<12} {:>10} {:>10} {:>10} {:>10} {:>10} {:>7} {:>6} {:>9}",
-            e.name,
-            s["outcome"].as_str().unwrap_or("?"),
-            num(&s["kz_max_pick"], 0),
-            num(&s["k_change_hold"], 1),
-            num(&s["kz_end_place"], 0),
-            num(&s["peak_force_place"], 1),
-            tracking_mm.map_or("-".to_string(), |x| format!("{x:.1}")),
+        let station = e.station["outcome"].as_str().unwrap_or("unfinished");
+        let removed = num(&e.station["removed"], 0);
+        let removed = format!("{station} ({removed} removed)");
+        let (late, missed, step) = (
             num(&s["counters"]["late_answers"], 0),
             num(&s["counters"]["missed_cycles"], 0),
             num(&s["step_time_us"]["p999"], 1),
         );
+        row([
+            &e.name, &removed, "", "", "", "", "", "", &late, &missed, &step,
+        ]);
+        for (i, t) in s["tasks"].as_array().into_iter().flatten().enumerate() {
+            let tracking_mm = t["tracking_error_pick_max"].as_f64().map(|m| m * 1000.0);
+            let outcome = match (t["outcome"].as_str(), t["failed_in"].as_str()) {
+                (Some(o), Some(state)) => format!("{o} in {state}"),
+                (Some(o), None) => o.to_owned(),
+                (None, _) => "unfinished".to_owned(),
+            };
+            row([
+                &format!("  task {}", i + 1),
+                &outcome,
+                &num(&t["kz_max_pick"], 0),
+                &num(&t["k_change_hold"], 1),
+                &num(&t["kz_end_place"], 0),
+                &num(&t["peak_force_place"], 1),
+                &num(&t["contact_force_place"], 1),
+                &tracking_mm.map_or("-".to_string(), |x| format!("{x:.1}")),
+                "",
+                "",
+                "",
+            ]);
+        }
     }
     println!("\nTime per phase (s):");
     for e in experiments {
-        let phases: Vec<String> = e.summary["states"]
+        for (i, t) in e.summary["tasks"]
             .as_array()
-            .map(|states| {
-                states
-                    .iter()
-                    .filter(|st| st["name"] != "Idle")
-                    .map(|st| {
-                        let d = st["t_end"].as_f64().unwrap_or(0.0)
-                            - st["t_start"].as_f64().unwrap_or(0.0);
-                        format!("{} {d:.1}", st["name"].as_str().unwrap_or("?"))
-                    })
-                    .collect()
-            })
-            .unwrap_or_default();
-        println!("  {:<12} {}", e.name, phases.join(", "));
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            let phases: Vec<String> = t["phase_s"]
+                .as_object()
+                .map(|m| {
+                    m.iter()
+                        .map(|(k, v)| format!("{k} {:.1}", v.as_f64().unwrap_or(0.0)))
+                        .collect()
+                })
+                .unwrap_or_default();
+            println!("  {:<12} task {}: {}", e.name, i + 1, phases.join(", "));
+        }
     }
     println!("\nLink and camera (station side):");
     for e in experiments {

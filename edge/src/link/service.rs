@@ -1,0 +1,451 @@
+//! The edge's side of the station link, sans-IO: heartbeats and the station's
+//! liveliness in, the link monitor's judgement out; commands, targets and
+//! parameter sets admitted (or refused, with the reason) and answered once per
+//! request id; the controller's events numbered for the station; the state
+//! message built from the RT thread's status. The Zenoh node
+//! ([`crate::link::node`]) and the in-process lockstep both drive it, so a run
+//! in the evaluation admits exactly what a deployed edge admits.
+
+use std::collections::{HashMap, VecDeque};
+
+use common::geometry::TargetSet;
+use common::monitor::{LinkMonitor, LinkState};
+use common::wire::{
+    self, Ack, CommandRequest, EdgeState, Heartbeat, ParamInfo, ParamProblem, ParamsRequest,
+    TASK_RUNNING, TargetsRequest, TaskCommandKind, WireMessage,
+};
+
+use super::config::LinkConfig;
+use super::events::EventLog;
+use crate::cycle::{Event, TaskCommand, validate_targets};
+use crate::params::{Params, SetError, Value};
+use crate::runtime::Controls;
+use crate::runtime::channels::Status;
+
+/// Answers kept for repeated request ids.
+const ANSWERS_KEPT: usize = 256;
+
+/// The queryables a station sends requests to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Service {
+    Command,
+    Targets,
+    Params,
+}
+
+/// Saves an applied parameter set where it persists (the overlay file); the
+/// error text goes into a fault event.
+pub type Persist = Box<dyn FnMut(&Params) -> Result<(), String> + Send>;
+
+pub struct LinkService {
+    params: Params,
+    persist: Option<Persist>,
+    log: EventLog,
+    monitor: LinkMonitor,
+    heartbeat_echo: (u64, u64),
+    last_trip: String,
+    answers: HashMap<String, Ack>,
+    answer_order: VecDeque<String>,
+    /// A target set was passed to the controller by this service.
+    targets_sent: bool,
+    /// Encoded events to publish, oldest first.
+    outbox: Vec<Vec<u8>>,
+    malformed: u64,
+}
+
+impl LinkService {
+    /// `now_ns` starts the link monitor's clock (any monotonic clock, the same
+    /// one every later call uses).
+    pub fn new(link: &LinkConfig, params: Params, persist: Option<Persist>, now_ns: u64) -> Self {
+        LinkService {
+            log: EventLog::new(link.event_cache),
+            monitor: LinkMonitor::new(link.heartbeat, now_ns),
+            params,
+            persist,
+            heartbeat_echo: (0, 0),
+            last_trip: String::new(),
+            answers: HashMap::new(),
+            answer_order: VecDeque::new(),
+            targets_sent: false,
+            outbox: Vec::new(),
+            malformed: 0,
+        }
+    }
+
+    /// Messages that did not decode, since the start.
+    pub fn malformed(&self) -> u64 {
+        self.malformed
+    }
+
+    pub fn link_state(&self) -> LinkState {
+        self.monitor.state()
+    }
+
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// A heartbeat's payload arrived at `now_ns`.
+    pub fn heartbeat(&mut self, payload: &[u8], now_ns: u64) {
+        match wire::decode::<Heartbeat>(payload) {
+            Ok(hb) => {
+                self.monitor.heard(now_ns);
+                self.heartbeat_echo = (hb.seq, hb.sent_ns);
+            }
+            Err(_) => self.malformed += 1,
+        }
+    }
+
+    /// The station's liveliness token appeared (`true`) or went away.
+    pub fn station_liveliness(&mut self, alive: bool) {
+        self.monitor.liveliness(alive);
+    }
+
+    /// Re-judges the link; a change goes to the controller, which reports it in
+    /// its own events at robot time. Returns the new state when it changed.
+    pub fn tick(&mut self, now_ns: u64, controls: &Controls) -> Option<LinkState> {
+        let state = self.monitor.tick(now_ns)?;
+        if controls.send_link(state).is_err() {
+            self.note(
+                controls,
+                "fault",
+                format!(
+                    "link {} not passed to the controller: queue full",
+                    state.name()
+                ),
+            );
+        }
+        Some(state)
+    }
+
+    /// A controller event, numbered and queued for publishing.
+    pub fn controller_event(&mut self, t_ns: u64, event: &Event) {
+        if let Event::SafetyTrip { cause, .. } = event {
+            self.last_trip = format!("{cause:?}");
+        }
+        let msg = wire::encode(self.log.push_controller(t_ns, event));
+        self.outbox.push(msg);
+    }
+
+    /// An event of the link itself (a command's fate, a parameter change).
+    pub fn note(&mut self, controls: &Controls, kind: &str, text: String) {
+        let t = controls.status().t_ns;
+        let msg = wire::encode(self.log.push(t, kind, text, "", ""));
+        self.outbox.push(msg);
+    }
+
+    /// The encoded events to publish since the last call.
+    pub fn take_events(&mut self) -> Vec<Vec<u8>> {
+        std::mem::take(&mut self.outbox)
+    }
+
+    /// The event history after `after_seq`, encoded.
+    pub fn history(&self, after_seq: u64) -> Vec<u8> {
+        wire::encode(&self.log.history(after_seq))
+    }
+
+    /// The state message of `status`, encoded; `None` before the first cycle
+    /// (the record holds zero quaternions: nothing to say yet).
+    pub fn state(&self, status: &Status) -> Option<Vec<u8>> {
+        let r = &status.record;
+        let pose = |x: &[f64; 7]| common::wire::Pose {
+            position: Some([x[0], x[1], x[2]].into()),
+            orientation: Some(common::wire::Quaternion {
+                x: x[4],
+                y: x[5],
+                z: x[6],
+                w: x[3],
+            }),
+        };
+        let msg = EdgeState {
+            schema_version: EdgeState::SCHEMA_VERSION,
+            stamp_ns: status.t_ns,
+            cycle: status.cycle,
+            fsm_state: status.fsm_state.to_owned(),
+            outcome: status.outcome.unwrap_or_default().to_owned(),
+            commanding: status.commanding,
+            paused: r.paused,
+            i_m: r.i_m,
+            i_f: r.i_f,
+            i_e: r.i_e,
+            stiffness: r.k_diag.to_vec(),
+            damping: r.d_diag.to_vec(),
+            f_ext: r.f_ext.to_vec(),
+            tcp: Some(pose(&r.x_a)),
+            tcp_desired: Some(pose(&r.x_d)),
+            q: r.q.to_vec(),
+            link: self.monitor.state().name().to_owned(),
+            params_version: self.params.version(),
+            heartbeat_seq: self.heartbeat_echo.0,
+            heartbeat_sent_ns: self.heartbeat_echo.1,
+            last_event_seq: self.log.last_seq(),
+            targets: u32::from(status.targets),
+            late_answers: status.counters.late_answers,
+            step_p99_ns: status.step_p99_ns,
+            last_trip: self.last_trip.clone(),
+        };
+        msg.check().ok()?;
+        Some(wire::encode(&msg))
+    }
+
+    /// A request's payload: the encoded ack, or the error text a request that
+    /// does not decode gets. A repeated id gets its first answer.
+    pub fn request(
+        &mut self,
+        service: Service,
+        payload: &[u8],
+        controls: &Controls,
+    ) -> Result<Vec<u8>, String> {
+        match service {
+            Service::Command => {
+                self.answer::<CommandRequest>(payload, controls, |s, req, c| s.command(req, c))
+            }
+            Service::Targets => {
+                self.answer::<TargetsRequest>(payload, controls, |s, req, c| s.targets(req, c))
+            }
+            Service::Params => {
+                self.answer::<ParamsRequest>(payload, controls, |s, req, c| s.set_params(req, c))
+            }
+        }
+    }
+
+    fn answer<R: WireMessage + RequestId>(
+        &mut self,
+        payload: &[u8],
+        controls: &Controls,
+        handle: impl FnOnce(&mut Self, &R, &Controls) -> Ack,
+    ) -> Result<Vec<u8>, String> {
+        let req = match wire::decode::<R>(payload) {
+            Ok(req) => req,
+            Err(e) => {
+                self.malformed += 1;
+                return Err(e.to_string());
+            }
+        };
+        let id = req.request_id().to_owned();
+        let ack = match self.answers.get(&id) {
+            Some(ack) => ack.clone(),
+            None => {
+                let mut ack = handle(self, &req, controls);
+                ack.request_id = id.clone();
+                ack.schema_version = Ack::SCHEMA_VERSION;
+                ack.stamp_ns = controls.status().t_ns;
+                if self.answer_order.len() == ANSWERS_KEPT
+                    && let Some(old) = self.answer_order.pop_front()
+                {
+                    self.answers.remove(&old);
+                }
+                self.answer_order.push_back(id.clone());
+                self.answers.insert(id, ack.clone());
+                ack
+            }
+        };
+        Ok(wire::encode(&ack))
+    }
+
+    fn command(&mut self, req: &CommandRequest, controls: &Controls) -> Ack {
+        let kind = TaskCommandKind::try_from(req.command).unwrap_or(TaskCommandKind::Unspecified);
+        let status = controls.status();
+        let running = status.fsm_state != "Idle";
+        let paused = status.record.paused;
+        let (command, refusal) = match kind {
+            TaskCommandKind::Start if running => (None, Some(TASK_RUNNING)),
+            // Targets acked a moment ago may not have reached the RT thread yet
+            // (it takes them at its next cycle, before the start).
+            TaskCommandKind::Start if status.targets == 0 && !self.targets_sent => {
+                (None, Some("no targets held"))
+            }
+            TaskCommandKind::Start => (Some(TaskCommand::Start), None),
+            TaskCommandKind::Pause if !running => (None, Some("no task is running")),
+            TaskCommandKind::Pause if paused => (None, Some("already paused")),
+            TaskCommandKind::Pause => (Some(TaskCommand::Pause), None),
+            TaskCommandKind::Resume if !paused => (None, Some("not paused")),
+            TaskCommandKind::Resume => (Some(TaskCommand::Resume), None),
+            TaskCommandKind::Abort if !running => (None, Some("no task is running")),
+            TaskCommandKind::Abort => (Some(TaskCommand::Abort), None),
+            TaskCommandKind::Unspecified => (None, Some("unknown command")),
+        };
+        let accepted = match command {
+            Some(c) => match controls.send_command(c) {
+                Ok(()) => true,
+                Err(e) => return refused(&e.to_string()),
+            },
+            None => false,
+        };
+        self.note(
+            controls,
+            "command",
+            format!(
+                "{} {}",
+                kind.word(),
+                if accepted {
+                    "accepted".to_owned()
+                } else {
+                    format!("refused: {}", refusal.unwrap_or(""))
+                }
+            ),
+        );
+        if accepted {
+            Ack {
+                accepted: true,
+                ..Ack::default()
+            }
+        } else {
+            refused(refusal.unwrap_or(""))
+        }
+    }
+
+    fn targets(&mut self, req: &TargetsRequest, controls: &Controls) -> Ack {
+        let Some(set) = req.targets.as_ref() else {
+            return refused("no targets");
+        };
+        let set = match TargetSet::try_from(set) {
+            Ok(set) => set,
+            Err(e) => return refused(&e.to_string()),
+        };
+        let now = controls.status().t_ns;
+        if let Err(e) = validate_targets(&self.params.config().targets, &set, now) {
+            self.note(controls, "targets_rejected", e.to_string());
+            return refused(&e.to_string());
+        }
+        let n = set.targets.len();
+        match controls.send_targets(set) {
+            Ok(()) => {
+                self.targets_sent = true;
+                Ack {
+                    accepted: true,
+                    reason: format!("{n} targets"),
+                    ..Ack::default()
+                }
+            }
+            Err(e) => refused(&e.to_string()),
+        }
+    }
+
+    fn set_params(&mut self, req: &ParamsRequest, controls: &Controls) -> Ack {
+        let list = |p: &Params| {
+            p.list()
+                .into_iter()
+                .map(|e| ParamInfo {
+                    key: e.key.to_owned(),
+                    value: e.value,
+                    unit: e.unit.to_owned(),
+                    min: e.min,
+                    max: e.max,
+                    choices: e.choices.iter().map(|c| c.to_string()).collect(),
+                })
+                .collect()
+        };
+        if req.set.is_empty() {
+            return Ack {
+                accepted: true,
+                params_version: self.params.version(),
+                params: list(&self.params),
+                ..Ack::default()
+            };
+        }
+        let changes: Vec<(String, Value)> = req
+            .set
+            .iter()
+            .map(|p| {
+                let value = if p.word.is_empty() {
+                    Value::Number(p.value)
+                } else {
+                    Value::Word(p.word.clone())
+                };
+                (p.key.clone(), value)
+            })
+            .collect();
+        let if_version = req.check_version.then_some(req.if_version);
+        let before = self.params.config().clone();
+        match self.params.set(&changes, if_version) {
+            Ok((config, version)) => {
+                if let Some(persist) = &mut self.persist
+                    && let Err(e) = persist(&self.params)
+                {
+                    self.note(
+                        controls,
+                        "fault",
+                        format!("parameters applied but not persisted: {e}"),
+                    );
+                }
+                let text = crate::params::diff(&before, &config)
+                    .iter()
+                    .map(|(k, old, new)| {
+                        let p = crate::params::find(k).expect("diff names registered keys");
+                        format!("{k} {} -> {}", p.display(*old), p.display(*new))
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                self.monitor.set_config(config.link.heartbeat);
+                if let Err(e) = controls.send_config(config, version) {
+                    self.note(
+                        controls,
+                        "fault",
+                        format!("parameters version {version} not applied: {e}"),
+                    );
+                }
+                self.note(controls, "params", format!("version {version}: {text}"));
+                Ack {
+                    accepted: true,
+                    params_version: version,
+                    params: list(&self.params),
+                    ..Ack::default()
+                }
+            }
+            Err(e) => {
+                let problems = match &e {
+                    SetError::VersionMismatch { .. } => Vec::new(),
+                    SetError::Rejected(rejections) => rejections
+                        .iter()
+                        .map(|r| ParamProblem {
+                            key: r.key.clone(),
+                            reason: r.reason.clone(),
+                            min: r.allowed.map_or(f64::NAN, |a| a.0),
+                            max: r.allowed.map_or(f64::NAN, |a| a.1),
+                            choices: r.choices.iter().map(|c| c.to_string()).collect(),
+                        })
+                        .collect(),
+                };
+                Ack {
+                    accepted: false,
+                    reason: e.to_string(),
+                    params_version: self.params.version(),
+                    problems,
+                    ..Ack::default()
+                }
+            }
+        }
+    }
+}
+
+fn refused(reason: &str) -> Ack {
+    Ack {
+        accepted: false,
+        reason: reason.to_owned(),
+        ..Ack::default()
+    }
+}
+
+/// Requests answered idempotently by their id.
+trait RequestId {
+    fn request_id(&self) -> &str;
+}
+
+impl RequestId for CommandRequest {
+    fn request_id(&self) -> &str {
+        &self.request_id
+    }
+}
+
+impl RequestId for TargetsRequest {
+    fn request_id(&self) -> &str {
+        &self.request_id
+    }
+}
+
+impl RequestId for ParamsRequest {
+    fn request_id(&self) -> &str {
+        &self.request_id
+    }
+}

@@ -1,0 +1,763 @@
+//! Clears a scene stick by stick, sans-IO: asks the edge for a view, perceives
+//! it, sends the targets, starts the task, watches it end, and goes round again
+//! until a view after a removal holds no stick. A task the edge ended after
+//! asking for new targets is retried on a fresh view, a bounded number of times;
+//! any other failure ends the sequence with its reason.
+//!
+//! The shell owns the transport: it sends what [`Sequencer::poll`] asks for
+//! (one request at a time), with its own timeouts and retries, and hands the
+//! answer back; [`Sequencer::verdict`] says when the sequence is over.
+
+use common::cloud::{ExpandError, expand};
+use common::config::{Validate, Validator};
+use common::geometry::TargetSet;
+use common::wire::{Ack, ReducedCloud, TASK_RUNNING, TaskCommandKind};
+use nalgebra::{Isometry3, Point3};
+use serde::Deserialize;
+
+use crate::client::Client;
+use crate::perception::{
+    self, Cloud, FrozenClock, Hand, PerceptionConfig, PerceptionError, Request as Perceive,
+};
+
+/// `[sequence]` of the station's configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SequenceConfig {
+    /// Frames without a target before the station stops looking, per view.
+    pub perceive_attempts: u32,
+    /// Wait before the next frame after one that gave nothing, s.
+    pub perceive_retry_s: f64,
+    /// A refused or unanswered start is sent again after this long, s…
+    pub start_retry_s: f64,
+    /// …this many times in all.
+    pub start_attempts: u32,
+    /// Fresh views the edge may ask for per stick before the station gives up.
+    pub max_reperceives: u32,
+    /// Tasks started in one sequence, whatever their outcome.
+    pub max_tasks: u32,
+}
+
+impl Default for SequenceConfig {
+    fn default() -> Self {
+        SequenceConfig {
+            perceive_attempts: 10,
+            perceive_retry_s: 1.0,
+            start_retry_s: 1.0,
+            start_attempts: 10,
+            max_reperceives: 3,
+            max_tasks: 12,
+        }
+    }
+}
+
+impl Validate for SequenceConfig {
+    fn validate(&self, v: &mut Validator) {
+        v.range(
+            "perceive_attempts",
+            f64::from(self.perceive_attempts),
+            1.0,
+            1000.0,
+            "frames",
+        );
+        v.range("perceive_retry_s", self.perceive_retry_s, 0.0, 60.0, "s");
+        v.range("start_retry_s", self.start_retry_s, 0.0, 60.0, "s");
+        v.range(
+            "start_attempts",
+            f64::from(self.start_attempts),
+            1.0,
+            100.0,
+            "",
+        );
+        v.range(
+            "max_reperceives",
+            f64::from(self.max_reperceives),
+            0.0,
+            100.0,
+            "",
+        );
+        v.range("max_tasks", f64::from(self.max_tasks), 1.0, 1000.0, "");
+    }
+}
+
+/// Perception of a reduced cloud from the edge, with what the station knows of
+/// the site: the camera's mount, the hand and the grasp height.
+#[derive(Debug, Clone)]
+pub struct Perceiver {
+    pub config: PerceptionConfig,
+    /// base_from_camera for clouds that do not carry their own.
+    pub camera: Isometry3<f64>,
+    pub hand: Hand,
+    pub grasp_height: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PerceiveCloudError {
+    #[error(transparent)]
+    Expand(#[from] ExpandError),
+    #[error(transparent)]
+    Perception(#[from] PerceptionError),
+}
+
+impl Perceiver {
+    /// The targets of one reduced cloud, stamped with its frame's robot time.
+    pub fn perceive(&self, cloud: &ReducedCloud) -> Result<TargetSet, PerceiveCloudError> {
+        let base_points = expand(cloud)?;
+        let base_from_camera = cloud
+            .base_from_camera
+            .as_ref()
+            .and_then(|p| Isometry3::try_from(p).ok())
+            .unwrap_or(self.camera);
+        let camera_from_base = base_from_camera.inverse();
+        let points: Vec<[f32; 3]> = base_points
+            .iter()
+            .map(|p| {
+                let q = camera_from_base
+                    * Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+                [q.x as f32, q.y as f32, q.z as f32]
+            })
+            .collect();
+        let request = Perceive {
+            base_from_camera,
+            hand: self.hand,
+            grasp_height: self.grasp_height,
+            config: &self.config,
+        };
+        let result = perception::perceive(
+            Cloud {
+                points: &points,
+                grid: None,
+            },
+            &request,
+            &mut FrozenClock,
+        )?;
+        Ok(crate::perceive::target_set(&result, cloud.stamp_ns))
+    }
+}
+
+/// What the sequencer wants sent to the edge.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Request {
+    /// A fresh camera view, reduced for perception.
+    Snapshot,
+    Targets(TargetSet),
+    Command(TaskCommandKind),
+}
+
+/// How a sequence ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Verdict {
+    /// A view after the last removal held no stick.
+    Clear { removed: u32 },
+    /// Stopped before the scene was clear.
+    GaveUp {
+        removed: u32,
+        /// What was tried and why it failed, for the operator.
+        reason: String,
+        /// The edge's outcome of the last task, when one ended.
+        last_outcome: Option<String>,
+    },
+}
+
+impl Verdict {
+    /// "done", or the word of what stopped it: the last task's outcome, or
+    /// what the station itself could not do.
+    pub fn outcome(&self) -> &str {
+        match self {
+            Verdict::Clear { .. } => "done",
+            Verdict::GaveUp {
+                last_outcome: Some(o),
+                ..
+            } => o,
+            Verdict::GaveUp { removed, .. } if *removed == 0 => "no_targets",
+            Verdict::GaveUp { .. } => "gave_up",
+        }
+    }
+
+    pub fn removed(&self) -> u32 {
+        match self {
+            Verdict::Clear { removed } | Verdict::GaveUp { removed, .. } => *removed,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Phase {
+    /// Asking for views; `empty` of them gave nothing so far.
+    Perceive {
+        empty: u32,
+        not_before: u64,
+    },
+    Publish {
+        set: TargetSet,
+    },
+    /// Targets on the edge; the operator says when.
+    AwaitGo,
+    Start {
+        attempt: u32,
+        unanswered: bool,
+        not_before: u64,
+    },
+    /// The task runs since the edge's robot time `since`.
+    Watch {
+        since: u64,
+    },
+    Over(Verdict),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Pending {
+    Snapshot,
+    Targets,
+    Start,
+}
+
+pub struct Sequencer {
+    cfg: SequenceConfig,
+    perceiver: Perceiver,
+    /// The operator's go is needed before each start.
+    confirm: bool,
+    go: bool,
+    phase: Phase,
+    pending: Option<Pending>,
+    removed: u32,
+    tasks: u32,
+    /// Fresh views asked for by the edge for the current stick.
+    reperceives: u32,
+    /// Frames perceived and target sets the edge accepted.
+    pub perceptions: u32,
+    pub reperceives_total: u32,
+    /// The edge's reperceive requests already acted on.
+    handled_requests: u64,
+    /// The last task end acted on (its event seq).
+    handled_end: u64,
+    last_outcome: Option<String>,
+    lines: Vec<String>,
+}
+
+fn seconds(ns: u64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+fn after(now_ns: u64, s: f64) -> u64 {
+    now_ns.saturating_add((s.max(0.0) * 1e9) as u64)
+}
+
+impl Sequencer {
+    /// `confirm`: wait for [`Sequencer::go`] before each start; otherwise start
+    /// as soon as the targets are on the edge.
+    pub fn new(cfg: SequenceConfig, perceiver: Perceiver, confirm: bool, client: &Client) -> Self {
+        Sequencer {
+            cfg,
+            perceiver,
+            confirm,
+            go: false,
+            phase: Phase::Perceive {
+                empty: 0,
+                not_before: 0,
+            },
+            pending: None,
+            removed: 0,
+            tasks: 0,
+            reperceives: 0,
+            perceptions: 0,
+            reperceives_total: 0,
+            handled_requests: client.reperceive_requests(),
+            handled_end: client.last_task_end().map_or(0, |e| e.seq),
+            last_outcome: None,
+            lines: Vec::new(),
+        }
+    }
+
+    pub fn verdict(&self) -> Option<&Verdict> {
+        match &self.phase {
+            Phase::Over(v) => Some(v),
+            _ => None,
+        }
+    }
+
+    /// Targets are on the edge and the operator's go is awaited.
+    pub fn awaiting_go(&self) -> bool {
+        self.phase == Phase::AwaitGo
+    }
+
+    /// The operator's go for the next start.
+    pub fn go(&mut self) {
+        self.go = true;
+    }
+
+    /// Sticks removed so far (tasks that ended done).
+    pub fn removed(&self) -> u32 {
+        self.removed
+    }
+
+    /// Lines for the operator since the last call, oldest first.
+    pub fn take_lines(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.lines)
+    }
+
+    /// Ends the sequence now (the operator quit, the run's time is up).
+    pub fn stop(&mut self, reason: &str) {
+        if self.verdict().is_none() {
+            self.give_up(reason.to_owned());
+        }
+    }
+
+    /// What to send now, if anything; `now_ns` on the shell's clock.
+    pub fn poll(&mut self, now_ns: u64, client: &Client) -> Option<Request> {
+        if self.pending.is_some() {
+            return None;
+        }
+        match self.phase.clone() {
+            Phase::Perceive { not_before, .. } if now_ns >= not_before => {
+                self.pending = Some(Pending::Snapshot);
+                Some(Request::Snapshot)
+            }
+            Phase::Publish { set } => {
+                self.pending = Some(Pending::Targets);
+                Some(Request::Targets(set))
+            }
+            Phase::AwaitGo if self.go || !self.confirm => {
+                self.go = false;
+                self.phase = Phase::Start {
+                    attempt: 1,
+                    unanswered: false,
+                    not_before: now_ns,
+                };
+                self.poll(now_ns, client)
+            }
+            Phase::Start { not_before, .. } if now_ns >= not_before => {
+                self.pending = Some(Pending::Start);
+                Some(Request::Command(TaskCommandKind::Start))
+            }
+            Phase::Watch { since } => {
+                self.watch(now_ns, since, client);
+                if matches!(self.phase, Phase::Watch { .. }) {
+                    None
+                } else {
+                    self.poll(now_ns, client)
+                }
+            }
+            _ => None,
+        }
+    }
+
+    /// The answer to a [`Request::Snapshot`]: perceived here.
+    pub fn on_snapshot(&mut self, now_ns: u64, answer: Result<ReducedCloud, String>) {
+        let view = match answer {
+            Ok(cloud) => self
+                .perceiver
+                .perceive(&cloud)
+                .map_err(|e| format!("perception: {e}")),
+            Err(e) => Err(format!("camera snapshot: {e}")),
+        };
+        self.on_view(now_ns, view);
+    }
+
+    /// What a [`Request::Snapshot`] showed: the targets perceived in it, or why
+    /// there are none.
+    pub fn on_view(&mut self, now_ns: u64, view: Result<TargetSet, String>) {
+        if self.pending.take() != Some(Pending::Snapshot) {
+            return;
+        }
+        let Phase::Perceive { empty, .. } = self.phase else {
+            return;
+        };
+        let problem = match view {
+            Ok(set) if !set.targets.is_empty() => {
+                self.perceptions += 1;
+                self.lines.push(format!(
+                    "perception: {} target(s) in the frame at t={:.3}s",
+                    set.targets.len(),
+                    seconds(set.frame_stamp_ns)
+                ));
+                self.phase = Phase::Publish { set };
+                return;
+            }
+            Ok(_) => "no targets in the frame".to_owned(),
+            Err(e) => e,
+        };
+        let empty = empty + 1;
+        if empty < self.cfg.perceive_attempts {
+            self.lines.push(format!(
+                "{problem}; trying a new frame ({empty} of {})",
+                self.cfg.perceive_attempts
+            ));
+            self.phase = Phase::Perceive {
+                empty,
+                not_before: after(now_ns, self.cfg.perceive_retry_s),
+            };
+        } else if self.removed > 0 && self.last_outcome.as_deref() == Some("done") {
+            self.lines.push(format!(
+                "{problem} in {empty} frames after {} removal(s): the scene is clear",
+                self.removed
+            ));
+            self.phase = Phase::Over(Verdict::Clear {
+                removed: self.removed,
+            });
+        } else {
+            self.give_up(format!("{problem} in {empty} frames"));
+        }
+    }
+
+    /// The answer to a [`Request::Targets`] or a start.
+    pub fn on_ack(&mut self, now_ns: u64, answer: Result<Ack, String>) {
+        match self.pending.take() {
+            Some(Pending::Targets) => self.on_targets_ack(now_ns, answer),
+            Some(Pending::Start) => self.on_start_ack(now_ns, answer),
+            other => self.pending = other,
+        }
+    }
+
+    fn on_targets_ack(&mut self, now_ns: u64, answer: Result<Ack, String>) {
+        match answer {
+            Ok(ack) if ack.accepted => {
+                self.lines.push("targets on the edge".to_owned());
+                self.phase = Phase::AwaitGo;
+                if self.confirm {
+                    self.lines
+                        .push("waiting for the operator to start".to_owned());
+                }
+            }
+            other => {
+                let why = match other {
+                    Ok(ack) => format!("refused: {}", ack.reason),
+                    Err(e) => format!("not answered: {e}"),
+                };
+                self.lines
+                    .push(format!("targets {why}; perceiving a new frame"));
+                self.phase = Phase::Perceive {
+                    empty: 0,
+                    not_before: after(now_ns, self.cfg.perceive_retry_s),
+                };
+            }
+        }
+    }
+
+    fn on_start_ack(&mut self, now_ns: u64, answer: Result<Ack, String>) {
+        let Phase::Start {
+            attempt,
+            unanswered,
+            ..
+        } = self.phase
+        else {
+            return;
+        };
+        let failed = match &answer {
+            Ok(ack) if ack.accepted || (unanswered && ack.reason == TASK_RUNNING) => {
+                self.tasks += 1;
+                self.lines.push(format!(
+                    "task {} started at t={:.3}s",
+                    self.tasks,
+                    seconds(ack.stamp_ns)
+                ));
+                self.phase = Phase::Watch {
+                    since: ack.stamp_ns,
+                };
+                return;
+            }
+            Ok(ack) => format!("start refused: {}", ack.reason),
+            Err(e) => format!("start not answered: {e}"),
+        };
+        let unanswered = unanswered || answer.is_err();
+        if attempt < self.cfg.start_attempts {
+            self.lines.push(format!(
+                "{failed} (attempt {attempt} of {})",
+                self.cfg.start_attempts
+            ));
+            self.phase = Phase::Start {
+                attempt: attempt + 1,
+                unanswered,
+                not_before: after(now_ns, self.cfg.start_retry_s),
+            };
+        } else {
+            self.give_up(format!("{failed} after {attempt} attempts"));
+        }
+    }
+
+    fn watch(&mut self, now_ns: u64, since: u64, client: &Client) {
+        let Some(end) = client.last_task_end() else {
+            return;
+        };
+        if end.seq <= self.handled_end || end.stamp_ns < since {
+            return;
+        }
+        self.handled_end = end.seq;
+        let outcome = end.outcome.clone();
+        let asked = client.reperceive_requests() > self.handled_requests;
+        self.handled_requests = client.reperceive_requests();
+        self.lines.push(format!(
+            "task {} ended at t={:.3}s: {outcome}",
+            self.tasks,
+            seconds(end.stamp_ns)
+        ));
+        self.last_outcome = Some(outcome.clone());
+        let fresh = Phase::Perceive {
+            empty: 0,
+            not_before: now_ns,
+        };
+        if self.tasks >= self.cfg.max_tasks {
+            self.give_up(format!("{} tasks started, the most allowed", self.tasks));
+        } else if outcome == "done" {
+            self.removed += 1;
+            self.reperceives = 0;
+            self.phase = fresh;
+        } else if asked && self.reperceives < self.cfg.max_reperceives {
+            self.reperceives += 1;
+            self.reperceives_total += 1;
+            self.lines.push(format!(
+                "the edge asked for new targets ({} of {})",
+                self.reperceives, self.cfg.max_reperceives
+            ));
+            self.phase = fresh;
+        } else {
+            let tried = if asked {
+                format!(", after {} fresh views", self.reperceives)
+            } else {
+                String::new()
+            };
+            self.give_up(format!("the task ended {outcome}{tried}"));
+        }
+    }
+
+    fn give_up(&mut self, reason: String) {
+        self.lines.push(format!("giving up: {reason}"));
+        self.phase = Phase::Over(Verdict::GaveUp {
+            removed: self.removed,
+            reason,
+            last_outcome: self.last_outcome.clone().filter(|o| o != "done"),
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::client::TASK_ENDED_KIND;
+    use common::geometry::{GraspFrame, InteractionField, Target};
+    use common::monitor::MonitorConfig;
+    use common::robot::Handedness;
+    use common::wire::EdgeEvent;
+
+    const S: u64 = 1_000_000_000;
+
+    fn client() -> Client {
+        Client::new(
+            "r1",
+            MonitorConfig {
+                degraded_after_s: 0.3,
+                lost_after_s: 1.0,
+                degraded_loss: 0.3,
+                window_s: 2.0,
+                expected_period_s: 0.01,
+            },
+            0,
+        )
+    }
+
+    fn sequencer(confirm: bool, client: &Client) -> Sequencer {
+        let perceiver = Perceiver {
+            config: PerceptionConfig::default(),
+            camera: Isometry3::identity(),
+            hand: Hand {
+                palm_width: 0.085,
+                finger_length: 0.1,
+                handedness: Handedness::Right,
+            },
+            grasp_height: 0.55,
+        };
+        let cfg = SequenceConfig {
+            perceive_attempts: 3,
+            max_reperceives: 1,
+            ..SequenceConfig::default()
+        };
+        Sequencer::new(cfg, perceiver, confirm, client)
+    }
+
+    fn targets(n: usize, stamp_ns: u64) -> TargetSet {
+        let target = Target {
+            grasp: GraspFrame {
+                position: [0.75, 0.0, 0.55],
+                x_axis: [0.0, 0.0, 1.0],
+                y_axis: [0.0, 1.0, 0.0],
+                z_axis: [-1.0, 0.0, 0.0],
+            },
+            field: InteractionField {
+                p0: [0.7, 0.0, 0.0],
+                p1: [0.8, 0.0, 1.0],
+                radius: 0.1,
+            },
+            length: 1.0,
+            confidence: 0.9,
+            uncertainty_m: 0.01,
+            points: 500,
+        };
+        TargetSet {
+            frame_stamp_ns: stamp_ns,
+            source: "perception".into(),
+            targets: vec![target; n],
+        }
+    }
+
+    fn ack(accepted: bool, reason: &str, stamp_ns: u64) -> Result<Ack, String> {
+        Ok(Ack {
+            accepted,
+            reason: reason.into(),
+            stamp_ns,
+            ..Ack::default()
+        })
+    }
+
+    fn event(seq: u64, stamp_ns: u64, kind: &str, outcome: &str) -> EdgeEvent {
+        EdgeEvent {
+            schema_version: 1,
+            seq,
+            stamp_ns,
+            kind: kind.into(),
+            text: kind.into(),
+            outcome: outcome.into(),
+            ..EdgeEvent::default()
+        }
+    }
+
+    /// Drives one stick from the view to the running task; returns the time.
+    fn start_one(s: &mut Sequencer, c: &Client, now: u64, sticks: usize) -> u64 {
+        assert_eq!(s.poll(now, c), Some(Request::Snapshot));
+        s.on_view(now, Ok(targets(sticks, now)));
+        assert!(matches!(s.poll(now, c), Some(Request::Targets(t)) if t.targets.len() == sticks));
+        s.on_ack(now, ack(true, "", now));
+        assert_eq!(
+            s.poll(now, c),
+            Some(Request::Command(TaskCommandKind::Start))
+        );
+        s.on_ack(now, ack(true, "", now + 1));
+        assert_eq!(s.poll(now, c), None, "watching the task");
+        now + 1
+    }
+
+    #[test]
+    fn a_scene_of_two_sticks_is_cleared_stick_by_stick_until_a_view_holds_none() {
+        let mut c = client();
+        let mut s = sequencer(false, &c);
+        let started = start_one(&mut s, &c, S, 2);
+        c.on_event(event(1, started + 50 * S, TASK_ENDED_KIND, "done"));
+        let t = started + 51 * S;
+        let started = start_one(&mut s, &c, t, 1);
+        assert_eq!(s.removed(), 1);
+        c.on_event(event(2, started + 50 * S, TASK_ENDED_KIND, "done"));
+        let mut t = started + 51 * S;
+        for _ in 0..3 {
+            assert_eq!(s.poll(t, &c), Some(Request::Snapshot));
+            s.on_view(t, Ok(targets(0, t)));
+            t += 2 * S;
+        }
+        assert_eq!(s.verdict(), Some(&Verdict::Clear { removed: 2 }));
+        assert_eq!(s.verdict().map(Verdict::outcome), Some("done"));
+        assert_eq!(s.perceptions, 2);
+    }
+
+    #[test]
+    fn a_view_waits_out_the_retry_after_one_that_gave_nothing() {
+        let c = client();
+        let mut s = sequencer(false, &c);
+        assert_eq!(s.poll(0, &c), Some(Request::Snapshot));
+        s.on_view(0, Err("camera snapshot: no camera frame yet".into()));
+        assert_eq!(s.poll(S / 2, &c), None);
+        assert_eq!(s.poll(S, &c), Some(Request::Snapshot));
+        s.on_view(S, Ok(targets(0, S)));
+        assert_eq!(s.poll(2 * S, &c), Some(Request::Snapshot));
+        s.on_view(2 * S, Ok(targets(0, 2 * S)));
+        match s.verdict() {
+            Some(v @ Verdict::GaveUp { reason, .. }) => {
+                assert_eq!(v.outcome(), "no_targets");
+                assert!(reason.contains("in 3 frames"), "{reason}");
+            }
+            other => panic!("{other:?}"),
+        }
+        let lines = s.take_lines();
+        assert!(lines[0].contains("no camera frame yet"), "{lines:?}");
+    }
+
+    #[test]
+    fn a_running_task_after_an_unanswered_start_is_ours_and_otherwise_a_refusal() {
+        let c = client();
+        let mut s = sequencer(false, &c);
+        assert_eq!(s.poll(0, &c), Some(Request::Snapshot));
+        s.on_view(0, Ok(targets(1, 0)));
+        s.poll(0, &c);
+        s.on_ack(0, ack(true, "", 0));
+        assert_eq!(
+            s.poll(0, &c),
+            Some(Request::Command(TaskCommandKind::Start))
+        );
+        s.on_ack(0, ack(false, TASK_RUNNING, 5));
+        assert_eq!(s.poll(S / 2, &c), None, "a refusal waits for the retry");
+        assert_eq!(
+            s.poll(S, &c),
+            Some(Request::Command(TaskCommandKind::Start))
+        );
+        s.on_ack(S, Err("no answer".into()));
+        assert_eq!(
+            s.poll(2 * S, &c),
+            Some(Request::Command(TaskCommandKind::Start))
+        );
+        s.on_ack(2 * S, ack(false, TASK_RUNNING, 7));
+        assert_eq!(s.poll(3 * S, &c), None);
+        assert!(s.take_lines().iter().any(|l| l.contains("task 1 started")));
+    }
+
+    #[test]
+    fn a_task_that_asked_for_new_targets_is_retried_a_bounded_number_of_times() {
+        let mut c = client();
+        let mut s = sequencer(false, &c);
+        let started = start_one(&mut s, &c, S, 1);
+        c.on_event(event(1, started + S, "reperceive", ""));
+        c.on_event(event(2, started + 2 * S, TASK_ENDED_KIND, "no_contact"));
+        let started = start_one(&mut s, &c, started + 3 * S, 1);
+        c.on_event(event(3, started + S, "reperceive", ""));
+        c.on_event(event(4, started + 2 * S, TASK_ENDED_KIND, "no_contact"));
+        assert_eq!(s.poll(started + 3 * S, &c), None);
+        match s.verdict() {
+            Some(v @ Verdict::GaveUp { reason, .. }) => {
+                assert_eq!(v.outcome(), "no_contact");
+                assert!(reason.contains("after 1 fresh views"), "{reason}");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(s.reperceives_total, 1);
+    }
+
+    #[test]
+    fn a_failure_without_a_request_for_targets_ends_the_sequence() {
+        let mut c = client();
+        let mut s = sequencer(false, &c);
+        let started = start_one(&mut s, &c, S, 1);
+        c.on_event(event(1, started - 1, TASK_ENDED_KIND, "done"));
+        assert_eq!(
+            s.poll(started + S, &c),
+            None,
+            "an end before the start is not ours"
+        );
+        assert!(s.verdict().is_none());
+        c.on_event(event(2, started + S, TASK_ENDED_KIND, "safety_stop"));
+        s.poll(started + 2 * S, &c);
+        assert_eq!(s.verdict().map(Verdict::outcome), Some("safety_stop"));
+    }
+
+    #[test]
+    fn with_confirmation_the_start_waits_for_the_operator() {
+        let c = client();
+        let mut s = sequencer(true, &c);
+        s.poll(0, &c);
+        s.on_view(0, Ok(targets(1, 0)));
+        s.poll(0, &c);
+        s.on_ack(0, ack(true, "", 0));
+        assert!(s.awaiting_go());
+        assert_eq!(s.poll(10 * S, &c), None);
+        s.go();
+        assert_eq!(
+            s.poll(10 * S, &c),
+            Some(Request::Command(TaskCommandKind::Start))
+        );
+    }
+}
