@@ -175,8 +175,16 @@ pub struct ReachConfig {
     pub pre_grasp_distance: f64,
     /// Arrival at the grasp point must happen this long after the segment ended, s.
     pub settle_timeout_s: f64,
+    /// Reach's waypoints (pre-grasp, standoff) count as passed within this, m.
+    pub waypoint_tolerance: f64,
     /// Orientation of the TCP in the grasp frame (roll, pitch, yaw), rad.
     pub grasp_from_tcp_rpy: [f64; 3],
+    /// The palm may pitch down from the grasp frame's orientation by up to this,
+    /// in steps of `pitch_step_deg`, to keep the elbow (A4) bent by about
+    /// `elbow_target_deg` at the grasp and the pre-grasp point, deg.
+    pub max_pitch_deg: f64,
+    pub pitch_step_deg: f64,
+    pub elbow_target_deg: f64,
 }
 
 fn enabled() -> bool {
@@ -190,24 +198,25 @@ pub struct AdjustConfig {
     /// (the baseline the force-based correction is measured against).
     #[serde(default = "enabled")]
     pub enabled: bool,
-    /// Directions to advance along, in the TCP frame at the grasp pose, unit
-    /// vectors (at most 3).
-    pub axes: Vec<[f64; 3]>,
     /// Advance speed, m/s.
     pub speed: f64,
-    /// Stiffness while advancing, N/m (translational axes).
+    /// Translational stiffness while searching, N/m: far below the law's lower
+    /// bound, so a stick in a precarious pose is touched, not pushed over.
     pub stiffness: f64,
-    /// Contact: the force opposing the advance grew by this much since Adjust
-    /// began, N.
+    /// Contact: the external force changed by this much since the move began, N.
     pub contact_force: f64,
-    /// Max travel = clamp(sigmas · uncertainty_m + margin, min_travel, max_travel).
+    /// Reach stops this far short of where the stick's surface should be, m.
+    pub standoff: f64,
+    /// An advance goes past the expected surface by sigmas · uncertainty_m +
+    /// margin, at most `max_travel` in all, m.
     pub sigmas: f64,
-    /// m
     pub margin: f64,
-    /// m
-    pub min_travel: f64,
-    /// m
     pub max_travel: f64,
+    /// An advance that touched nothing is tried again this far to either side
+    /// (across the stick), then twice as far, out to sigmas · uncertainty_m and at
+    /// least one step, never past `max_lateral`, m.
+    pub lateral_step: f64,
+    pub max_lateral: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -260,14 +269,23 @@ pub struct MoveAwayConfig {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlaceDownConfig {
-    /// Upper end tilted by this angle the way Move Away went, rad.
+    /// The held stick leans this far from the vertical, its upper end the way
+    /// Move Away went and away from the wall, before it is lowered, rad.
     pub tilt: f64,
+    /// How much of the lean is away from the wall (0: all toward the side, 1:
+    /// as much away from the wall as toward the side).
+    pub lean_from_wall: f64,
     /// Lowering speed, m/s.
     pub lower_speed: f64,
     /// Lowest the hand goes looking for the ground, m.
     pub max_lower: f64,
-    /// Ground contact: F_ext z rose by this since lowering began, N.
+    /// Ground contact: F_ext z rose by this since lowering began, N, and by
+    /// `contact_share` of the weight held.
     pub contact_force: f64,
+    pub contact_share: f64,
+    /// After contact the hand goes on lowering until the ground carries this
+    /// share of the weight it held (or for `settle_s` at most).
+    pub relieve_share: f64,
     /// Time after contact for the law to soften K before the hand opens, s.
     pub settle_s: f64,
 }
@@ -362,14 +380,6 @@ impl Validate for EdgeConfig {
                 );
             }
         }
-        let a = &self.fsm.adjust;
-        let t = &self.selftune.translation;
-        if !(t.k_min <= a.stiffness && a.stiffness <= t.k_max) {
-            v.error(
-                "fsm.adjust.stiffness",
-                format!("must lie within [{}, {}] N/m", t.k_min, t.k_max),
-            );
-        }
         for (i, q) in self.fsm.homing.q.iter().enumerate() {
             let lim = self.safety.position_limits[i] - self.safety.position_margin;
             if q.abs() > lim {
@@ -432,19 +442,6 @@ impl Validate for FsmConfig {
             std::f64::consts::TAU,
             "rad",
         );
-        let a = &self.adjust;
-        if a.axes.is_empty() || a.axes.len() > 3 {
-            v.error("adjust.axes", "needs 1 to 3 directions");
-        }
-        for (i, axis) in a.axes.iter().enumerate() {
-            let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
-            if !((n - 1.0).abs() < 1e-3) {
-                v.error(&format!("adjust.axes[{i}]"), "must be a unit vector");
-            }
-        }
-        if a.min_travel > a.max_travel {
-            v.error("adjust.min_travel", "exceeds adjust.max_travel");
-        }
         let p = &self.pick;
         if p.confirm_lift > p.lift {
             v.error("pick.confirm_lift", "exceeds pick.lift");
@@ -550,6 +547,14 @@ pub(crate) mod tests {
 
     pub fn sample() -> EdgeConfig {
         EdgeConfig::parse(SAMPLE, Path::new("config/edge.toml")).expect("config/edge.toml")
+    }
+
+    /// The shipped robot's model.
+    pub fn model() -> common::model::RobotModel {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot/iiwa14-softhand.toml");
+        let robot = common::robot::RobotConfig::load(&path).expect("robot config");
+        common::model::RobotModel::from_config(&robot).expect("model")
     }
 
     #[test]

@@ -276,7 +276,13 @@ impl Edge {
         Ok(Edge {
             tuner: SelfTuner::new(&cfg.selftune, k_default),
             safety: Safety::new(&cfg.safety),
-            fsm: Fsm::new(&cfg.fsm, home, k_default, home),
+            fsm: Fsm::new(
+                &cfg.fsm,
+                home,
+                k_default,
+                home,
+                crate::approach::ArmGeometry::from_model(&model),
+            ),
             field: FieldTracker::new(),
             targets: [None; MAX_TARGETS],
             targets_frame_ns: None,
@@ -354,9 +360,25 @@ impl Edge {
         self.targets = kept;
         self.targets_frame_ns = Some(set.frame_stamp_ns);
         if !self.fsm.is_running() {
-            self.field.set(self.targets[0].as_ref().map(|t| &t.field));
+            self.field
+                .set(self.next_target().as_ref().map(|t| &t.field));
         }
         Ok(())
+    }
+
+    /// Of the targets held, the one farthest the way Move Away goes: the stick
+    /// it carries off then never sweeps past one still standing.
+    fn next_target(&self) -> Option<TaskTarget> {
+        let [x, y, _] = self.cfg.fsm.move_away.offset;
+        let side = nalgebra::Vector3::new(x, y, 0.0);
+        self.targets
+            .iter()
+            .flatten()
+            .max_by(|a, b| {
+                let along = |t: &TaskTarget| t.grasp.translation.vector.dot(&side);
+                along(a).total_cmp(&along(b))
+            })
+            .copied()
     }
 
     /// Targets held for the next task.
@@ -431,12 +453,14 @@ impl Edge {
 
         self.tuner.observe(&op.f_ext, dt);
         let force = self.tuner.conditioned_force();
+        let filtered = self.tuner.filtered_force();
         let fsm_out = self.fsm.step(
             &FsmInput {
                 task_ns: self.task_ns,
                 robot_ns: t,
                 x_a: &x_a,
                 force: &force,
+                filtered: &filtered,
                 hand: input.hand_measured,
             },
             events,
@@ -458,9 +482,11 @@ impl Edge {
         self.tuner.adapt(&error, dt, i_e);
         if fsm_out.soften_only {
             self.tuner.set_stiffness(before.inf(self.tuner.stiffness()));
+        } else if fsm_out.stiffen_only {
+            self.tuner.set_stiffness(before.sup(self.tuner.stiffness()));
         }
 
-        let stiffness = *self.tuner.stiffness();
+        let stiffness = fsm_out.search_stiffness.unwrap_or(*self.tuner.stiffness());
         let cmd = controller::torque(
             &self.terms.jacobian,
             &op,
@@ -611,7 +637,7 @@ impl Edge {
                     self.paused = false;
                     self.suspended = false;
                     self.tuner.set_stiffness(self.k_default);
-                    let target = self.targets[0];
+                    let target = self.next_target();
                     self.field.set(target.as_ref().map(|t| &t.field));
                     self.fsm.start(target, self.task_ns, t, events);
                 }
@@ -770,16 +796,8 @@ fn describe(e: &GeometryError) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::tests::sample;
+    use crate::config::tests::{model, sample};
     use crate::controller::trajectory::PoseSample;
-    use common::robot::RobotConfig;
-    use std::path::Path;
-
-    fn model() -> RobotModel {
-        let path =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot/iiwa14-softhand.toml");
-        RobotModel::from_config(&RobotConfig::load(&path).expect("robot config")).expect("model")
-    }
 
     #[derive(Default)]
     struct Log(Vec<Event>);
@@ -1130,7 +1148,7 @@ mod tests {
             Err(TargetRejected::Invalid { index: 0, .. })
         ));
         let mut low = set.clone();
-        low.targets[0].confidence = 0.1;
+        low.targets[0].confidence = 0.01;
         assert_eq!(
             edge.set_targets(&low, 1_000_000_000),
             Err(TargetRejected::LowConfidence)

@@ -8,10 +8,11 @@
 //! weight reads negative z and an obstacle met while advancing along `dir` reads
 //! negative along `dir`.
 
-use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
 
 use common::geometry::InteractionField;
 
+use crate::approach::{self, ArmGeometry};
 use crate::config::{FsmConfig, MotionConfig};
 use crate::controller::trajectory::{PoseSample, PoseSegment};
 use crate::cycle::{Event, EventSink};
@@ -133,6 +134,9 @@ pub struct FsmInput<'a> {
     pub x_a: &'a Isometry3<f64>,
     /// Conditioned F_ext.
     pub force: &'a Vector6<f64>,
+    /// F_ext low-passed, without the conditioning's dead-band: what contact
+    /// detection reads (a compliant touch builds force slowly).
+    pub filtered: &'a Vector6<f64>,
     /// Hand reading, 0 open .. 1 closed.
     pub hand: f64,
 }
@@ -145,10 +149,16 @@ pub struct FsmOutput {
     pub hand_command: f64,
     /// Set K_c to this (state entry); `None` leaves it to the law.
     pub stiffness: Option<Vector6<f64>>,
+    /// Adjust's search compliance: the torque uses this K_c instead of the
+    /// law's, which it leaves alone (it may lie below the law's bounds).
+    pub search_stiffness: Option<Vector6<f64>>,
     pub field: FieldOp,
     /// The ground has the object: a falling force is its rebound, not a load, so
     /// the law may only soften (the paper's Place Down ends here).
     pub soften_only: bool,
+    /// Lowering, before the ground has it: a rising force is the held load
+    /// swinging, not the ground, so the law may only stiffen.
+    pub stiffen_only: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -157,8 +167,14 @@ enum Stage {
     Homing,
     ReachPreGrasp,
     ReachApproach,
+    /// The touch search: advances toward the expected surface at the lateral
+    /// offsets of the pattern in turn, moving across between them.
     Adjust {
-        axis: usize,
+        /// Index into the lateral offsets.
+        attempt: usize,
+        /// Advancing (else moving to the next offset's standoff).
+        advancing: bool,
+        /// F_ext when this move began.
         baseline: Vector6<f64>,
     },
     Grasp,
@@ -175,6 +191,12 @@ enum Stage {
     },
     PlaceLower {
         baseline_z: f64,
+    },
+    /// The ground has touched the stick; lowering goes on, softly, until it
+    /// carries the weight.
+    PlaceRelieve {
+        baseline_z: f64,
+        since: u64,
     },
     PlaceSettle {
         since: u64,
@@ -195,9 +217,10 @@ impl Stage {
             Stage::Pick { .. } => FsmState::Pick,
             Stage::Hold => FsmState::Hold,
             Stage::MoveAway { .. } => FsmState::MoveAway,
-            Stage::PlaceTilt { .. } | Stage::PlaceLower { .. } | Stage::PlaceSettle { .. } => {
-                FsmState::PlaceDown
-            }
+            Stage::PlaceTilt { .. }
+            | Stage::PlaceLower { .. }
+            | Stage::PlaceRelieve { .. }
+            | Stage::PlaceSettle { .. } => FsmState::PlaceDown,
             Stage::UngraspOpen | Stage::UngraspRetreat => FsmState::Ungrasp,
             Stage::SafeHold => FsmState::SafeHold,
         }
@@ -207,13 +230,14 @@ impl Stage {
 #[derive(Debug, Clone)]
 pub struct Fsm {
     cfg: FsmConfig,
-    adjust_axes: [Vector3<f64>; 3],
-    adjust_axis_count: usize,
     grasp_from_tcp: UnitQuaternion<f64>,
+    arm: ArmGeometry,
     k_default: Vector6<f64>,
-    k_adjust: Vector6<f64>,
+    k_search: Vector6<f64>,
     home: Isometry3<f64>,
     stage: Stage,
+    /// The TCP's pose at the grasp point of the task's target, as Reach chose it.
+    grasp_tcp: Option<Isometry3<f64>>,
     segment: PoseSegment,
     entered_ns: u64,
     target: Option<TaskTarget>,
@@ -221,42 +245,36 @@ pub struct Fsm {
     ending: Option<Outcome>,
     outcome: Option<Outcome>,
     hand_command: f64,
-    /// Free-space F_ext at the start of Reach.
+    /// Free-space F_ext (filtered) at the start of Reach.
     f_free: Vector6<f64>,
-    /// F_ext when the hand began to close.
+    /// F_ext (filtered) when the hand began to close.
     f_grasp: Vector6<f64>,
+    /// The held stick's axis, upper end, in the TCP frame (from the grasp frame).
+    stick_in_tcp: Vector3<f64>,
     pending_stiffness: Option<Vector6<f64>>,
     pending_field: FieldOp,
 }
 
 impl Fsm {
     /// `home` is the TCP pose of the homing posture; `k_default` the default K_c
-    /// diagonal.
+    /// diagonal; `arm` what the approach to a target must keep reachable.
     pub fn new(
         cfg: &FsmConfig,
         home: Isometry3<f64>,
         k_default: Vector6<f64>,
         x_now: Isometry3<f64>,
+        arm: ArmGeometry,
     ) -> Self {
-        let mut adjust_axes = [Vector3::zeros(); 3];
-        let count = cfg.adjust.axes.len().min(3);
-        for (slot, axis) in adjust_axes.iter_mut().zip(&cfg.adjust.axes) {
-            *slot = Vector3::from(*axis).normalize();
-        }
-        let mut k_adjust = k_default;
-        for i in 0..3 {
-            k_adjust[i] = cfg.adjust.stiffness;
-        }
         let [r, p, y] = cfg.reach.grasp_from_tcp_rpy;
         Fsm {
             cfg: cfg.clone(),
-            adjust_axes,
-            adjust_axis_count: count,
             grasp_from_tcp: UnitQuaternion::from_euler_angles(r, p, y),
+            arm,
             k_default,
-            k_adjust,
+            k_search: search_stiffness(cfg, &k_default),
             home,
             stage: Stage::Idle,
+            grasp_tcp: None,
             segment: PoseSegment::hold(x_now, 0),
             entered_ns: 0,
             target: None,
@@ -265,6 +283,7 @@ impl Fsm {
             hand_command: 0.0,
             f_free: Vector6::zeros(),
             f_grasp: Vector6::zeros(),
+            stick_in_tcp: Vector3::z(),
             pending_stiffness: None,
             pending_field: FieldOp::Keep,
         }
@@ -277,10 +296,7 @@ impl Fsm {
     pub fn swap_config(&mut self, cfg: &mut FsmConfig, k_default: Vector6<f64>) {
         std::mem::swap(&mut self.cfg, cfg);
         self.k_default = k_default;
-        self.k_adjust = k_default;
-        for i in 0..3 {
-            self.k_adjust[i] = self.cfg.adjust.stiffness;
-        }
+        self.k_search = search_stiffness(&self.cfg, &k_default);
     }
 
     pub fn state(&self) -> FsmState {
@@ -336,6 +352,7 @@ impl Fsm {
             return;
         };
         self.target = Some(target);
+        self.grasp_tcp = None;
         self.ending = None;
         self.enter_homing(task_ns, robot_ns, events);
     }
@@ -393,11 +410,19 @@ impl Fsm {
         let state = self.state();
         FsmOutput {
             desired: self.segment.sample(inp.task_ns),
-            interaction: state.expects_interaction(),
+            // Turning a heavy stick shifts its load on the wrist and reads as
+            // unloading: the law softens Place Down only once lowering begins.
+            interaction: state.expects_interaction()
+                && !matches!(self.stage, Stage::PlaceTilt { .. }),
             hand_command: self.hand_command,
             stiffness: self.pending_stiffness.take(),
+            search_stiffness: matches!(self.stage, Stage::Adjust { .. }).then_some(self.k_search),
             field: std::mem::replace(&mut self.pending_field, FieldOp::Keep),
-            soften_only: matches!(self.stage, Stage::PlaceSettle { .. }),
+            soften_only: matches!(
+                self.stage,
+                Stage::PlaceRelieve { .. } | Stage::PlaceSettle { .. }
+            ),
+            stiffen_only: matches!(self.stage, Stage::PlaceLower { .. }),
         }
     }
 
@@ -420,8 +445,8 @@ impl Fsm {
                 }
             }
             Stage::ReachPreGrasp => {
-                if self.arrived(inp) {
-                    let end = self.grasp_pose();
+                if self.passed(inp) {
+                    let end = self.standoff(0);
                     self.segment = PoseSegment::timed(*self.segment.end(), end, t, &m);
                     self.stage = Stage::ReachApproach;
                 } else if self.overdue(t, self.cfg.reach.settle_timeout_s) {
@@ -429,23 +454,30 @@ impl Fsm {
                 }
             }
             Stage::ReachApproach => {
-                let approach = self.grasp_pose().rotation * Vector3::z();
-                let pushed = self.opposing(inp.force, &self.f_free, &approach);
-                if self.arrived(inp) || pushed > self.cfg.adjust.contact_force {
-                    self.enter_adjust(0, inp, events);
+                if self.touched(inp.filtered, &self.f_free) {
+                    // Nearer than vision said: the hand is at it already.
+                    let at = self.touched_pose(inp);
+                    self.enter_grasp(at, inp, events);
+                } else if self.passed(inp) {
+                    self.enter_adjust(inp, events);
                 } else if self.overdue(t, self.cfg.reach.settle_timeout_s) {
                     self.fail(Outcome::ReachTimeout, inp, events);
                 }
             }
-            Stage::Adjust { axis, baseline } => {
-                let dir = self.adjust_direction(axis);
-                if self.opposing(inp.force, &baseline, &dir) > self.cfg.adjust.contact_force {
-                    let here = self.segment.sample(t).pose;
-                    self.segment = PoseSegment::hold(here, t);
-                    self.enter_adjust(axis + 1, inp, events);
+            Stage::Adjust {
+                attempt,
+                advancing,
+                baseline,
+            } => {
+                if self.touched(inp.filtered, &baseline) {
+                    let at = self.touched_pose(inp);
+                    self.enter_grasp(at, inp, events);
                 } else if self.segment.finished(t) {
-                    events.push(Event::ReperceiveRequested { t_ns: inp.robot_ns });
-                    self.fail(Outcome::NoContact, inp, events);
+                    if advancing {
+                        self.next_search(attempt + 1, inp, events);
+                    } else {
+                        self.advance_search(attempt, inp);
+                    }
                 }
             }
             Stage::Grasp => {
@@ -459,7 +491,7 @@ impl Fsm {
                 confirmed,
                 light_since,
             } => {
-                let weight = self.f_grasp[2] - inp.force[2];
+                let weight = self.f_grasp[2] - inp.filtered[2];
                 let risen =
                     self.segment.sample(t).pose.translation.z - self.segment.start().translation.z;
                 if !confirmed && risen >= self.cfg.pick.confirm_lift {
@@ -506,7 +538,7 @@ impl Fsm {
                 }
             }
             Stage::MoveAway { light_since } => {
-                let weight = self.f_grasp[2] - inp.force[2];
+                let weight = self.f_grasp[2] - inp.filtered[2];
                 let Some(light) = self.watch_weight(weight, light_since, t) else {
                     self.lose_object(inp, events);
                     return;
@@ -514,8 +546,14 @@ impl Fsm {
                 self.stage = Stage::MoveAway { light_since: light };
                 if self.segment.finished(t) {
                     let start = *self.segment.end();
-                    let away = tilt_direction(self.cfg.move_away.offset, &start.translation.vector);
-                    let end = tilted_away(&start, self.cfg.place_down.tilt, &away);
+                    let from_wall = self.grasp_pose().rotation * -Vector3::z();
+                    let away = lean_direction(
+                        self.cfg.move_away.offset,
+                        &from_wall,
+                        self.cfg.place_down.lean_from_wall,
+                        &start.translation.vector,
+                    );
+                    let end = leaned(&start, &self.stick_in_tcp, self.cfg.place_down.tilt, &away);
                     self.enter(
                         Stage::PlaceTilt {
                             baseline_z: inp.force[2],
@@ -530,8 +568,12 @@ impl Fsm {
             Stage::PlaceTilt { baseline_z } => {
                 // A low grasp or a short arm can put the lower end on the ground
                 // while the stick still tilts: that is the ground contact too.
-                if inp.force[2] - baseline_z > self.cfg.place_down.contact_force {
-                    self.touch_ground(inp, t, true, events);
+                if self.grounded(inp, baseline_z) {
+                    events.push(Event::GroundContact {
+                        t_ns: inp.robot_ns,
+                        found: true,
+                    });
+                    self.settle(t);
                 } else if self.segment.finished(t) {
                     let start = *self.segment.end();
                     let d = &self.cfg.place_down;
@@ -543,9 +585,34 @@ impl Fsm {
                 }
             }
             Stage::PlaceLower { baseline_z } => {
-                let contact = inp.force[2] - baseline_z > self.cfg.place_down.contact_force;
-                if contact || self.segment.finished(t) {
-                    self.touch_ground(inp, t, contact, events);
+                if self.grounded(inp, baseline_z) {
+                    events.push(Event::GroundContact {
+                        t_ns: inp.robot_ns,
+                        found: true,
+                    });
+                    self.stage = Stage::PlaceRelieve {
+                        baseline_z,
+                        since: t,
+                    };
+                } else if self.segment.finished(t) {
+                    events.push(Event::GroundContact {
+                        t_ns: inp.robot_ns,
+                        found: false,
+                    });
+                    self.settle(t);
+                }
+            }
+            Stage::PlaceRelieve {
+                baseline_z,
+                since: from,
+            } => {
+                // The law softens only as the ground takes the weight off the
+                // hand; stopping at first contact would leave it half-stiff.
+                let d = &self.cfg.place_down;
+                let held = (self.f_grasp[2] - baseline_z).max(0.0);
+                let relieved = inp.force[2] - baseline_z >= d.relieve_share * held;
+                if relieved || self.segment.finished(t) || since(from) >= d.settle_s {
+                    self.settle(t);
                 }
             }
             Stage::PlaceSettle { since: from } => {
@@ -608,60 +675,119 @@ impl Fsm {
     fn enter_reach(&mut self, target: &TaskTarget, inp: &FsmInput, events: &mut impl EventSink) {
         let t = inp.task_ns;
         let start = self.segment.sample(t).pose;
-        let grasp = self.grasp_pose_of(target);
-        let back = grasp.rotation * Vector3::z() * -self.cfg.reach.pre_grasp_distance;
+        self.grasp_tcp = Some(self.grasp_pose_of(target));
+        let standoff = self.standoff(0);
+        let back = standoff.rotation * Vector3::z() * -self.cfg.reach.pre_grasp_distance;
         let pre = Isometry3::from_parts(
-            Translation3::from(grasp.translation.vector + back),
-            grasp.rotation,
+            Translation3::from(standoff.translation.vector + back),
+            standoff.rotation,
         );
-        self.f_free = *inp.force;
+        self.f_free = *inp.filtered;
         self.enter(Stage::ReachPreGrasp, t, inp.robot_ns, events);
         self.segment = PoseSegment::timed(start, pre, t, &self.cfg.motion);
     }
 
-    fn enter_adjust(&mut self, axis: usize, inp: &FsmInput, events: &mut impl EventSink) {
+    fn enter_adjust(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
         if !self.cfg.adjust.enabled {
-            self.enter_grasp(inp, events);
+            let at = self.segment.sample(inp.task_ns).pose;
+            self.enter_grasp(at, inp, events);
             return;
         }
-        let t = inp.task_ns;
-        let mut axis = axis;
-        // Axes already in contact (since free space) need no advance.
-        while axis < self.adjust_axis_count
-            && self.opposing(inp.force, &self.f_free, &self.adjust_direction(axis))
-                > self.cfg.adjust.contact_force
-        {
-            axis += 1;
-        }
-        if axis >= self.adjust_axis_count {
-            self.enter_grasp(inp, events);
-            return;
-        }
-        let a = &self.cfg.adjust;
-        let sigma = self.target.map_or(0.0, |target| target.uncertainty_m);
-        let travel = (a.sigmas * sigma + a.margin).clamp(a.min_travel, a.max_travel);
-        let duration = travel / a.speed;
-        let start = self.segment.sample(t).pose;
-        let step = self.adjust_direction(axis) * travel;
-        let end = Isometry3::translation(step.x, step.y, step.z) * start;
         self.enter(
             Stage::Adjust {
-                axis,
-                baseline: *inp.force,
+                attempt: 0,
+                advancing: true,
+                baseline: *inp.filtered,
             },
-            t,
+            inp.task_ns,
             inp.robot_ns,
             events,
         );
-        self.segment = PoseSegment::new(start, end, t, duration);
-        self.pending_stiffness = Some(self.k_adjust);
+        self.advance_search(0, inp);
     }
 
-    fn enter_grasp(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
+    /// Advances from `attempt`'s standoff toward the expected surface and past it
+    /// by the target's uncertainty, compliantly, at the Adjust speed.
+    fn advance_search(&mut self, attempt: usize, inp: &FsmInput) {
         let t = inp.task_ns;
-        let here = self.segment.sample(t).pose;
-        self.segment = PoseSegment::hold(here, t);
-        self.f_grasp = *inp.force;
+        let a = &self.cfg.adjust;
+        let sigma = self.target.map_or(0.0, |target| target.uncertainty_m);
+        let travel =
+            (self.surface_depth() + a.standoff + a.sigmas * sigma + a.margin).min(a.max_travel);
+        let start = self.segment.sample(t).pose;
+        let step = start.rotation * Vector3::z() * travel;
+        let end = Isometry3::translation(step.x, step.y, step.z) * start;
+        self.segment = PoseSegment::new(start, end, t, travel / a.speed);
+        self.stage = Stage::Adjust {
+            attempt,
+            advancing: true,
+            baseline: *inp.filtered,
+        };
+    }
+
+    /// After an advance that touched nothing: across to the next lateral offset
+    /// of the search pattern, or, with none left, home asking for new targets.
+    fn next_search(&mut self, attempt: usize, inp: &FsmInput, events: &mut impl EventSink) {
+        if attempt >= self.search_offsets().len() {
+            events.push(Event::ReperceiveRequested { t_ns: inp.robot_ns });
+            self.fail(Outcome::NoContact, inp, events);
+            return;
+        }
+        let t = inp.task_ns;
+        let start = self.segment.sample(t).pose;
+        let end = self.standoff(attempt);
+        let a = &self.cfg.adjust;
+        let distance = (end.translation.vector - start.translation.vector).norm();
+        // Back out and across a little faster than the advance: nothing is near.
+        self.segment = PoseSegment::new(start, end, t, (distance / (2.0 * a.speed)).max(0.2));
+        self.stage = Stage::Adjust {
+            attempt,
+            advancing: false,
+            baseline: *inp.filtered,
+        };
+    }
+
+    /// The lateral offsets the search tries, along the TCP's x (across the
+    /// stick, in the wall's plane): 0, then +s, −s, +2s, … out to the
+    /// uncertainty (at least one step each way), never past `max_lateral`.
+    fn search_offsets(&self) -> SearchOffsets {
+        let a = &self.cfg.adjust;
+        let sigma = self.target.map_or(0.0, |target| target.uncertainty_m);
+        let reach = (a.sigmas * sigma).max(a.lateral_step).min(a.max_lateral);
+        let steps = if a.lateral_step > 0.0 {
+            (reach / a.lateral_step + 1e-9).floor() as usize
+        } else {
+            0
+        };
+        SearchOffsets {
+            step: a.lateral_step,
+            count: 1 + 2 * steps,
+        }
+    }
+
+    /// How far in front of the grasp point, along the approach, the palm meets
+    /// the stick: its radius, from the grasp point's distance to the field's axis.
+    fn surface_depth(&self) -> f64 {
+        self.target.as_ref().map_or(0.0, target_surface_depth)
+    }
+
+    /// Where the search stands before advancing at lateral offset `attempt`:
+    /// the standoff short of the expected surface.
+    fn standoff(&self, attempt: usize) -> Isometry3<f64> {
+        let grasp = self.grasp_pose();
+        let n = grasp.rotation * Vector3::z();
+        let across = grasp.rotation * Vector3::x();
+        let back = self.surface_depth() + self.cfg.adjust.standoff;
+        let p =
+            grasp.translation.vector - n * back + across * self.search_offsets().offset(attempt);
+        Isometry3::from_parts(Translation3::from(p), grasp.rotation)
+    }
+
+    /// Closes the hand with X_d held at `at`.
+    fn enter_grasp(&mut self, at: Isometry3<f64>, inp: &FsmInput, events: &mut impl EventSink) {
+        let t = inp.task_ns;
+        self.segment = PoseSegment::hold(at, t);
+        self.f_grasp = *inp.filtered;
         self.hand_command = 1.0;
         self.pending_stiffness = Some(self.k_default);
         self.enter(Stage::Grasp, t, inp.robot_ns, events);
@@ -670,6 +796,9 @@ impl Fsm {
     fn enter_pick(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
         let t = inp.task_ns;
         let start = self.segment.sample(t).pose;
+        if let Some(target) = &self.target {
+            self.stick_in_tcp = start.rotation.inverse() * (target.grasp.rotation * Vector3::x());
+        }
         let p = &self.cfg.pick;
         let approach = start.rotation * Vector3::z();
         let horizontal = Vector3::new(approach.x, approach.y, 0.0);
@@ -732,13 +861,18 @@ impl Fsm {
         self.enter_ungrasp(inp, events);
     }
 
-    /// Ends the lowering where the hand is (`found`: by contact, else at the end
-    /// of travel) and lets the law soften before the hand opens.
-    fn touch_ground(&mut self, inp: &FsmInput, t: u64, found: bool, events: &mut impl EventSink) {
-        events.push(Event::GroundContact {
-            t_ns: inp.robot_ns,
-            found,
-        });
+    /// The ground carries part of the stick: F_z rose since `baseline_z` by the
+    /// contact force and by a share of the weight the hand held, so turning a
+    /// heavy stick (which moves its weight about the wrist) is not taken for it.
+    fn grounded(&self, inp: &FsmInput, baseline_z: f64) -> bool {
+        let d = &self.cfg.place_down;
+        let held = (self.f_grasp[2] - baseline_z).max(0.0);
+        inp.force[2] - baseline_z > d.contact_force.max(d.contact_share * held)
+    }
+
+    /// Ends the lowering where the hand is and lets the law soften before the
+    /// hand opens.
+    fn settle(&mut self, t: u64) {
         let here = self.segment.sample(t).pose;
         self.segment = PoseSegment::hold(here, t);
         self.stage = Stage::PlaceSettle { since: t };
@@ -761,6 +895,7 @@ impl Fsm {
         let here = self.segment.sample(task_ns).pose;
         self.segment = PoseSegment::hold(here, task_ns);
         self.target = None;
+        self.grasp_tcp = None;
         self.ending = None;
         self.outcome = Some(outcome);
         events.push(Event::TaskEnded {
@@ -791,55 +926,141 @@ impl Fsm {
             && end.rotation.angle_to(&inp.x_a.rotation) < m.orientation_tolerance
     }
 
+    /// A waypoint of Reach is passed when the arm is near it once its segment
+    /// ended: the compliant arm may stop a few centimetres short of it against its
+    /// friction, and nothing is touched there.
+    fn passed(&self, inp: &FsmInput) -> bool {
+        let end = self.segment.end();
+        self.segment.finished(inp.task_ns)
+            && (end.translation.vector - inp.x_a.translation.vector).norm()
+                < self.cfg.reach.waypoint_tolerance
+            && end.rotation.angle_to(&inp.x_a.rotation) < self.cfg.motion.orientation_tolerance
+    }
+
     fn overdue(&self, t: u64, settle_s: f64) -> bool {
         self.segment.elapsed_s(t) > self.segment.duration_s() + settle_s
     }
 
-    /// Force opposing an advance along `dir`, grown since `baseline`.
-    fn opposing(&self, force: &Vector6<f64>, baseline: &Vector6<f64>, dir: &Vector3<f64>) -> f64 {
-        -(force.fixed_rows::<3>(0) - baseline.fixed_rows::<3>(0)).dot(dir)
+    /// Where the hand met the stick: the TCP's position as measured (the
+    /// compliant X_d ran on ahead of it) with the approach's orientation. The
+    /// grasp closes there, without pressing on.
+    fn touched_pose(&self, inp: &FsmInput) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            inp.x_a.translation,
+            self.segment.sample(inp.task_ns).pose.rotation,
+        )
     }
 
-    fn adjust_direction(&self, axis: usize) -> Vector3<f64> {
-        self.grasp_pose().rotation * self.adjust_axes[axis.min(2)]
+    /// A contact since `baseline`: the external force changed by more than
+    /// Adjust's contact force, whichever way (the paper's ΔF_ext ≠ 0).
+    fn touched(&self, force: &Vector6<f64>, baseline: &Vector6<f64>) -> bool {
+        (force.fixed_rows::<3>(0) - baseline.fixed_rows::<3>(0)).norm()
+            > self.cfg.adjust.contact_force
     }
 
     fn grasp_pose(&self) -> Isometry3<f64> {
-        self.target
-            .map_or(*self.segment.end(), |target| self.grasp_pose_of(&target))
+        self.grasp_tcp.unwrap_or(*self.segment.end())
     }
 
-    fn grasp_pose_of(&self, target: &TaskTarget) -> Isometry3<f64> {
-        Isometry3::from_parts(
+    /// The TCP's pose at `target`'s grasp point: the grasp frame's, pitched as
+    /// the arm needs ([`approach::choose`]).
+    pub fn grasp_pose_of(&self, target: &TaskTarget) -> Isometry3<f64> {
+        let tcp = Isometry3::from_parts(
             target.grasp.translation,
             target.grasp.rotation * self.grasp_from_tcp,
-        )
+        );
+        let back = target_surface_depth(target)
+            + self.cfg.adjust.standoff
+            + self.cfg.reach.pre_grasp_distance;
+        approach::choose(&self.arm, &tcp, back, &self.cfg.reach)
     }
 }
 
-/// `pose` turned about its own origin so that the base's up direction, carried
-/// by the hand, tips toward the horizontal direction `away` by `angle`: the
-/// stick's upper end points there.
-pub fn tilted_away(pose: &Isometry3<f64>, angle: f64, away: &Vector3<f64>) -> Isometry3<f64> {
-    let away = Vector3::new(away.x, away.y, 0.0);
-    if away.norm() < 1e-6 {
-        return *pose;
+/// A stick thicker than this is not one the hand grasps; caps what a target's
+/// geometry can say about where its surface is, m.
+const MAX_SURFACE_DEPTH: f64 = 0.06;
+
+/// How far in front of `target`'s grasp point, along the approach, the palm
+/// meets the stick: its radius, from the grasp point's distance to the field's
+/// axis.
+fn target_surface_depth(target: &TaskTarget) -> f64 {
+    let (p0, p1) = (target.field.p0(), target.field.p1());
+    let axis = p1 - p0;
+    let g = target.grasp.translation.vector - p0.coords;
+    let along = axis.dot(&g) / axis.norm_squared().max(1e-12);
+    (g - axis * along).norm().min(MAX_SURFACE_DEPTH)
+}
+
+/// The lateral offsets of the touch search, in the order tried.
+#[derive(Debug, Clone, Copy)]
+struct SearchOffsets {
+    step: f64,
+    count: usize,
+}
+
+impl SearchOffsets {
+    fn len(&self) -> usize {
+        self.count
     }
-    let axis = Unit::new_normalize(Vector3::z().cross(&away));
-    let turn = UnitQuaternion::from_axis_angle(&axis, angle);
+
+    /// 0, +s, −s, +2s, −2s, …
+    fn offset(&self, i: usize) -> f64 {
+        let k = i.div_ceil(2) as f64;
+        if i % 2 == 1 {
+            k * self.step
+        } else {
+            -k * self.step
+        }
+    }
+}
+
+/// K_c while searching: Adjust's stiffness on the translational axes, the
+/// default on the rotational ones.
+fn search_stiffness(cfg: &FsmConfig, k_default: &Vector6<f64>) -> Vector6<f64> {
+    let mut k = *k_default;
+    for i in 0..3 {
+        k[i] = cfg.adjust.stiffness;
+    }
+    k
+}
+
+/// `pose` turned about its own origin so that the stick it holds (its axis
+/// `stick_in_tcp`, TCP frame, upper end) leans `angle` from the vertical toward
+/// the horizontal direction `toward`: released, it falls that way.
+pub fn leaned(
+    pose: &Isometry3<f64>,
+    stick_in_tcp: &Vector3<f64>,
+    angle: f64,
+    toward: &Vector3<f64>,
+) -> Isometry3<f64> {
+    let Some(toward) = Vector3::new(toward.x, toward.y, 0.0).try_normalize(1e-6) else {
+        return *pose;
+    };
+    let now = pose.rotation * stick_in_tcp;
+    let wanted = toward * angle.sin() + Vector3::z() * angle.cos();
+    let turn =
+        UnitQuaternion::rotation_between(&now, &wanted).unwrap_or_else(UnitQuaternion::identity);
     Isometry3::from_parts(pose.translation, turn * pose.rotation)
 }
 
-/// Where Place Down points the upper end: the way Move Away went, off the
-/// site the robot works next (a tilt radially outward swings a stick picked off a
-/// wall back into it), or outward from the base when Move Away went straight up.
-pub fn tilt_direction(move_away: [f64; 3], hand: &Vector3<f64>) -> Vector3<f64> {
+/// Where Place Down leans the upper end: the way Move Away went, off the site
+/// the robot works next, and away from the wall by `from_wall_weight` (`from_wall`
+/// points from the wall toward the robot), so the stick falls clear of both; or
+/// outward from the base when Move Away went straight up.
+pub fn lean_direction(
+    move_away: [f64; 3],
+    from_wall: &Vector3<f64>,
+    from_wall_weight: f64,
+    hand: &Vector3<f64>,
+) -> Vector3<f64> {
     let side = Vector3::new(move_away[0], move_away[1], 0.0);
-    if side.norm() > 1e-6 {
-        side
-    } else {
-        Vector3::new(hand.x, hand.y, 0.0)
-    }
+    let Some(side) = side.try_normalize(1e-6) else {
+        return Vector3::new(hand.x, hand.y, 0.0);
+    };
+    let back = Vector3::new(from_wall.x, from_wall.y, 0.0)
+        .try_normalize(1e-6)
+        .unwrap_or_else(Vector3::zeros);
+    side + back * from_wall_weight
 }
 
 #[cfg(test)]
@@ -849,6 +1070,13 @@ mod tests {
     use nalgebra::{Matrix3, Rotation3};
 
     const DT_NS: u64 = 2_000_000;
+
+    fn arm() -> ArmGeometry {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../config/robot/iiwa14-softhand.toml");
+        let robot = common::robot::RobotConfig::load(&path).expect("robot config");
+        ArmGeometry::from_model(&common::model::RobotModel::from_config(&robot).expect("model"))
+    }
 
     #[derive(Default)]
     struct Log(Vec<Event>);
@@ -920,7 +1148,7 @@ mod tests {
         let home =
             Isometry3::from_parts(Translation3::new(0.55, 0.0, 0.65), target().grasp.rotation);
         let k = Vector6::new(100.0, 100.0, 100.0, 20.0, 20.0, 20.0);
-        let mut fsm = Fsm::new(&cfg, home, k, home);
+        let mut fsm = Fsm::new(&cfg, home, k, home, arm());
         let mut log = Log::default();
         let mut x_a = home;
         let mut hand = 0.0;
@@ -941,6 +1169,7 @@ mod tests {
                 robot_ns: 0,
                 x_a: &x_a,
                 force: &Vector6::zeros(),
+                filtered: &Vector6::zeros(),
                 hand,
             },
             &mut log,
@@ -1000,6 +1229,7 @@ mod tests {
                     robot_ns: t,
                     x_a: &x_a,
                     force: &force,
+                    filtered: &force,
                     hand,
                 },
                 &mut log,
@@ -1176,7 +1406,7 @@ mod tests {
     fn start_without_a_target_ends_at_once() {
         let cfg = sample().fsm;
         let k = Vector6::repeat(100.0);
-        let mut fsm = Fsm::new(&cfg, Isometry3::identity(), k, Isometry3::identity());
+        let mut fsm = Fsm::new(&cfg, Isometry3::identity(), k, Isometry3::identity(), arm());
         let mut log = Log::default();
         fsm.start(None, 0, 0, &mut log);
         assert_eq!(fsm.state(), Idle);
@@ -1203,6 +1433,7 @@ mod tests {
                     robot_ns: *t,
                     x_a: &x_a,
                     force: &Vector6::zeros(),
+                    filtered: &Vector6::zeros(),
                     hand: fsm.hand_command(),
                 },
                 log,
@@ -1219,7 +1450,7 @@ mod tests {
         cfg.motion.min_duration_s = 0.5;
         let home =
             Isometry3::from_parts(Translation3::new(0.55, 0.0, 0.65), target().grasp.rotation);
-        let mut fsm = Fsm::new(&cfg, home, Vector6::repeat(100.0), home);
+        let mut fsm = Fsm::new(&cfg, home, Vector6::repeat(100.0), home, arm());
         let mut log = Log::default();
         fsm.start(Some(target()), 0, 0, &mut log);
         (fsm, log)
@@ -1256,20 +1487,42 @@ mod tests {
     }
 
     #[test]
-    fn tilting_turns_the_upper_end_the_way_move_away_went() {
-        let pose = Isometry3::translation(0.5, 0.3, 0.6);
-        let away = tilt_direction([-0.04, 0.4, 0.1], &pose.translation.vector);
-        let up = tilted_away(&pose, 0.5, &away).rotation * Vector3::z();
-        let side = Vector3::new(-0.04, 0.4, 0.0).normalize();
-        assert!((up.dot(&side) - 0.5f64.sin()).abs() < 1e-12);
-        assert!((up.z - 0.5f64.cos()).abs() < 1e-12);
+    fn placing_down_leans_the_held_stick_toward_the_side_and_away_from_the_wall() {
+        // A stick held leaning toward the wall (+x), 20° from the vertical.
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.5, 0.3, 0.6),
+            UnitQuaternion::from_euler_angles(0.3, -0.4, 1.1),
+        );
+        let stick_world = Vector3::new(20f64.to_radians().sin(), 0.0, 20f64.to_radians().cos());
+        let stick_in_tcp = pose.rotation.inverse() * stick_world;
+        let away = lean_direction(
+            [-0.04, 0.4, 0.1],
+            &-Vector3::x(),
+            1.0,
+            &pose.translation.vector,
+        );
+        let placed = leaned(&pose, &stick_in_tcp, 0.35, &away);
+        let up = placed.rotation * stick_in_tcp;
+        assert!((up.z - 0.35f64.cos()).abs() < 1e-12, "leans 0.35 rad: {up}");
+        let horizontal = Vector3::new(up.x, up.y, 0.0).normalize();
+        let expected = (Vector3::new(-0.04, 0.4, 0.0).normalize() - Vector3::x()).normalize();
+        assert!(
+            (horizontal - expected).norm() < 1e-9,
+            "{horizontal} vs {expected}"
+        );
+        assert_eq!(placed.translation, pose.translation);
     }
 
     #[test]
-    fn a_move_away_straight_up_tilts_outward_from_the_base() {
+    fn a_move_away_straight_up_leans_outward_from_the_base() {
         let pose = Isometry3::translation(0.5, 0.3, 0.6);
-        let away = tilt_direction([0.0, 0.0, 0.2], &pose.translation.vector);
-        let up = tilted_away(&pose, 0.5, &away).rotation * Vector3::z();
+        let away = lean_direction(
+            [0.0, 0.0, 0.2],
+            &-Vector3::x(),
+            1.0,
+            &pose.translation.vector,
+        );
+        let up = leaned(&pose, &Vector3::z(), 0.5, &away).rotation * Vector3::z();
         let outward = Vector3::new(0.5, 0.3, 0.0).normalize();
         assert!((up.dot(&outward) - 0.5f64.sin()).abs() < 1e-12);
     }

@@ -248,6 +248,7 @@ pub fn run(common: &CommonArgs, args: &ModelArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::tests::model;
     use clap::Parser;
 
     #[derive(Debug, Parser)]
@@ -339,13 +340,6 @@ mod tests {
             args.common.config,
             Some(std::path::PathBuf::from("other.toml"))
         );
-    }
-
-    fn model() -> RobotModel {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../config/robot/iiwa14-softhand.toml");
-        RobotModel::from_config(&RobotConfig::load(&path).expect("sample config loads"))
-            .expect("model builds")
     }
 
     #[test]

@@ -1,3 +1,4 @@
+pub mod approach;
 pub mod config;
 pub mod controller;
 pub mod cycle;

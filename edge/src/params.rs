@@ -156,13 +156,19 @@ pub const PARAMS: &[Param] = &[
     param!(fsm.homing.settle_timeout_s, "s", 0.0, 120.0),
     param!(fsm.reach.pre_grasp_distance, "m", 0.0, 0.5),
     param!(fsm.reach.settle_timeout_s, "s", 0.0, 120.0),
+    param!(fsm.reach.waypoint_tolerance, "m", 0.001, 0.2),
+    param!(fsm.reach.max_pitch_deg, "deg", 0.0, 80.0),
+    param!(fsm.reach.pitch_step_deg, "deg", 0.5, 45.0),
+    param!(fsm.reach.elbow_target_deg, "deg", 10.0, 115.0),
     param!(fsm.adjust.speed, "m/s", 0.001, 0.1),
-    param!(fsm.adjust.stiffness, "N/m", 0.0, 5000.0),
+    param!(fsm.adjust.stiffness, "N/m", 5.0, 5000.0),
     param!(fsm.adjust.contact_force, "N", 0.1, 50.0),
+    param!(fsm.adjust.standoff, "m", 0.0, 0.2),
     param!(fsm.adjust.sigmas, "", 0.0, 10.0),
     param!(fsm.adjust.margin, "m", 0.0, 0.2),
-    param!(fsm.adjust.min_travel, "m", 0.0, 0.5),
-    param!(fsm.adjust.max_travel, "m", 0.0, 0.5),
+    param!(fsm.adjust.max_travel, "m", 0.01, 0.5),
+    param!(fsm.adjust.lateral_step, "m", 0.0, 0.2),
+    param!(fsm.adjust.max_lateral, "m", 0.0, 0.5),
     param!(fsm.grasp.closed_threshold, "", 0.05, 1.0),
     param!(fsm.grasp.timeout_s, "s", 0.1, 60.0),
     param!(fsm.pick.lift, "m", 0.0, 0.8),
@@ -175,9 +181,12 @@ pub const PARAMS: &[Param] = &[
     param!(fsm.pick.lost_time_s, "s", 0.0, 10.0),
     param!(fsm.hold.duration_s, "s", 0.0, 600.0),
     param!(fsm.place_down.tilt, "rad", 0.0, 1.6),
+    param!(fsm.place_down.lean_from_wall, "", 0.0, 3.0),
     param!(fsm.place_down.lower_speed, "m/s", 0.005, 0.5),
     param!(fsm.place_down.max_lower, "m", 0.0, 1.5),
     param!(fsm.place_down.contact_force, "N", 0.1, 100.0),
+    param!(fsm.place_down.contact_share, "", 0.0, 1.0),
+    param!(fsm.place_down.relieve_share, "", 0.0, 1.0),
     param!(fsm.place_down.settle_s, "s", 0.0, 60.0),
     param!(fsm.ungrasp.open_threshold, "", 0.0, 0.95),
     param!(fsm.ungrasp.timeout_s, "s", 0.1, 60.0),
@@ -714,7 +723,7 @@ mod tests {
     #[test]
     fn cross_field_rules_name_the_keys_that_break_them() {
         let mut params = Params::new(sample());
-        // k_min above the default stiffness (100 N/m) and above Adjust's.
+        // k_min above the default stiffness (100 N/m).
         let r = rejected(
             params
                 .set(&[set("selftune.translation.k_min", 150.0)], None)
@@ -722,12 +731,7 @@ mod tests {
         );
         assert_eq!(r.len(), 1);
         assert_eq!(r[0].key, "selftune.translation.k_min");
-        assert!(
-            r[0].reason.contains("default stiffness")
-                && r[0].reason.contains("fsm.adjust.stiffness"),
-            "{}",
-            r[0].reason
-        );
+        assert!(r[0].reason.contains("default stiffness"), "{}", r[0].reason);
         assert_eq!(r[0].allowed, Some((0.0, 5000.0, "N/m")));
         // Each fine alone, together confirm_lift > lift.
         let r = rejected(
@@ -749,7 +753,6 @@ mod tests {
                 &[
                     set("selftune.translation.k_min", 150.0),
                     set("controller.stiffness_translational", 150.0),
-                    set("fsm.adjust.stiffness", 150.0),
                 ],
                 None,
             )

@@ -103,6 +103,8 @@ pub struct TaskSummary {
     pub max_force: Option<f64>,
     /// How far X_d advanced in Adjust, m.
     pub adjust_travel: Option<f64>,
+    /// Largest |F_ext| in Adjust, N: how hard the touch search pressed.
+    pub adjust_force: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -198,6 +200,7 @@ impl TaskBuilder {
         match o.state {
             FsmState::Adjust => {
                 self.adjust_from.get_or_insert(o.x_d);
+                max_into(&mut f.adjust_force, force);
             }
             FsmState::Pick => {
                 max_into(&mut f.kz_max_pick, kz);

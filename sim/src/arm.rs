@@ -331,13 +331,12 @@ mod tests {
     fn without_compensation_it_falls_as_gravity_says() {
         let q = JointVector::from_column_slice(&[0.0, 0.6, 0.0, -0.8, 0.0, 0.5, 0.0]);
         let mut arm = Arm::new(testing::model(), frictionless(), q);
-        let qdd0 = arm
-            .terms()
-            .mass_matrix
-            .clone()
-            .cholesky()
-            .unwrap()
-            .solve(&(-arm.terms().gravity));
+        // The rotors' armature adds to the diagonal the motors see.
+        let mut inertia = arm.terms().mass_matrix.clone();
+        for i in 0..7 {
+            inertia[(i, i)] += frictionless().armature[i];
+        }
+        let qdd0 = inertia.cholesky().unwrap().solve(&(-arm.terms().gravity));
         let none = Actuation {
             torque: JointVector::zeros(),
             damping: JointVector::zeros(),

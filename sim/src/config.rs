@@ -111,8 +111,11 @@ pub struct ContactConfig {
     pub wall_friction: f64,
     pub hand_friction: f64,
     pub arm_friction: f64,
-    /// Torque against rolling per newton of normal force and rad/s of roll, m s.
-    pub rolling_resistance: f64,
+    /// Rolling resistance as a lever: a contact resists rolling with up to this
+    /// many metres times its normal force, like static friction (a real stick's
+    /// end is neither round nor rigid, and a stick leaning on a wall would
+    /// otherwise roll its rounded ends sideways and fall), m.
+    pub rolling_lever: f64,
     /// Radius of each arm link's capsule (joint origin i to joint origin i+1), m.
     pub link_radius: PerJoint,
     /// The hand's collision capsule, flange frame.
@@ -153,13 +156,7 @@ impl Validate for ContactConfig {
         ] {
             v.range(name, mu, 0.0, 2.0, "");
         }
-        v.range(
-            "rolling_resistance",
-            self.rolling_resistance,
-            0.0,
-            0.1,
-            "m s",
-        );
+        v.range("rolling_lever", self.rolling_lever, 0.0, 0.05, "m");
         v.range_each("link_radius", &self.link_radius, 0.0, 0.3, "m");
         v.range_each("hand_capsule.a", &self.hand_capsule.a, -0.5, 0.5, "m");
         v.range_each("hand_capsule.b", &self.hand_capsule.b, -0.5, 0.5, "m");

@@ -8,7 +8,7 @@
 use nalgebra::{Isometry3, Point3, Vector3};
 use parry3d::math::{Pose, Rot3, Vector as PVec};
 use parry3d::query::{ContactManifold, DefaultQueryDispatcher, PersistentQueryDispatcher};
-use parry3d::shape::{PackedFeatureId, Shape};
+use parry3d::shape::Shape;
 
 use crate::config::ContactConfig;
 
@@ -29,24 +29,32 @@ fn from_pvec(v: PVec) -> Vector3<f64> {
     Vector3::new(f64::from(v.x), f64::from(v.y), f64::from(v.z))
 }
 
-/// One contact's effect: `force` acts on the second body at `point` (and its
-/// opposite on the first).
+/// One contact's effect: `force` acts on the second body at `point` and
+/// `torque` (rolling resistance) on it too (and their opposites on the first).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ContactForce {
     pub point: Vector3<f64>,
     pub force: Vector3<f64>,
+    pub torque: Vector3<f64>,
     pub normal: Vector3<f64>,
     /// m, positive when the shapes overlap.
     pub depth: f64,
 }
 
+/// A contact of one pair is the same contact as last substep's within this
+/// distance, m: a manifold's feature ids change as a resting body rocks by
+/// micrometres, and a spring reset at every change would let it creep.
+const SAME_CONTACT_M: f64 = 0.01;
+
 #[derive(Debug, Clone, Copy)]
 struct Slot {
     key: u64,
-    fid1: PackedFeatureId,
-    fid2: PackedFeatureId,
+    /// Where the contact was last substep, world.
+    point: Vector3<f64>,
     /// Stretch of the tangential spring, world.
     stretch: Vector3<f64>,
+    /// Wind-up of the rolling spring (rotation about tangent axes), world, rad.
+    roll: Vector3<f64>,
     seen: bool,
 }
 
@@ -77,6 +85,15 @@ impl Contacts {
         }
     }
 
+    /// Unloads every friction spring where its contact is now: what the springs
+    /// took up while a resting body sank into its supports is not a load it bears.
+    pub fn reset_springs(&mut self) {
+        for s in &mut self.slots {
+            s.stretch = Vector3::zeros();
+            s.roll = Vector3::zeros();
+        }
+    }
+
     /// Call once per substep after the pairs: contacts not seen again are gone.
     pub fn end(&mut self) {
         self.slots.retain(|s| s.seen);
@@ -84,7 +101,8 @@ impl Contacts {
 
     /// Collides shape 1 and shape 2 (world poses), pushing one force per contact
     /// point into `out`. `relative_velocity(p)` is the velocity of body 2 minus
-    /// that of body 1 at the world point `p`. `key` names the pair, stable over time.
+    /// that of body 1 at the world point `p`, `relative_spin` the angular
+    /// velocity of body 2 minus body 1's. `key` names the pair, stable over time.
     #[allow(clippy::too_many_arguments)]
     pub fn collide(
         &mut self,
@@ -96,6 +114,7 @@ impl Contacts {
         friction: f64,
         dt: f64,
         relative_velocity: impl Fn(&Vector3<f64>) -> Vector3<f64>,
+        relative_spin: &Vector3<f64>,
         out: &mut Vec<ContactForce>,
     ) {
         let pos12 = pose1.inv_mul(pose2);
@@ -130,18 +149,22 @@ impl Contacts {
             let v = relative_velocity(&point);
             let vn = v.dot(&normal);
             let fn_ = (self.cfg.stiffness * depth - self.cfg.damping * vn).max(0.0);
-            let slot = match self
+            let nearest = self
                 .slots
                 .iter()
-                .position(|s| s.key == key && s.fid1 == c.fid1 && s.fid2 == c.fid2)
-            {
-                Some(i) => i,
+                .enumerate()
+                .filter(|(_, s)| s.key == key && !s.seen)
+                .map(|(i, s)| (i, (s.point - point).norm()))
+                .filter(|(_, d)| *d < SAME_CONTACT_M)
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            let slot = match nearest {
+                Some((i, _)) => i,
                 None => {
                     self.slots.push(Slot {
                         key,
-                        fid1: c.fid1,
-                        fid2: c.fid2,
+                        point,
                         stretch: Vector3::zeros(),
+                        roll: Vector3::zeros(),
                         seen: false,
                     });
                     self.slots.len() - 1
@@ -149,6 +172,7 @@ impl Contacts {
             };
             let slot = &mut self.slots[slot];
             slot.seen = true;
+            slot.point = point;
             let vt = v - normal * vn;
             // Keep the spring in the current tangent plane with its length.
             let old = slot.stretch;
@@ -168,14 +192,54 @@ impl Contacts {
                 stretch = -ft / self.cfg.tangential_stiffness;
             }
             slot.stretch = stretch;
+            let torque = roll_torque(slot, &self.cfg, &normal, relative_spin, fn_, dt);
             out.push(ContactForce {
                 point,
                 force: normal * fn_ + ft,
+                torque,
                 normal,
                 depth,
             });
         }
     }
+}
+
+/// Rolling resistance as a spring on the rolling angle, capped like friction
+/// at `rolling_lever` times the normal force: it holds a resting body still
+/// instead of only slowing its roll. Spin about the normal is not resisted.
+fn roll_torque(
+    slot: &mut Slot,
+    cfg: &ContactConfig,
+    normal: &Vector3<f64>,
+    spin: &Vector3<f64>,
+    fn_: f64,
+    dt: f64,
+) -> Vector3<f64> {
+    let lever = cfg.rolling_lever;
+    if lever <= 0.0 {
+        return Vector3::zeros();
+    }
+    let (k, c) = (
+        cfg.tangential_stiffness * lever * lever,
+        cfg.tangential_damping * lever * lever,
+    );
+    let rolling = spin - normal * spin.dot(normal);
+    let old = slot.roll;
+    let projected = old - normal * old.dot(normal);
+    let mut roll = match projected.try_normalize(1e-15) {
+        Some(dir) => dir * old.norm(),
+        None => Vector3::zeros(),
+    };
+    roll += rolling * dt;
+    let mut torque = -k * roll - c * rolling;
+    let cap = lever * fn_;
+    let size = torque.norm();
+    if size > cap {
+        torque *= cap / size;
+        roll = -torque / k;
+    }
+    slot.roll = roll;
+    torque
 }
 
 /// A cheap bounding sphere for skipping pairs that cannot touch.
@@ -227,6 +291,7 @@ mod tests {
             0.5,
             1e-4,
             |_| Vector3::zeros(),
+            &Vector3::zeros(),
             &mut out,
         );
         contacts.end();

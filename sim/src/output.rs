@@ -276,7 +276,8 @@ impl RunLog {
         Ok(())
     }
 
-    fn after_cycle(&mut self, sim: &mut Simulation) -> anyhow::Result<()> {
+    /// Writes the events since the last call and, when due, the objects' poses.
+    pub fn after_cycle(&mut self, sim: &mut Simulation) -> anyhow::Result<()> {
         let events: Vec<(f64, SimEvent)> = sim.drain_events().collect();
         for (t, e) in events {
             writeln!(self.out, "{}", event_json(t, &e))?;
@@ -288,7 +289,7 @@ impl RunLog {
         Ok(())
     }
 
-    fn flush(&mut self) -> anyhow::Result<()> {
+    pub fn flush(&mut self) -> anyhow::Result<()> {
         self.out.flush()?;
         Ok(())
     }

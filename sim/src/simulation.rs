@@ -125,10 +125,18 @@ impl Simulation {
         );
         let period_ns = u64::from(send_period_ms) * 1_000_000;
         let substeps = (f64::from(send_period_ms) * 1e-3 * cfg.physics.substep_hz).ceil() as u32;
+        let controller = SunriseController::new(model, cfg.controller.clone());
+        let mut world = world;
+        settle(
+            &mut world,
+            &controller,
+            &Mode::Hold(q0),
+            cfg.physics.substep_hz,
+        );
         Ok(Simulation {
             push: PushSchedule::new(&scenario.pushes, seed),
             world,
-            controller: SunriseController::new(model, cfg.controller.clone()),
+            controller,
             session: Session::new(cfg.fri.clone(), send_period_ms),
             rng: ChaCha8Rng::seed_from_u64(seed),
             seed,
@@ -532,6 +540,47 @@ impl FrameRequest {
         );
         frame.base_from_camera = common::cloud::Pose::from_isometry(&self.calibrated);
         frame
+    }
+}
+
+/// Longest the debris is given to come to rest before robot time starts, s.
+const SETTLE_MAX_S: f64 = 10.0;
+/// At rest: no stick point moves faster than this, m/s, for `SETTLE_QUIET_S`.
+const SETTLE_SPEED: f64 = 1e-3;
+const SETTLE_QUIET_S: f64 = 0.2;
+/// By then a stick has sunk into its supports, s.
+const SETTLE_SINK_S: f64 = 0.05;
+
+/// Lets the debris come to rest as the scenario placed it, the arm held where
+/// it starts: a stick leaning at a yaw its friction cannot hold slides along the
+/// wall, or falls, before anyone looks. The robot finds the scene at rest.
+fn settle(world: &mut World, controller: &SunriseController, hold: &Mode, substep_hz: f64) {
+    let dt = 1.0 / substep_hz;
+    let no_push = [0.0; 6];
+    let (mut t, mut quiet) = (0.0, 0.0);
+    let mut sunk = false;
+    while t < SETTLE_MAX_S && quiet < SETTLE_QUIET_S {
+        let actuation = controller.actuation(hold, &world.arm);
+        world.substep(dt, &actuation, &no_push);
+        world.events.clear();
+        // Placed touching, a stick first sinks its own weight's depth into the
+        // penalty floor, dragging its upper end down the wall: friction loaded
+        // that way would leave none to hold it.
+        if !sunk && t >= SETTLE_SINK_S {
+            sunk = true;
+            world.reset_friction();
+        }
+        let fastest = world
+            .sticks
+            .iter()
+            .map(|s| s.velocity.norm() + s.angular_velocity.norm() * s.length / 2.0)
+            .fold(0.0, f64::max);
+        quiet = if fastest < SETTLE_SPEED {
+            quiet + dt
+        } else {
+            0.0
+        };
+        t += dt;
     }
 }
 

@@ -422,6 +422,12 @@ impl World {
             Body::Stick(i) => sticks[i].point_velocity(p),
             Body::Link(l) => k.point_velocity(l, p),
         };
+        let spin = |body: Body| match body {
+            Body::Static => Vector3::zeros(),
+            Body::Stick(i) => sticks[i].angular_velocity,
+            Body::Link(l) => k.omega[l],
+        };
+        let relative_spin = spin(b) - spin(a);
         self.scratch.clear();
         self.contacts.collide(
             key,
@@ -432,26 +438,16 @@ impl World {
             friction,
             dt,
             |p| velocity(b, p) - velocity(a, p),
+            &relative_spin,
             &mut self.scratch,
         );
-        let spin = |body: Body| match body {
-            Body::Static => Vector3::zeros(),
-            Body::Stick(i) => sticks[i].angular_velocity,
-            Body::Link(l) => k.omega[l],
-        };
-        let relative_spin = spin(b) - spin(a);
-        let rolling = self.contacts.config().rolling_resistance;
         for i in 0..self.scratch.len() {
             let c = self.scratch[i];
             self.max_depth = self.max_depth.max(c.depth);
             self.apply(b, &c.point, &c.force);
             self.apply(a, &c.point, &-c.force);
-            // Rolling resistance: real sticks are neither round nor rigid, and
-            // without it a capsule on the floor would roll for ever.
-            let roll = relative_spin - c.normal * relative_spin.dot(&c.normal);
-            let torque = -roll * (rolling * c.force.dot(&c.normal).max(0.0));
-            self.apply_torque(b, &torque);
-            self.apply_torque(a, &-torque);
+            self.apply_torque(b, &c.torque);
+            self.apply_torque(a, &-c.torque);
         }
     }
 
@@ -520,6 +516,11 @@ impl World {
         s.angular_velocity = k.omega[DOF];
         self.update_payload();
         self.events.push(WorldEvent::Released { stick: g.stick });
+    }
+
+    /// Unloads the contacts' friction springs (see [`Contacts::reset_springs`]).
+    pub fn reset_friction(&mut self) {
+        self.contacts.reset_springs();
     }
 
     /// Kinetic energy of the free sticks, J.

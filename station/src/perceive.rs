@@ -12,7 +12,7 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
 use crate::config::StationConfig;
 use crate::perception::{
-    self, Cloud, Grid, Hand, MonotonicClock, Perception, PerceptionError, Request,
+    self, Cloud, GraspHeight, Grid, Hand, MonotonicClock, Perception, PerceptionError, Request,
 };
 
 /// What the command was asked, with the command line's overrides of the config.
@@ -146,7 +146,7 @@ pub fn describe(p: &Perception, path: &Path) -> String {
         p.rejected.len(),
         p.timing_ms.total
     );
-    for (i, t) in p.targets.iter().enumerate() {
+    for (i, (t, d)) in p.targets.iter().zip(&p.details).enumerate() {
         let _ = writeln!(
             out,
             "  target {}: grasp at {} m, x_g {}, length {:.3} m, confidence {:.2}, ±{:.3} m, {} points",
@@ -157,6 +157,23 @@ pub fn describe(p: &Perception, path: &Path) -> String {
             t.confidence,
             t.uncertainty_m,
             t.points
+        );
+        if let GraspHeight::Lowered {
+            z_m,
+            site_m,
+            seen_top_m,
+        } = d.grasp_height
+        {
+            let _ = writeln!(
+                out,
+                "    grasped at z = {z_m:.3} m, below the grasp height {site_m:.3} m: its seen top is at {seen_top_m:.3} m"
+            );
+        }
+        let u = &d.uncertainty;
+        let _ = writeln!(
+            out,
+            "    uncertainty (1 σ): fit {:.3} m, extrapolation {:.3} m, smoke {:.3} m, calibration {:.3} m; axis {:.1}°",
+            u.fit_m, u.extrapolation_m, u.smoke_m, u.calibration_m, u.axis_deg
         );
     }
     for r in &p.rejected {

@@ -508,8 +508,11 @@ fn sequence(shared: &Shared) {
             request
         };
         match request {
-            Some(Request::Snapshot) => {
-                let answer = shared.edge.camera_snapshot().map_err(|e| e.to_string());
+            Some(Request::Snapshot { frames }) => {
+                let answer = shared
+                    .edge
+                    .camera_snapshot(frames)
+                    .map_err(|e| e.to_string());
                 let now = shared.edge.clock().now_ns();
                 lock(&shared.sequencer).on_snapshot(now, answer);
             }

@@ -610,11 +610,12 @@ impl Edge {
         Ok(ack)
     }
 
-    /// The latest camera frame, reduced finely for perception; recorded and
-    /// counted in the camera figures.
-    pub fn camera_snapshot(&self) -> Result<ReducedCloud, RequestError> {
+    /// The newest `frames` camera frames fused and reduced finely for
+    /// perception; recorded and counted in the camera figures.
+    pub fn camera_snapshot(&self, frames: u32) -> Result<ReducedCloud, RequestError> {
         let key = keys::camera_snapshot(&self.robot);
-        let bytes = self.requester().raw(&key, None, Priority::DataHigh)?;
+        let selector = format!("{key}?frames={frames}");
+        let bytes = self.requester().raw(&selector, None, Priority::DataHigh)?;
         let cloud: ReducedCloud =
             wire::decode(&bytes).map_err(|source| RequestError::Undecodable {
                 key: key.clone(),

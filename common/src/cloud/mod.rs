@@ -1,15 +1,18 @@
 //! Depth frames and point clouds as the camera, the edge and perception exchange
-//! them, the PLY format PCL writes, and the reduced clouds (with their rate
-//! governor) that fit a depth stream into the link to the station.
+//! them, the PLY format PCL writes, the reduced clouds (with their rate
+//! governor) that fit a depth stream into the link to the station, and the
+//! fusion of recent frames that keeps smoke out of them.
 //!
 //! Camera frames follow the optical convention: z forward, x right, y down.
 //! Depth is the z coordinate of the point, not the range along the ray.
 
 mod budget;
+mod fuse;
 mod ply;
 mod reduced;
 
 pub use budget::{BudgetParams, Governor};
+pub use fuse::{FrameRing, FusionParams, fuse};
 pub use ply::{PlyError, read_ply, write_ply};
 pub use reduced::{
     ExpandError, InvalidParams, MAX_VOXEL_M, MIN_VOXEL_M, ReduceParams, expand, reduce,

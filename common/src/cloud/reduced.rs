@@ -127,39 +127,152 @@ pub enum ExpandError {
 /// occupied voxel. Pixels with no return (NaN, zero or negative depth) and a
 /// frame whose intrinsics or pose give non-finite points contribute nothing.
 pub fn reduce(frame: &DepthFrame, params: &ReduceParams) -> ReducedCloud {
+    voxelize(&[frame], params, Keep::EVERY)
+}
+
+/// Which voxels [`voxelize`] keeps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Keep {
+    /// Returns a voxel needs over all frames.
+    pub min_returns: u32,
+    /// A voxel also needs significantly more returns than this share of the
+    /// rays through it (see [`super::fuse`]); 0 keeps every voxel with enough
+    /// returns.
+    pub background_share: f64,
+}
+
+impl Keep {
+    const EVERY: Keep = Keep {
+        min_returns: 1,
+        background_share: 0.0,
+    };
+}
+
+/// How many standard deviations above the expected background a voxel's count
+/// must be: one background voxel in about 700 passes.
+const BACKGROUND_SIGMAS: f64 = 3.0;
+
+/// The returns of `frames` (at least one) inside the box, one point per voxel
+/// that `keep` admits, the centroid of its returns over every frame. The cloud
+/// carries the stamp and pose of the newest frame and stands for the depth
+/// buffers of all of them, so it never holds more points than they have pixels.
+pub(super) fn voxelize(frames: &[&DepthFrame], params: &ReduceParams, keep: Keep) -> ReducedCloud {
+    let newest = frames
+        .iter()
+        .copied()
+        .max_by_key(|f| f.stamp_ns)
+        .expect("voxelize is given at least one frame");
     let side = sides(params.box_min, params.box_max);
     let extent = extent_mm(side);
-    let mut samples = box_samples(frame, params, side);
-    // Voxel order puts neighbours next to each other, so the millimetre
-    // differences between consecutive points are small and compress well.
-    samples.sort_unstable_by_key(|s| s.0);
-    let mut points = Vec::new();
-    for voxel in samples.chunk_by(|a, b| a.0 == b.0) {
-        let mut sum = [0.0_f64; 3];
-        for (_, p) in voxel {
-            for (s, c) in sum.iter_mut().zip(p) {
-                *s += f64::from(*c);
-            }
+    let mut voxels = match frames {
+        [frame] => frame_voxels(frame, params, side),
+        _ => {
+            let mut all: Vec<Voxel> = frames
+                .iter()
+                .flat_map(|f| frame_voxels(f, params, side))
+                .collect();
+            all.sort_unstable_by_key(|v| v.key);
+            all.chunk_by(|a, b| a.key == b.key)
+                .map(|same| {
+                    same.iter().skip(1).fold(same[0], |mut acc, v| {
+                        acc.add(v);
+                        acc
+                    })
+                })
+                .collect()
         }
-        let n = voxel.len() as f64;
-        points.push(std::array::from_fn(|i| {
-            (sum[i] / n * 1000.0)
-                .round()
-                .clamp(0.0, f64::from(extent[i])) as u16
-        }));
-    }
-    let k = &frame.intrinsics;
+    };
+    // Rays per square metre at unit depth, over every frame: a voxel of edge e
+    // at depth z is crossed by e² Σ fx fy / z² rays in all.
+    let rays_per_m2: f64 = frames
+        .iter()
+        .map(|f| f.intrinsics.fx * f.intrinsics.fy)
+        .sum();
+    let voxel_area = params.voxel_m * params.voxel_m;
+    voxels.retain(|v| {
+        let n = f64::from(v.count);
+        if v.count < keep.min_returns {
+            return false;
+        }
+        if keep.background_share <= 0.0 {
+            return true;
+        }
+        let depth = v.depth_sum / n;
+        let expected = keep.background_share * voxel_area * rays_per_m2 / (depth * depth);
+        n >= expected + BACKGROUND_SIGMAS * expected.sqrt()
+    });
+    let points: Vec<[u16; 3]> = voxels
+        .iter()
+        .map(|v| {
+            let n = f64::from(v.count);
+            std::array::from_fn(|i| {
+                (v.sum[i] / n * 1000.0)
+                    .round()
+                    .clamp(0.0, f64::from(extent[i])) as u16
+            })
+        })
+        .collect();
     ReducedCloud {
         schema_version: <ReducedCloud as WireMessage>::SCHEMA_VERSION,
-        stamp_ns: frame.stamp_ns,
-        source_frame_bytes: 2 * u64::from(k.width) * u64::from(k.height),
+        stamp_ns: newest.stamp_ns,
+        source_frame_bytes: frames
+            .iter()
+            .map(|f| 2 * u64::from(f.intrinsics.width) * u64::from(f.intrinsics.height))
+            .sum(),
         box_min: Some(params.box_min.into()),
         box_max: Some(params.box_max.into()),
         voxel_m: params.voxel_m,
         point_count: points.len() as u32,
         points_zstd: compress(&encode_points(&points)),
-        base_from_camera: Some((&frame.base_from_camera).into()),
+        base_from_camera: Some((&newest.base_from_camera).into()),
     }
+}
+
+/// The returns of one or more frames in one voxel.
+#[derive(Debug, Clone, Copy)]
+struct Voxel {
+    key: u64,
+    count: u32,
+    /// Of the positions relative to the box's min corner, m.
+    sum: [f64; 3],
+    /// Of the camera depths, m.
+    depth_sum: f64,
+}
+
+impl Voxel {
+    fn add(&mut self, other: &Voxel) {
+        self.count += other.count;
+        for (s, o) in self.sum.iter_mut().zip(other.sum) {
+            *s += o;
+        }
+        self.depth_sum += other.depth_sum;
+    }
+}
+
+/// The occupied voxels of one frame in voxel order, which puts neighbours next
+/// to each other, so the millimetre differences between consecutive points are
+/// small and compress well.
+fn frame_voxels(frame: &DepthFrame, params: &ReduceParams, side: [f64; 3]) -> Vec<Voxel> {
+    let mut samples = box_samples(frame, params, side);
+    samples.sort_unstable_by_key(|s| s.key);
+    samples
+        .chunk_by(|a, b| a.key == b.key)
+        .map(|same| {
+            let mut v = Voxel {
+                key: same[0].key,
+                count: same.len() as u32,
+                sum: [0.0; 3],
+                depth_sum: 0.0,
+            };
+            for s in same {
+                for (sum, c) in v.sum.iter_mut().zip(s.position) {
+                    *sum += f64::from(c);
+                }
+                v.depth_sum += f64::from(s.depth);
+            }
+            v
+        })
+        .collect()
 }
 
 /// The points of `cloud`, base frame, m, in voxel order. The cloud is checked
@@ -205,9 +318,18 @@ fn extent_mm(side: [f64; 3]) -> [u16; 3] {
     side.map(|s| (s * 1000.0 + 1e-6).floor().clamp(0.0, f64::from(u16::MAX)) as u16)
 }
 
-/// Every return inside the box: its voxel's key (x-major) and its position
-/// relative to the box's min corner, m.
-fn box_samples(frame: &DepthFrame, params: &ReduceParams, side: [f64; 3]) -> Vec<(u64, [f32; 3])> {
+/// One return inside the box.
+struct Sample {
+    /// Its voxel, x-major.
+    key: u64,
+    /// Relative to the box's min corner, m.
+    position: [f32; 3],
+    /// Camera z, m.
+    depth: f32,
+}
+
+/// Every return of `frame` inside the box.
+fn box_samples(frame: &DepthFrame, params: &ReduceParams, side: [f64; 3]) -> Vec<Sample> {
     let k = &frame.intrinsics;
     let width = k.width as usize;
     if width == 0 {
@@ -236,8 +358,11 @@ fn box_samples(frame: &DepthFrame, params: &ReduceParams, side: [f64; 3]) -> Vec
                 let p = (row_ray + r.column(0) * a) * f64::from(z) + origin;
                 if (0..3).all(|i| p[i] >= 0.0 && p[i] <= side[i]) {
                     let cell = p.map(|c| (c * inverse_voxel) as u64);
-                    let key = (cell[0] * cells[1] + cell[1]) * cells[2] + cell[2];
-                    samples.push((key, [p[0] as f32, p[1] as f32, p[2] as f32]));
+                    samples.push(Sample {
+                        key: (cell[0] * cells[1] + cell[1]) * cells[2] + cell[2],
+                        position: [p[0] as f32, p[1] as f32, p[2] as f32],
+                        depth: z,
+                    });
                 }
             }
         }

@@ -69,6 +69,11 @@ impl SelfTuner {
         self.current.unwrap_or_else(Vector6::zeros)
     }
 
+    /// F_ext low-passed, before the dead-band.
+    pub fn filtered_force(&self) -> Vector6<f64> {
+        self.filtered
+    }
+
     /// Conditions `f_ext` and keeps it with the previous one for eq. 4. Runs
     /// every cycle whatever I_e says, so the first ΔF after I_e turns on is a true
     /// one-cycle difference. A non-finite wrench is skipped (the safety layer

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use common::cloud::BudgetParams;
+use common::cloud::{BudgetParams, FusionParams};
 use common::config::{Validate, Validator};
 use common::monitor::MonitorConfig;
 
@@ -33,6 +33,8 @@ pub struct CameraForward {
     pub box_max: [f64; 3],
     /// Voxel of the one-off cloud a station asks for to perceive on, m.
     pub snapshot_voxel_m: f64,
+    /// How that cloud fuses recent frames.
+    pub fusion: FusionParams,
     /// The stream's budget; its voxel adapts within the bounds.
     pub budget: BudgetParams,
 }
@@ -104,6 +106,7 @@ impl Validate for CameraForward {
             0.1,
             "m",
         );
+        v.nested("fusion", &self.fusion);
         v.nested("budget", &self.budget);
     }
 }

@@ -322,9 +322,21 @@ struct CameraThread {
     snapshot_q: Queryable<FifoChannelHandler<Query>>,
     cloud_pub: Publisher<'static>,
     camera: CameraLink,
+    /// Snapshot queries waiting for the frames they ask to fuse.
+    waiting: Vec<SnapshotQuery>,
+    /// How long a snapshot waits for the frames it asks for: the fusion window.
+    max_wait: Duration,
     quality: Arc<AtomicU8>,
     counters: Arc<NodeCounters>,
     started: Instant,
+}
+
+/// A station's request for a snapshot fused from `frames` frames
+/// (`camera/snapshot?frames=N`, one without the parameter).
+struct SnapshotQuery {
+    query: Query,
+    frames: u32,
+    since: Instant,
 }
 
 impl CameraThread {
@@ -358,6 +370,8 @@ impl CameraThread {
                     .wait(),
             )?,
             camera,
+            waiting: Vec::new(),
+            max_wait: Duration::from_secs_f64(settings.link.camera.fusion.window_s),
             quality,
             counters,
             started: Instant::now(),
@@ -365,7 +379,6 @@ impl CameraThread {
     }
 
     fn run(mut self, stop: &AtomicBool) {
-        let mut latest: Option<cloud::DepthFrame> = None;
         let mut fresh = false;
         while !stop.load(Ordering::Relaxed) {
             let now = self.started.elapsed().as_nanos() as u64;
@@ -381,7 +394,7 @@ impl CameraThread {
                 {
                     Ok(frame) => {
                         self.counters.frames_in.fetch_add(1, Ordering::Relaxed);
-                        latest = Some(frame);
+                        self.camera.push_frame(frame);
                         fresh = true;
                     }
                     Err(_) => {
@@ -389,23 +402,23 @@ impl CameraThread {
                     }
                 }
             }
-            while let Ok(Some(q)) = self.snapshot_q.try_recv() {
-                match &latest {
-                    Some(frame) => {
-                        let cloud = self.camera.snapshot(frame);
-                        let _ = q.reply(q.key_expr().clone(), wire::encode(&cloud)).wait();
-                    }
-                    None => {
-                        let _ = q.reply_err("no camera frame yet").wait();
-                    }
-                }
+            while let Ok(Some(query)) = self.snapshot_q.try_recv() {
+                let frames = query
+                    .parameters()
+                    .get("frames")
+                    .and_then(|v| v.parse::<u32>().ok())
+                    .unwrap_or(1)
+                    .clamp(1, self.camera.max_frames());
+                self.waiting.push(SnapshotQuery {
+                    query,
+                    frames,
+                    since: Instant::now(),
+                });
             }
-            if fresh
-                && let Some(frame) = &latest
-                && self.camera.ready(now)
-            {
+            self.answer_snapshots();
+            if fresh && self.camera.ready(now) {
                 fresh = false;
-                if let Some((bytes, raw)) = self.camera.stream(now, frame)
+                if let Some((bytes, raw)) = self.camera.stream(now)
                     && self.cloud_pub.put(bytes.clone()).wait().is_ok()
                 {
                     self.counters.clouds_sent.fetch_add(1, Ordering::Relaxed);
@@ -419,5 +432,24 @@ impl CameraThread {
             }
             std::thread::sleep(POLL);
         }
+    }
+
+    /// Answers each waiting snapshot once the window holds the frames it asks
+    /// for, or with what it holds once it has waited the window out.
+    fn answer_snapshots(&mut self) {
+        let camera = &self.camera;
+        let max_wait = self.max_wait;
+        self.waiting.retain(|w| {
+            let complete = camera.available(w.frames) >= w.frames as usize;
+            if !complete && w.since.elapsed() < max_wait {
+                return true;
+            }
+            let q = &w.query;
+            let _ = match camera.snapshot(w.frames) {
+                Some(cloud) => q.reply(q.key_expr().clone(), wire::encode(&cloud)).wait(),
+                None => q.reply_err("no camera frame yet").wait(),
+            };
+            false
+        });
     }
 }

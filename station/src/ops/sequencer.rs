@@ -1,8 +1,10 @@
 //! Clears a scene stick by stick, sans-IO: asks the edge for a view, perceives
 //! it, sends the targets, starts the task, watches it end, and goes round again
-//! until a view after a removal holds no stick. A task the edge ended after
-//! asking for new targets is retried on a fresh view, a bounded number of times;
-//! any other failure ends the sequence with its reason.
+//! until a view after a removal holds no stick. A view that gives nothing is
+//! asked for again fused from more frames (smoke scatters differently in each,
+//! the debris stays put), and the operator is told why it gave nothing. A task
+//! the edge ended after asking for new targets is retried on a fresh view, a
+//! bounded number of times; any other failure ends the sequence with its reason.
 //!
 //! The shell owns the transport: it sends what [`Sequencer::poll`] asks for
 //! (one request at a time), with its own timeouts and retries, and hands the
@@ -17,17 +19,21 @@ use serde::Deserialize;
 
 use crate::client::Client;
 use crate::perception::{
-    self, Cloud, FrozenClock, Hand, PerceptionConfig, PerceptionError, Request as Perceive,
+    self, Cloud, FrozenClock, GraspHeight, Hand, Perception, PerceptionConfig, PerceptionError,
+    Request as Perceive,
 };
 
 /// `[sequence]` of the station's configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SequenceConfig {
-    /// Frames without a target before the station stops looking, per view.
+    /// Views without a target before the station stops looking.
     pub perceive_attempts: u32,
-    /// Wait before the next frame after one that gave nothing, s.
+    /// Wait before the next view after one that gave nothing, s.
     pub perceive_retry_s: f64,
+    /// Frames the edge fuses into the first, the second and every later view
+    /// of a scene that gave nothing so far.
+    pub fuse_frames: [u32; 3],
     /// A refused or unanswered start is sent again after this long, s…
     pub start_retry_s: f64,
     /// …this many times in all.
@@ -43,6 +49,7 @@ impl Default for SequenceConfig {
         SequenceConfig {
             perceive_attempts: 10,
             perceive_retry_s: 1.0,
+            fuse_frames: [1, 5, 15],
             start_retry_s: 1.0,
             start_attempts: 10,
             max_reperceives: 3,
@@ -61,6 +68,14 @@ impl Validate for SequenceConfig {
             "frames",
         );
         v.range("perceive_retry_s", self.perceive_retry_s, 0.0, 60.0, "s");
+        let frames = self.fuse_frames.map(f64::from);
+        v.range_each("fuse_frames", &frames, 1.0, 100.0, "frames");
+        if frames.windows(2).any(|w| w[1] < w[0]) {
+            v.error(
+                "fuse_frames",
+                format!("{:?} must not decrease", self.fuse_frames),
+            );
+        }
         v.range("start_retry_s", self.start_retry_s, 0.0, 60.0, "s");
         v.range(
             "start_attempts",
@@ -100,8 +115,8 @@ pub enum PerceiveCloudError {
 }
 
 impl Perceiver {
-    /// The targets of one reduced cloud, stamped with its frame's robot time.
-    pub fn perceive(&self, cloud: &ReducedCloud) -> Result<TargetSet, PerceiveCloudError> {
+    /// Perception of one reduced cloud, stamped with its frame's robot time.
+    pub fn perceive(&self, cloud: &ReducedCloud) -> Result<View, PerceiveCloudError> {
         let base_points = expand(cloud)?;
         let base_from_camera = cloud
             .base_from_camera
@@ -123,7 +138,7 @@ impl Perceiver {
             grasp_height: self.grasp_height,
             config: &self.config,
         };
-        let result = perception::perceive(
+        let perception = perception::perceive(
             Cloud {
                 points: &points,
                 grid: None,
@@ -131,15 +146,80 @@ impl Perceiver {
             &request,
             &mut FrozenClock,
         )?;
-        Ok(crate::perceive::target_set(&result, cloud.stamp_ns))
+        Ok(View {
+            stamp_ns: cloud.stamp_ns,
+            perception,
+        })
+    }
+}
+
+/// What perception made of one view.
+#[derive(Debug, Clone, PartialEq)]
+pub struct View {
+    /// Robot time of the (newest) frame, ns.
+    pub stamp_ns: u64,
+    pub perception: Perception,
+}
+
+impl View {
+    /// The targets as the edge takes them.
+    pub fn target_set(&self) -> TargetSet {
+        crate::perceive::target_set(&self.perception, self.stamp_ns)
+    }
+
+    /// One line per target for the operator: its confidence and uncertainty,
+    /// and where a grasp is lower than the site's height.
+    fn describe_targets(&self) -> String {
+        let p = &self.perception;
+        p.targets
+            .iter()
+            .zip(&p.details)
+            .map(|(t, d)| {
+                let mut line = format!("confidence {:.2}, ±{:.3} m", t.confidence, t.uncertainty_m);
+                if let GraspHeight::Lowered {
+                    z_m,
+                    site_m,
+                    seen_top_m,
+                } = d.grasp_height
+                {
+                    line += &format!(
+                        ", grasped at z = {z_m:.3} m below the site's {site_m:.3} m: \
+                         its seen top is at {seen_top_m:.3} m"
+                    );
+                }
+                line
+            })
+            .collect::<Vec<_>>()
+            .join("; ")
+    }
+
+    /// Why the view holds no target: what stood in front of the wall and the
+    /// rule each cluster failed.
+    fn why_empty(&self) -> String {
+        let rejected = &self.perception.rejected;
+        if rejected.is_empty() {
+            return "nothing stands in front of the wall".to_owned();
+        }
+        let reasons: Vec<String> = rejected
+            .iter()
+            .map(|r| format!("{} points {}", r.points, r.reason))
+            .collect();
+        format!(
+            "{} cluster(s) rejected: {}",
+            rejected.len(),
+            reasons.join("; ")
+        )
     }
 }
 
 /// What the sequencer wants sent to the edge.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Request {
-    /// A fresh camera view, reduced for perception.
-    Snapshot,
+    /// A fresh camera view, reduced for perception, fused from this many of
+    /// the newest frames.
+    Snapshot {
+        frames: u32,
+    },
     Targets(TargetSet),
     Command(TaskCommandKind),
 }
@@ -207,7 +287,7 @@ enum Phase {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Pending {
-    Snapshot,
+    Snapshot { frames: u32 },
     Targets,
     Start,
 }
@@ -309,9 +389,10 @@ impl Sequencer {
             return None;
         }
         match self.phase.clone() {
-            Phase::Perceive { not_before, .. } if now_ns >= not_before => {
-                self.pending = Some(Pending::Snapshot);
-                Some(Request::Snapshot)
+            Phase::Perceive { empty, not_before } if now_ns >= not_before => {
+                let frames = self.frames_for(empty);
+                self.pending = Some(Pending::Snapshot { frames });
+                Some(Request::Snapshot { frames })
             }
             Phase::Publish { set } => {
                 self.pending = Some(Pending::Targets);
@@ -342,6 +423,12 @@ impl Sequencer {
         }
     }
 
+    /// Frames to fuse into a view after `empty` views that gave nothing.
+    fn frames_for(&self, empty: u32) -> u32 {
+        let ladder = &self.cfg.fuse_frames;
+        ladder[(empty as usize).min(ladder.len() - 1)]
+    }
+
     /// The answer to a [`Request::Snapshot`]: perceived here.
     pub fn on_snapshot(&mut self, now_ns: u64, answer: Result<ReducedCloud, String>) {
         let view = match answer {
@@ -354,33 +441,46 @@ impl Sequencer {
         self.on_view(now_ns, view);
     }
 
-    /// What a [`Request::Snapshot`] showed: the targets perceived in it, or why
-    /// there are none.
-    pub fn on_view(&mut self, now_ns: u64, view: Result<TargetSet, String>) {
-        if self.pending.take() != Some(Pending::Snapshot) {
+    /// What a [`Request::Snapshot`] showed: perception of the view, or why
+    /// there is none.
+    pub fn on_view(&mut self, now_ns: u64, view: Result<View, String>) {
+        let Some(Pending::Snapshot { frames }) = self.pending else {
             return;
-        }
+        };
+        self.pending = None;
         let Phase::Perceive { empty, .. } = self.phase else {
             return;
         };
+        let fused = match frames {
+            1 => "1 frame".to_owned(),
+            n => format!("{n} fused frames"),
+        };
         let problem = match view {
-            Ok(set) if !set.targets.is_empty() => {
+            Ok(view) if !view.perception.targets.is_empty() => {
                 self.perceptions += 1;
                 self.lines.push(format!(
-                    "perception: {} target(s) in the frame at t={:.3}s",
-                    set.targets.len(),
-                    seconds(set.frame_stamp_ns)
+                    "perception: {} target(s) in the view at t={:.3}s ({fused}): {}",
+                    view.perception.targets.len(),
+                    seconds(view.stamp_ns),
+                    view.describe_targets()
                 ));
-                self.phase = Phase::Publish { set };
+                self.phase = Phase::Publish {
+                    set: view.target_set(),
+                };
                 return;
             }
-            Ok(_) => "no targets in the frame".to_owned(),
-            Err(e) => e,
+            Ok(view) => format!(
+                "no targets in the view at t={:.3}s ({fused}): {}",
+                seconds(view.stamp_ns),
+                view.why_empty()
+            ),
+            Err(e) => format!("{e} ({fused})"),
         };
         let empty = empty + 1;
         if empty < self.cfg.perceive_attempts {
             self.lines.push(format!(
-                "{problem}; trying a new frame ({empty} of {})",
+                "{problem}; next view fused from {} frame(s) ({empty} of {})",
+                self.frames_for(empty),
                 self.cfg.perceive_attempts
             ));
             self.phase = Phase::Perceive {
@@ -389,14 +489,14 @@ impl Sequencer {
             };
         } else if self.removed > 0 && self.last_outcome.as_deref() == Some("done") {
             self.lines.push(format!(
-                "{problem} in {empty} frames after {} removal(s): the scene is clear",
+                "{problem}; none in {empty} views after {} removal(s): the scene is clear",
                 self.removed
             ));
             self.phase = Phase::Over(Verdict::Clear {
                 removed: self.removed,
             });
         } else {
-            self.give_up(format!("{problem} in {empty} frames"));
+            self.give_up(format!("{problem}; none in {empty} views"));
         }
     }
 
@@ -539,6 +639,8 @@ mod tests {
     use common::robot::Handedness;
     use common::wire::EdgeEvent;
 
+    use crate::perception::{Rejected, TargetDetail, Timing, Uncertainty, WallPlane};
+
     const S: u64 = 1_000_000_000;
 
     fn client() -> Client {
@@ -556,6 +658,15 @@ mod tests {
     }
 
     fn sequencer(confirm: bool, client: &Client) -> Sequencer {
+        let cfg = SequenceConfig {
+            perceive_attempts: 3,
+            max_reperceives: 1,
+            ..SequenceConfig::default()
+        };
+        sequencer_with(cfg, confirm, client)
+    }
+
+    fn sequencer_with(cfg: SequenceConfig, confirm: bool, client: &Client) -> Sequencer {
         let perceiver = Perceiver {
             config: PerceptionConfig::default(),
             camera: Isometry3::identity(),
@@ -566,16 +677,11 @@ mod tests {
             },
             grasp_height: 0.55,
         };
-        let cfg = SequenceConfig {
-            perceive_attempts: 3,
-            max_reperceives: 1,
-            ..SequenceConfig::default()
-        };
         Sequencer::new(cfg, perceiver, confirm, client)
     }
 
-    fn targets(n: usize, stamp_ns: u64) -> TargetSet {
-        let target = Target {
+    fn target() -> Target {
+        Target {
             grasp: GraspFrame {
                 position: [0.75, 0.0, 0.55],
                 x_axis: [0.0, 0.0, 1.0],
@@ -591,12 +697,50 @@ mod tests {
             confidence: 0.9,
             uncertainty_m: 0.01,
             points: 500,
-        };
-        TargetSet {
-            frame_stamp_ns: stamp_ns,
-            source: "perception".into(),
-            targets: vec![target; n],
         }
+    }
+
+    fn detail(grasp_height: GraspHeight) -> TargetDetail {
+        TargetDetail {
+            grasp_height,
+            uncertainty: Uncertainty {
+                fit_m: 0.01,
+                extrapolation_m: 0.0,
+                smoke_m: 0.0,
+                calibration_m: 0.0,
+                axis_deg: 2.0,
+            },
+        }
+    }
+
+    /// A view of `n` sticks, each grasped at the site's height.
+    fn view(n: usize, stamp_ns: u64) -> View {
+        View {
+            stamp_ns,
+            perception: Perception {
+                plane: WallPlane {
+                    normal: [-1.0, 0.0, 0.0],
+                    offset: 0.8,
+                },
+                targets: vec![target(); n],
+                details: vec![detail(GraspHeight::Site { z_m: 0.55 }); n],
+                rejected: Vec::new(),
+                timing_ms: Timing::default(),
+            },
+        }
+    }
+
+    /// A view in which every cluster failed the stick test.
+    fn rejected(stamp_ns: u64, reasons: &[(u32, &str)]) -> View {
+        let mut v = view(0, stamp_ns);
+        v.perception.rejected = reasons
+            .iter()
+            .map(|&(points, reason)| Rejected {
+                points,
+                reason: reason.into(),
+            })
+            .collect();
+        v
     }
 
     fn ack(accepted: bool, reason: &str, stamp_ns: u64) -> Result<Ack, String> {
@@ -622,8 +766,8 @@ mod tests {
 
     /// Drives one stick from the view to the running task; returns the time.
     fn start_one(s: &mut Sequencer, c: &Client, now: u64, sticks: usize) -> u64 {
-        assert_eq!(s.poll(now, c), Some(Request::Snapshot));
-        s.on_view(now, Ok(targets(sticks, now)));
+        assert_eq!(s.poll(now, c), Some(Request::Snapshot { frames: 1 }));
+        s.on_view(now, Ok(view(sticks, now)));
         assert!(matches!(s.poll(now, c), Some(Request::Targets(t)) if t.targets.len() == sticks));
         s.on_ack(now, ack(true, "", now));
         assert_eq!(
@@ -646,9 +790,9 @@ mod tests {
         assert_eq!(s.removed(), 1);
         c.on_event(event(2, started + 50 * S, TASK_ENDED_KIND, "done"));
         let mut t = started + 51 * S;
-        for _ in 0..3 {
-            assert_eq!(s.poll(t, &c), Some(Request::Snapshot));
-            s.on_view(t, Ok(targets(0, t)));
+        for frames in [1, 5, 15] {
+            assert_eq!(s.poll(t, &c), Some(Request::Snapshot { frames }));
+            s.on_view(t, Ok(view(0, t)));
             t += 2 * S;
         }
         assert_eq!(s.verdict(), Some(&Verdict::Clear { removed: 2 }));
@@ -660,30 +804,34 @@ mod tests {
     fn a_view_waits_out_the_retry_after_one_that_gave_nothing() {
         let c = client();
         let mut s = sequencer(false, &c);
-        assert_eq!(s.poll(0, &c), Some(Request::Snapshot));
+        assert_eq!(s.poll(0, &c), Some(Request::Snapshot { frames: 1 }));
         s.on_view(0, Err("camera snapshot: no camera frame yet".into()));
         assert_eq!(s.poll(S / 2, &c), None);
-        assert_eq!(s.poll(S, &c), Some(Request::Snapshot));
-        s.on_view(S, Ok(targets(0, S)));
-        assert_eq!(s.poll(2 * S, &c), Some(Request::Snapshot));
-        s.on_view(2 * S, Ok(targets(0, 2 * S)));
+        assert_eq!(s.poll(S, &c), Some(Request::Snapshot { frames: 5 }));
+        s.on_view(S, Ok(view(0, S)));
+        assert_eq!(s.poll(2 * S, &c), Some(Request::Snapshot { frames: 15 }));
+        s.on_view(2 * S, Ok(view(0, 2 * S)));
         match s.verdict() {
             Some(v @ Verdict::GaveUp { reason, .. }) => {
                 assert_eq!(v.outcome(), "no_targets");
-                assert!(reason.contains("in 3 frames"), "{reason}");
+                assert!(reason.contains("none in 3 views"), "{reason}");
             }
             other => panic!("{other:?}"),
         }
         let lines = s.take_lines();
-        assert!(lines[0].contains("no camera frame yet"), "{lines:?}");
+        assert!(
+            lines[0].contains("no camera frame yet (1 frame)")
+                && lines[0].contains("next view fused from 5 frame(s)"),
+            "{lines:?}"
+        );
     }
 
     #[test]
     fn a_running_task_after_an_unanswered_start_is_ours_and_otherwise_a_refusal() {
         let c = client();
         let mut s = sequencer(false, &c);
-        assert_eq!(s.poll(0, &c), Some(Request::Snapshot));
-        s.on_view(0, Ok(targets(1, 0)));
+        assert_eq!(s.poll(0, &c), Some(Request::Snapshot { frames: 1 }));
+        s.on_view(0, Ok(view(1, 0)));
         s.poll(0, &c);
         s.on_ack(0, ack(true, "", 0));
         assert_eq!(
@@ -749,7 +897,7 @@ mod tests {
         let c = client();
         let mut s = sequencer(true, &c);
         s.poll(0, &c);
-        s.on_view(0, Ok(targets(1, 0)));
+        s.on_view(0, Ok(view(1, 0)));
         s.poll(0, &c);
         s.on_ack(0, ack(true, "", 0));
         assert!(s.awaiting_go());
@@ -759,5 +907,93 @@ mod tests {
             s.poll(10 * S, &c),
             Some(Request::Command(TaskCommandKind::Start))
         );
+    }
+
+    #[test]
+    fn a_view_that_gave_nothing_is_fused_from_more_frames_and_says_why() {
+        let mut c = client();
+        let cfg = SequenceConfig {
+            perceive_attempts: 5,
+            ..SequenceConfig::default()
+        };
+        let mut s = sequencer_with(cfg, false, &c);
+        assert_eq!(s.poll(0, &c), Some(Request::Snapshot { frames: 1 }));
+        s.on_view(
+            0,
+            Ok(rejected(
+                0,
+                &[
+                    (
+                        1200,
+                        "too wide: 0.120 m, not narrower than the palm (0.085 m)",
+                    ),
+                    (
+                        300,
+                        "out of reach: lies flat, no height along it to grasp at",
+                    ),
+                ],
+            )),
+        );
+        assert_eq!(s.poll(S, &c), Some(Request::Snapshot { frames: 5 }));
+        s.on_view(S, Err("perception: no wall: the best plane…".into()));
+        assert_eq!(s.poll(2 * S, &c), Some(Request::Snapshot { frames: 15 }));
+        s.on_view(2 * S, Ok(view(0, 2 * S)));
+        assert_eq!(s.poll(3 * S, &c), Some(Request::Snapshot { frames: 15 }));
+        let mut low = view(1, 3 * S);
+        low.perception.targets[0].confidence = 0.12;
+        low.perception.details[0].grasp_height = GraspHeight::Lowered {
+            z_m: 0.47,
+            site_m: 0.55,
+            seen_top_m: 0.555,
+        };
+        s.on_view(3 * S, Ok(low));
+        assert!(matches!(s.poll(3 * S, &c), Some(Request::Targets(t)) if t.targets.len() == 1));
+        let lines = s.take_lines();
+        assert!(
+            lines[0].starts_with("no targets in the view at t=0.000s (1 frame): 2 cluster(s) rejected: 1200 points too wide")
+                && lines[0].contains("300 points out of reach: lies flat")
+                && lines[0].ends_with("next view fused from 5 frame(s) (1 of 5)"),
+            "{}",
+            lines[0]
+        );
+        assert!(
+            lines[1].starts_with("perception: no wall") && lines[1].contains("(5 fused frames)"),
+            "{}",
+            lines[1]
+        );
+        assert!(
+            lines[2].contains("nothing stands in front of the wall"),
+            "{}",
+            lines[2]
+        );
+        assert_eq!(
+            lines[3],
+            "perception: 1 target(s) in the view at t=3.000s (15 fused frames): confidence 0.12, \
+             ±0.010 m, grasped at z = 0.470 m below the site's 0.550 m: its seen top is at 0.555 m"
+        );
+        // After the removal the next view starts from one frame again.
+        s.on_ack(3 * S, ack(true, "", 3 * S));
+        s.poll(3 * S, &c);
+        s.on_ack(3 * S, ack(true, "", 3 * S + 1));
+        c.on_event(event(1, 10 * S, TASK_ENDED_KIND, "done"));
+        assert_eq!(s.poll(11 * S, &c), Some(Request::Snapshot { frames: 1 }));
+    }
+
+    #[test]
+    fn fused_frame_counts_are_validated() {
+        let mut v = Validator::new();
+        SequenceConfig {
+            fuse_frames: [5, 1, 200],
+            ..SequenceConfig::default()
+        }
+        .validate(&mut v);
+        let errors: Vec<String> = v
+            .finish()
+            .iter()
+            .map(|e| format!("{}: {}", e.field, e.message))
+            .collect();
+        assert_eq!(errors.len(), 2, "{errors:?}");
+        assert!(errors[0].starts_with("fuse_frames[2]"), "{errors:?}");
+        assert!(errors[1].contains("must not decrease"), "{errors:?}");
     }
 }

@@ -1,6 +1,8 @@
 //! Euclidean clustering: points closer than a tolerance are connected, clusters are
-//! the connected components. Neighbours come from the image grid when the cloud is
-//! organised (a small pixel window) or from a kd-tree otherwise; both are near-linear.
+//! the connected components; and the support test that keeps stray returns
+//! (smoke, flying pixels) out of them. Neighbours come from the image grid when
+//! the cloud is organised (a small pixel window) or from a kd-tree otherwise; both
+//! are near-linear.
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 
@@ -40,6 +42,71 @@ pub fn euclidean_clusters(
     sets.components(min_points)
 }
 
+/// Whether each point has at least `min_neighbours` other points within
+/// `radius`: a surface has neighbours all round, a return scattered by smoke
+/// lies alone at its own depth, however dense the smoke.
+pub fn supported(
+    points: &[[f32; 3]],
+    neighbourhood: Neighbourhood<'_>,
+    radius: f64,
+    min_neighbours: usize,
+) -> Vec<bool> {
+    let r2 = (radius * radius) as f32;
+    let mut count = vec![0_usize; points.len()];
+    match neighbourhood {
+        Neighbourhood::Grid {
+            width,
+            height,
+            pixels,
+            radius: window,
+        } => {
+            let at_pixel = pixel_index(pixels, width, height);
+            let w = window as isize;
+            for (i, &px) in pixels.iter().enumerate() {
+                let (x, y) = (
+                    (px as usize % width) as isize,
+                    (px as usize / width) as isize,
+                );
+                for ny in (y - w).max(0)..=(y + w).min(height as isize - 1) {
+                    for nx in (x - w).max(0)..=(x + w).min(width as isize - 1) {
+                        let j = at_pixel[ny as usize * width + nx as usize];
+                        if j != u32::MAX
+                            && j as usize != i
+                            && dist2(&points[i], &points[j as usize]) <= r2
+                        {
+                            count[i] += 1;
+                        }
+                    }
+                }
+            }
+        }
+        Neighbourhood::KdTree => {
+            if let Ok(tree) = ImmutableKdTree::<f32, 3>::new_from_slice(points) {
+                for (i, p) in points.iter().enumerate() {
+                    tree.query(p)
+                        .within::<SquaredEuclidean<f32>>(r2)
+                        .unsorted()
+                        .visit(|hit| {
+                            if hit.item as usize != i {
+                                count[i] += 1;
+                            }
+                        });
+                }
+            }
+        }
+    }
+    count.into_iter().map(|n| n >= min_neighbours).collect()
+}
+
+/// The point at each pixel of a `width`×`height` grid, `u32::MAX` where none.
+fn pixel_index(pixels: &[u32], width: usize, height: usize) -> Vec<u32> {
+    let mut at_pixel = vec![u32::MAX; width * height];
+    for (i, &px) in pixels.iter().enumerate() {
+        at_pixel[px as usize] = i as u32;
+    }
+    at_pixel
+}
+
 fn dist2(a: &[f32; 3], b: &[f32; 3]) -> f32 {
     let (dx, dy, dz) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
     dx * dx + dy * dy + dz * dz
@@ -54,10 +121,7 @@ fn link_grid(
     tol2: f32,
     sets: &mut DisjointSets,
 ) {
-    let mut at_pixel = vec![u32::MAX; width * height];
-    for (i, &px) in pixels.iter().enumerate() {
-        at_pixel[px as usize] = i as u32;
-    }
+    let at_pixel = pixel_index(pixels, width, height);
     let r = radius as isize;
     // The forward half of the window, so every pair is tested once.
     let offsets: Vec<(isize, isize)> = (0..=r)

@@ -18,6 +18,7 @@ pub struct PerceptionConfig {
     pub cluster: ClusterConfig,
     pub stick: StickConfig,
     pub confidence: ConfidenceConfig,
+    pub uncertainty: UncertaintyConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -65,6 +66,10 @@ pub struct ClusterConfig {
     pub tolerance: f64,
     /// Half-size of the pixel window searched for neighbours in an organised cloud.
     pub grid_radius: u32,
+    /// A point takes part only with at least `min_support` other points within
+    /// `support_radius` (m); 0 keeps every point.
+    pub support_radius: f64,
+    pub min_support: u32,
     /// Smaller clusters are noise and not reported.
     pub min_points: u32,
 }
@@ -81,6 +86,10 @@ pub struct StickConfig {
     pub max_wall_angle_deg: f64,
     /// How far beyond the seen ends of a stick the grasp height may lie, m.
     pub grasp_reach: f64,
+    /// A stick seen only farther below the grasp height is grasped a palm
+    /// width below its seen top, but not below this height, m: the hand would
+    /// meet the floor.
+    pub min_grasp_height: f64,
     /// Half-height of the slice around the grasp height whose points support it, m.
     pub grasp_slab: f64,
     /// Clusters on one line (direction within this angle, deg, and within
@@ -107,8 +116,27 @@ pub struct ConfidenceConfig {
     pub grasp_support: [f64; 2],
     /// |silhouette half-width − fitted radius|, m: [good, bad].
     pub radius_mismatch: [f64; 2],
-    /// Position uncertainty no fit gets below (model and calibration error), m.
-    pub uncertainty_floor: f64,
+}
+
+/// What the 1-σ uncertainty of a target is made of, besides the fit itself.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UncertaintyConfig {
+    /// Position uncertainty no fit gets below (the stick model's error), m.
+    pub floor_m: f64,
+    /// Direction error no axis fit gets below, deg; it grows the uncertainty
+    /// of a grasp extrapolated past the seen end of a stick.
+    pub axis_floor_deg: f64,
+    /// The camera's extrinsic calibration, 1 σ: the optical frame may be this
+    /// far from where the station believes it, m…
+    pub calibration_sigma_m: f64,
+    /// …and turned by this much, deg, which moves a point by its range times
+    /// the angle.
+    pub calibration_sigma_deg: f64,
+    /// In thick smoke the returns that get through come back this share of
+    /// their range short; scaled by the share of the stick's silhouette that
+    /// did not return.
+    pub smoke_range_bias: f64,
 }
 
 impl Default for PerceptionConfig {
@@ -138,6 +166,8 @@ impl Default for PerceptionConfig {
             cluster: ClusterConfig {
                 tolerance: 0.02,
                 grid_radius: 2,
+                support_radius: 0.01,
+                min_support: 2,
                 min_points: 100,
             },
             stick: StickConfig {
@@ -146,6 +176,7 @@ impl Default for PerceptionConfig {
                 min_inlier_fraction: 0.8,
                 max_wall_angle_deg: 60.0,
                 grasp_reach: 0.05,
+                min_grasp_height: 0.15,
                 grasp_slab: 0.03,
                 merge_angle_deg: 5.0,
                 merge_distance: 0.02,
@@ -158,7 +189,13 @@ impl Default for PerceptionConfig {
                 on_surface: [0.6, 0.9],
                 grasp_support: [10.0, 100.0],
                 radius_mismatch: [0.004, 0.012],
-                uncertainty_floor: 0.003,
+            },
+            uncertainty: UncertaintyConfig {
+                floor_m: 0.003,
+                axis_floor_deg: 2.0,
+                calibration_sigma_m: 0.012,
+                calibration_sigma_deg: 1.2,
+                smoke_range_bias: 0.02,
             },
         }
     }
@@ -176,6 +213,7 @@ impl Validate for PerceptionConfig {
         v.nested("cluster", &self.cluster);
         v.nested("stick", &self.stick);
         v.nested("confidence", &self.confidence);
+        v.nested("uncertainty", &self.uncertainty);
     }
 }
 
@@ -228,6 +266,14 @@ impl Validate for ClusterConfig {
     fn validate(&self, v: &mut Validator) {
         v.range("tolerance", self.tolerance, 0.001, 0.2, "m");
         v.range("grid_radius", f64::from(self.grid_radius), 1.0, 10.0, "px");
+        v.range("support_radius", self.support_radius, 0.001, 0.1, "m");
+        v.range(
+            "min_support",
+            f64::from(self.min_support),
+            0.0,
+            1000.0,
+            "points",
+        );
         v.range("min_points", f64::from(self.min_points), 3.0, 1e7, "");
     }
 }
@@ -257,6 +303,7 @@ impl Validate for StickConfig {
             "deg",
         );
         v.range("grasp_reach", self.grasp_reach, 0.0, 1.0, "m");
+        v.range("min_grasp_height", self.min_grasp_height, 0.0, 3.0, "m");
         v.range("grasp_slab", self.grasp_slab, 0.002, 0.5, "m");
         v.range("merge_angle_deg", self.merge_angle_deg, 0.0, 45.0, "deg");
         v.range("merge_distance", self.merge_distance, 0.0, 0.5, "m");
@@ -278,7 +325,28 @@ impl Validate for ConfidenceConfig {
         ramp("on_surface", self.on_surface, 1.0, "");
         ramp("grasp_support", self.grasp_support, 1e7, "");
         ramp("radius_mismatch", self.radius_mismatch, 0.1, "m");
-        v.range("uncertainty_floor", self.uncertainty_floor, 0.0, 0.5, "m");
+    }
+}
+
+impl Validate for UncertaintyConfig {
+    fn validate(&self, v: &mut Validator) {
+        v.range("floor_m", self.floor_m, 0.0, 0.5, "m");
+        v.range("axis_floor_deg", self.axis_floor_deg, 0.0, 45.0, "deg");
+        v.range(
+            "calibration_sigma_m",
+            self.calibration_sigma_m,
+            0.0,
+            0.5,
+            "m",
+        );
+        v.range(
+            "calibration_sigma_deg",
+            self.calibration_sigma_deg,
+            0.0,
+            45.0,
+            "deg",
+        );
+        v.range("smoke_range_bias", self.smoke_range_bias, 0.0, 0.5, "");
     }
 }
 

@@ -32,7 +32,8 @@ pub use config::{Hand, PerceptionConfig};
 use moments::Moments;
 use plane::{Plane, PlaneSearch, distance_f32};
 use rng::SplitMix64;
-use stick::{Pixels, Scene};
+use stick::{Found, Pixels, Scene};
+pub use stick::{GraspHeight, TargetDetail, Uncertainty};
 
 /// Fewer valid returns than this cannot hold a wall and a stick.
 const MIN_VALID_POINTS: usize = 100;
@@ -101,6 +102,9 @@ pub struct Request<'a> {
 pub struct Perception {
     pub plane: WallPlane,
     pub targets: Vec<Target>,
+    /// One per target, in the same order: where its grasp height came from and
+    /// what its uncertainty is made of.
+    pub details: Vec<TargetDetail>,
     pub rejected: Vec<Rejected>,
     pub timing_ms: Timing,
 }
@@ -220,18 +224,13 @@ pub fn perceive(
     remove_floor(&mut front, cfg);
     lap(clock, &mut timing.floor, &mut since);
 
-    let neighbourhood = match cloud.grid {
-        Some(grid) => cluster::Neighbourhood::Grid {
-            width: grid.width,
-            height: grid.height,
-            pixels: &front.pixels,
-            radius: cfg.cluster.grid_radius as usize,
-        },
-        None => cluster::Neighbourhood::KdTree,
-    };
+    drop_unsupported(&mut front, cloud.grid, cfg);
+    // With the stray returns gone, the points of a stick that smoke left full
+    // of holes still lie within the tolerance of each other, if not within a
+    // pixel window: organised or not, the same 3-D neighbourhood joins them.
     let clusters = cluster::euclidean_clusters(
         &front.points,
-        neighbourhood,
+        cluster::Neighbourhood::KdTree,
         cfg.cluster.tolerance,
         cfg.cluster.min_points as usize,
     );
@@ -244,8 +243,10 @@ pub fn perceive(
         grasp_height: req.grasp_height,
         stick: &cfg.stick,
         confidence: &cfg.confidence,
+        uncertainty: &cfg.uncertainty,
     };
-    let (targets, rejected) = fit_clusters(&front, &clusters, cloud.grid, &scene, cfg.seed);
+    let (found, rejected) = fit_clusters(&front, &clusters, cloud.grid, &scene, cfg.seed);
+    let (targets, details) = found.into_iter().map(|f| (f.target, f.detail)).unzip();
     lap(clock, &mut timing.fit, &mut since);
     timing.total = clock.now_ms() - start;
 
@@ -255,6 +256,7 @@ pub fn perceive(
             offset: wall.offset,
         },
         targets,
+        details,
         rejected,
         timing_ms: timing,
     })
@@ -433,7 +435,35 @@ fn remove_floor(front: &mut BasePoints, cfg: &PerceptionConfig) {
     front.pixels.retain(|_| *k.next().unwrap_or(&true));
 }
 
-/// Line per cluster, collinear pieces merged, then the stick test; targets in
+/// Keeps the points with enough neighbours: smoke's early returns lie alone,
+/// each at its own depth, where a surface's returns have neighbours all round.
+fn drop_unsupported(front: &mut BasePoints, grid: Option<Grid>, cfg: &PerceptionConfig) {
+    let c = &cfg.cluster;
+    if c.min_support == 0 {
+        return;
+    }
+    let neighbourhood = match grid {
+        Some(grid) => cluster::Neighbourhood::Grid {
+            width: grid.width,
+            height: grid.height,
+            pixels: &front.pixels,
+            radius: c.grid_radius as usize,
+        },
+        None => cluster::Neighbourhood::KdTree,
+    };
+    let keep = cluster::supported(
+        &front.points,
+        neighbourhood,
+        c.support_radius,
+        c.min_support as usize,
+    );
+    let mut k = keep.iter();
+    front.points.retain(|_| *k.next().unwrap_or(&true));
+    let mut k = keep.iter();
+    front.pixels.retain(|_| *k.next().unwrap_or(&true));
+}
+
+/// Line per cluster, collinear pieces merged, then the stick test; sticks in
 /// removal order (right to left for a right hand).
 fn fit_clusters(
     front: &BasePoints,
@@ -441,7 +471,7 @@ fn fit_clusters(
     grid: Option<Grid>,
     scene: &Scene<'_>,
     seed: u64,
-) -> (Vec<Target>, Vec<Rejected>) {
+) -> (Vec<Found>, Vec<Rejected>) {
     let gather = |idx: &[u32]| -> (Vec<[f32; 3]>, Vec<u32>) {
         idx.iter()
             .map(|&i| (front.points[i as usize], front.pixels[i as usize]))
@@ -509,7 +539,7 @@ fn fit_clusters(
             }),
         }
     }
-    let key = |t: &Target| side * Vector3::from(t.grasp.position).dot(&right);
+    let key = |f: &Found| side * Vector3::from(f.target.grasp.position).dot(&right);
     targets.sort_by(|a, b| key(b).total_cmp(&key(a)));
     (targets, rejected)
 }

@@ -1,14 +1,16 @@
 //! From one cluster to a target (or a reason it is not one): the stick test against
-//! the palm, the grasp frame and position at the grasp height, the interaction
-//! field, the confidence and the position uncertainty.
+//! the palm, the grasp frame and position at the grasp height (or as high as a
+//! stick too short for it can be held), the interaction field, the confidence and
+//! the position uncertainty with what it is made of.
 
 use std::fmt;
 
 use common::geometry::{GraspFrame, InteractionField, Target};
 use common::robot::Handedness;
 use nalgebra::Vector3;
+use serde::Serialize;
 
-use super::config::{ConfidenceConfig, Hand, StickConfig};
+use super::config::{ConfidenceConfig, Hand, StickConfig, UncertaintyConfig};
 use super::fit::{Line, LineSearch, fit_cylinder, fit_line};
 use super::moments::to_f64;
 use super::plane::Plane;
@@ -27,6 +29,7 @@ pub struct Scene<'a> {
     pub grasp_height: f64,
     pub stick: &'a StickConfig,
     pub confidence: &'a ConfidenceConfig,
+    pub uncertainty: &'a UncertaintyConfig,
 }
 
 impl Scene<'_> {
@@ -75,10 +78,19 @@ pub enum Reject {
         angle_deg: f64,
         max_deg: f64,
     },
-    MissesGraspHeight {
+    /// Horizontal: no height along it to grasp at.
+    Flat,
+    /// Seen only above the grasp height, by more than the grasp reach.
+    AboveGraspHeight {
         low: f64,
         high: f64,
         height: f64,
+    },
+    /// So short that a palm width below its seen top is below the lowest grasp.
+    BelowLowestGrasp {
+        top: f64,
+        grasp: f64,
+        lowest: f64,
     },
     NoCylinder,
 }
@@ -113,9 +125,15 @@ impl fmt::Display for Reject {
                 f,
                 "points away from the wall: {angle_deg:.0}° out of the wall plane, at most {max_deg:.0}°"
             ),
-            Reject::MissesGraspHeight { low, high, height } => write!(
+            Reject::Flat => write!(f, "out of reach: lies flat, no height along it to grasp at"),
+            Reject::AboveGraspHeight { low, high, height } => write!(
                 f,
-                "does not reach the grasp height {height:.3} m: seen from z = {low:.3} to {high:.3} m"
+                "out of reach: seen only from z = {low:.3} to {high:.3} m, above the grasp height {height:.3} m"
+            ),
+            Reject::BelowLowestGrasp { top, grasp, lowest } => write!(
+                f,
+                "out of reach: its seen top at z = {top:.3} m allows a grasp no higher than {grasp:.3} m, \
+                 below the lowest grasp ({lowest:.3} m)"
             ),
             Reject::NoCylinder => write!(f, "no cylinder fits the points"),
         }
@@ -147,13 +165,79 @@ pub struct Pixels<'a> {
     pub width: usize,
 }
 
+/// Where a target's grasp is along its stick.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(tag = "at", rename_all = "snake_case")]
+pub enum GraspHeight {
+    /// At the site's grasp height, base-frame z, m.
+    Site { z_m: f64 },
+    /// Lower than the site's `site_m`: the stick's seen top at `seen_top_m` is
+    /// too low for it, so a palm width below that top, at `z_m`.
+    Lowered {
+        z_m: f64,
+        site_m: f64,
+        seen_top_m: f64,
+    },
+}
+
+impl GraspHeight {
+    pub fn z_m(&self) -> f64 {
+        match *self {
+            GraspHeight::Site { z_m } | GraspHeight::Lowered { z_m, .. } => z_m,
+        }
+    }
+}
+
+/// The 1-σ position uncertainty of a target by source, each alone, m; the
+/// target's `uncertainty_m` is their root sum of squares.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Uncertainty {
+    /// Noise averaged over the points near the grasp, the gap between the
+    /// silhouette and the fitted radius and the model floor, grown by the holes
+    /// in the silhouette.
+    pub fit_m: f64,
+    /// The axis error over the distance the grasp lies past a seen end.
+    pub extrapolation_m: f64,
+    /// The range bias of returns through smoke, by the share of the silhouette
+    /// that did not return.
+    pub smoke_m: f64,
+    /// The camera calibration's shift and, over the range, its turn.
+    pub calibration_m: f64,
+    /// 1-σ direction error of the stick's axis (x_g), deg.
+    pub axis_deg: f64,
+}
+
+impl Uncertainty {
+    pub fn total_m(&self) -> f64 {
+        (self.fit_m.powi(2)
+            + self.extrapolation_m.powi(2)
+            + self.smoke_m.powi(2)
+            + self.calibration_m.powi(2))
+        .sqrt()
+    }
+}
+
+/// What perception says of a target beyond what the edge needs of it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TargetDetail {
+    pub grasp_height: GraspHeight,
+    pub uncertainty: Uncertainty,
+}
+
+/// A stick: its target and what perception says of it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Found {
+    pub target: Target,
+    pub detail: TargetDetail,
+}
+
 /// The stick test and, for a stick, its target.
 pub fn analyse(
     points: &[[f32; 3]],
     pixels: Option<Pixels<'_>>,
     line: &Line,
     scene: &Scene<'_>,
-) -> Result<Target, Reject> {
+) -> Result<Found, Reject> {
     let palm = scene.hand.palm_width;
     let all: Vec<Vector3<f64>> = points.iter().map(to_f64).collect();
     let rough_width = apparent_width(&all, line, &scene.camera);
@@ -210,20 +294,7 @@ pub fn analyse(
             max_deg: scene.stick.max_wall_angle_deg,
         });
     }
-    let (z_low, z_high) = (axis.at(t_min).z, axis.at(t_max).z);
-    let reach = scene.stick.grasp_reach;
-    let misses = Reject::MissesGraspHeight {
-        low: z_low,
-        high: z_high,
-        height: scene.grasp_height,
-    };
-    if axis.direction.z < 1e-3 {
-        return Err(misses);
-    }
-    let t_grasp = (scene.grasp_height - axis.point.z) / axis.direction.z;
-    if t_grasp < t_min - reach || t_grasp > t_max + reach {
-        return Err(misses);
-    }
+    let (t_grasp, grasp_height) = grasp_along(&axis, t_min, t_max, scene)?;
 
     let right = scene.right();
     let position = axis.at(t_grasp) + edge_offset(&axis.direction, &right, radius, scene.side());
@@ -242,9 +313,10 @@ pub fn analyse(
         radius: scene.hand.finger_length,
     };
 
+    let z_grasp = grasp_height.z_m();
     let support = inliers
         .iter()
-        .filter(|p| (p.z - scene.grasp_height).abs() <= scene.stick.grasp_slab)
+        .filter(|p| (p.z - z_grasp).abs() <= scene.stick.grasp_slab)
         .count();
     let visible = coverage(&inliers, &axis, t_min, t_max) * pixels.map_or(1.0, row_fill);
     let c = scene.confidence;
@@ -257,24 +329,121 @@ pub fn analyse(
         * ramp_up(on_surface, c.on_surface)
         * ramp_up(support as f64, c.grasp_support)
         * ramp_down(radius_disagreement, c.radius_mismatch);
-    let beyond = (t_min - t_grasp).max(t_grasp - t_max).max(0.0);
-    // Noise averaged over the supporting points, the gap between the silhouette and
-    // the fitted radius, and extrapolation past the seen ends with a ~3° axis error.
-    let uncertainty_m = (c.uncertainty_floor.powi(2)
-        + 9.0 * fit.rms.powi(2) / support.max(1) as f64
-        + radius_disagreement.powi(2)
-        + (0.05 * beyond).powi(2))
-    .sqrt()
-        / visible.max(0.1).sqrt();
+    let uncertainty = uncertainty(
+        &Evidence {
+            rms: fit.rms,
+            support,
+            inliers: inliers.len(),
+            length,
+            radius_disagreement,
+            visible,
+            beyond: (t_min - t_grasp).max(t_grasp - t_max).max(0.0),
+            range: (position - scene.camera).norm(),
+        },
+        scene.uncertainty,
+    );
 
-    Ok(Target {
-        grasp,
-        field,
-        length,
-        confidence: confidence.clamp(0.0, 1.0),
-        uncertainty_m,
-        points: points.len() as u32,
+    Ok(Found {
+        target: Target {
+            grasp,
+            field,
+            length,
+            confidence: confidence.clamp(0.0, 1.0),
+            uncertainty_m: uncertainty.total_m(),
+            points: points.len() as u32,
+        },
+        detail: TargetDetail {
+            grasp_height,
+            uncertainty,
+        },
     })
+}
+
+/// Where along `axis` (seen from `t_min` to `t_max`) to grasp: at the site's
+/// height when it lies within the grasp reach of the seen part (a top or foot
+/// may be out of view or hidden), and otherwise, for a stick whose seen top is
+/// lower, as high as it can be held: a palm width below that top.
+fn grasp_along(
+    axis: &Line,
+    t_min: f64,
+    t_max: f64,
+    scene: &Scene<'_>,
+) -> Result<(f64, GraspHeight), Reject> {
+    if axis.direction.z < 1e-3 {
+        return Err(Reject::Flat);
+    }
+    let site = scene.grasp_height;
+    let reach = scene.stick.grasp_reach;
+    let (bottom, top) = (axis.at(t_min).z, axis.at(t_max).z);
+    let t_site = (site - axis.point.z) / axis.direction.z;
+    if t_site < t_min - reach {
+        return Err(Reject::AboveGraspHeight {
+            low: bottom,
+            high: top,
+            height: site,
+        });
+    }
+    if t_site <= t_max + reach {
+        return Ok((t_site, GraspHeight::Site { z_m: site }));
+    }
+    let t_highest = t_max - scene.hand.palm_width;
+    let z = axis.at(t_highest).z;
+    if z < scene.stick.min_grasp_height {
+        return Err(Reject::BelowLowestGrasp {
+            top,
+            grasp: z,
+            lowest: scene.stick.min_grasp_height,
+        });
+    }
+    Ok((
+        t_highest,
+        GraspHeight::Lowered {
+            z_m: z,
+            site_m: site,
+            seen_top_m: top,
+        },
+    ))
+}
+
+/// What the fit of one stick rests on.
+#[derive(Debug, Clone, Copy)]
+struct Evidence {
+    /// RMS distance of the points to the cylinder, m.
+    rms: f64,
+    /// Points near the grasp height.
+    support: usize,
+    /// Points near the line.
+    inliers: usize,
+    /// Seen length, m.
+    length: f64,
+    /// |silhouette half-width − fitted radius|, m.
+    radius_disagreement: f64,
+    /// Share of the silhouette with returns, 0..1.
+    visible: f64,
+    /// How far the grasp lies past a seen end, m.
+    beyond: f64,
+    /// From the camera to the grasp, m.
+    range: f64,
+}
+
+fn uncertainty(e: &Evidence, u: &UncertaintyConfig) -> Uncertainty {
+    // Points spread evenly over a length L with lateral noise σ give the
+    // line's direction to σ √(12 / n) / L.
+    let axis_fit = e.rms * (12.0 / e.inliers.max(1) as f64).sqrt() / e.length.max(1e-3);
+    let axis = axis_fit.hypot(u.axis_floor_deg.to_radians());
+    let calibration_rad = u.calibration_sigma_deg.to_radians();
+    let fit = (u.floor_m.powi(2)
+        + 9.0 * e.rms.powi(2) / e.support.max(1) as f64
+        + e.radius_disagreement.powi(2))
+    .sqrt()
+        / e.visible.max(0.1).sqrt();
+    Uncertainty {
+        fit_m: fit,
+        extrapolation_m: axis * e.beyond,
+        smoke_m: u.smoke_range_bias * e.range * (1.0 - e.visible).clamp(0.0, 1.0),
+        calibration_m: u.calibration_sigma_m.hypot(e.range * calibration_rad),
+        axis_deg: axis.hypot(calibration_rad).to_degrees(),
+    }
 }
 
 /// From the axis to the right-most (`side` = 1) or left-most (−1) point of the
@@ -373,7 +542,13 @@ mod tests {
             grasp_height: 0.55,
             stick: &cfg.stick,
             confidence: &cfg.confidence,
+            uncertainty: &cfg.uncertainty,
         }
+    }
+
+    fn grasp(points: &[[f32; 3]], s: &Scene<'_>) -> Result<Found, Reject> {
+        let line = cluster_line(points, s, &mut SplitMix64::new(1)).unwrap();
+        analyse(points, None, &line, s)
     }
 
     fn stick(radius: f64, y: f64) -> (Vec<[f32; 3]>, Vector3<f64>, Vector3<f64>) {
@@ -418,8 +593,7 @@ mod tests {
         for (hand, sign) in [(Handedness::Right, 1.0), (Handedness::Left, -1.0)] {
             let s = scene(&cfg, hand);
             let (pts, base, dir) = stick(0.02, -0.1);
-            let line = cluster_line(&pts, &s, &mut SplitMix64::new(1)).unwrap();
-            let t = analyse(&pts, None, &line, &s).unwrap();
+            let Found { target: t, detail } = grasp(&pts, &s).unwrap();
             let axis_at = base + dir * ((0.55 - base.z) / dir.z);
             let expected = axis_at + s.right() * 0.02 * sign;
             let pos = Vector3::from(t.grasp.position);
@@ -431,7 +605,130 @@ mod tests {
             t.check().unwrap();
             assert!(t.confidence > 0.8, "{}", t.confidence);
             assert!((t.length - 0.6).abs() < 0.02 && t.field.radius == 0.1);
-            assert!(t.uncertainty_m < 0.01);
+            assert_eq!(detail.grasp_height, GraspHeight::Site { z_m: 0.55 });
+            // Seen whole and within its ends: only the fit and the camera's
+            // calibration (1.2 cm, and 1.2° over the range) are left.
+            let u = detail.uncertainty;
+            let range = (pos - s.camera).norm();
+            let calibration = 0.012_f64.hypot(range * 1.2_f64.to_radians());
+            assert!(u.fit_m < 0.005, "{u:?}");
+            assert!((u.calibration_m - calibration).abs() < 1e-12, "{u:?}");
+            assert_eq!(u.extrapolation_m, 0.0);
+            assert!(u.smoke_m < 0.001, "{u:?}");
+            assert!((t.uncertainty_m - u.total_m()).abs() < 1e-12);
+            assert!(t.uncertainty_m < calibration + 0.002, "{u:?}");
+            assert!(u.axis_deg > 2.0 && u.axis_deg < 2.5, "{u:?}");
+        }
+    }
+
+    #[test]
+    fn a_stick_too_short_for_the_grasp_height_is_grasped_a_palm_below_its_top() {
+        let mut cfg = PerceptionConfig::default();
+        let (thin, base, dir) = stick(0.01, 0.0);
+        // Seen up to z = 0.4 m, below the site's 0.55 m.
+        let low: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] < 0.4).copied().collect();
+        let found = grasp(&low, &scene(&cfg, Handedness::Right)).unwrap();
+        let GraspHeight::Lowered {
+            z_m,
+            site_m,
+            seen_top_m,
+        } = found.detail.grasp_height
+        else {
+            panic!("{:?}", found.detail);
+        };
+        assert_eq!(site_m, 0.55);
+        assert!((seen_top_m - 0.4).abs() < 0.005, "{seen_top_m}");
+        // A palm width (0.085 m) along the stick, which rises 0.968 per metre.
+        assert!((z_m - (seen_top_m - 0.085 * dir.z)).abs() < 0.002, "{z_m}");
+        let pos = Vector3::from(found.target.grasp.position);
+        let on_axis = base + dir * ((z_m - base.z) / dir.z);
+        assert!((pos.z - z_m).abs() < 1e-9);
+        assert!((pos - on_axis - Vector3::new(0.0, -0.01, 0.0)).norm() < 0.004);
+        assert_eq!(found.detail.uncertainty.extrapolation_m, 0.0);
+        // Seen up to within the grasp reach (5 cm) of the site's height, it
+        // keeps it: the top may be out of view. The grasp past the seen top
+        // is uncertain by the axis error over the gap.
+        let tall: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] < 0.52).copied().collect();
+        let found = grasp(&tall, &scene(&cfg, Handedness::Right)).unwrap();
+        assert_eq!(found.detail.grasp_height, GraspHeight::Site { z_m: 0.55 });
+        assert!(found.detail.uncertainty.extrapolation_m > 0.0005);
+        // Not below the lowest grasp.
+        cfg.stick.min_grasp_height = 0.35;
+        let err = grasp(&low, &scene(&cfg, Handedness::Right)).unwrap_err();
+        assert!(
+            matches!(err, Reject::BelowLowestGrasp { grasp, lowest, .. } if grasp < lowest),
+            "{err}"
+        );
+        assert!(err.to_string().starts_with("out of reach"), "{err}");
+    }
+
+    #[test]
+    fn the_uncertainty_grows_with_what_degrades_the_estimate() {
+        let cfg = PerceptionConfig::default();
+        let u = &cfg.uncertainty;
+        let clear = Evidence {
+            rms: 0.0015,
+            support: 300,
+            inliers: 3000,
+            length: 0.6,
+            radius_disagreement: 0.001,
+            visible: 1.0,
+            beyond: 0.0,
+            range: 0.6,
+        };
+        let base = uncertainty(&clear, u);
+        assert_eq!((base.smoke_m, base.extrapolation_m), (0.0, 0.0));
+        let total = |e: Evidence| uncertainty(&e, u).total_m();
+        // Smoke: fewer and noisier returns, holes in the silhouette.
+        let smoky = Evidence {
+            rms: 0.004,
+            support: 30,
+            inliers: 300,
+            visible: 0.4,
+            ..clear
+        };
+        let s = uncertainty(&smoky, u);
+        assert!(s.fit_m > 1.5 * base.fit_m, "{s:?} vs {base:?}");
+        // 2 % of 0.6 m for the 60 % of the silhouette that did not return.
+        assert!((s.smoke_m - 0.02 * 0.6 * 0.6).abs() < 1e-12, "{s:?}");
+        assert!(s.axis_deg > base.axis_deg);
+        // Extrapolation: 5 cm past the seen end at the axis error.
+        let e = uncertainty(
+            &Evidence {
+                beyond: 0.05,
+                ..clear
+            },
+            u,
+        );
+        assert!(
+            (e.extrapolation_m - 0.05 * base.axis_deg.to_radians()).abs() < 0.0005,
+            "{e:?}"
+        );
+        // Calibration: the turn acts over the range.
+        let far = uncertainty(
+            &Evidence {
+                range: 1.2,
+                ..clear
+            },
+            u,
+        );
+        assert!(far.calibration_m > base.calibration_m);
+        let mut exact = cfg.uncertainty.clone();
+        exact.calibration_sigma_m = 0.0;
+        exact.calibration_sigma_deg = 0.0;
+        assert_eq!(uncertainty(&clear, &exact).calibration_m, 0.0);
+        for worse in [
+            smoky,
+            Evidence {
+                beyond: 0.05,
+                ..clear
+            },
+            Evidence {
+                range: 1.2,
+                ..clear
+            },
+        ] {
+            assert!(total(worse) > total(clear));
         }
     }
 
@@ -440,8 +737,7 @@ mod tests {
         let cfg = PerceptionConfig::default();
         let s = scene(&cfg, Handedness::Right);
         let (pts, _, _) = stick(0.06, 0.0);
-        let line = cluster_line(&pts, &s, &mut SplitMix64::new(1)).unwrap();
-        let err = analyse(&pts, None, &line, &s).unwrap_err();
+        let err = grasp(&pts, &s).unwrap_err();
         assert!(
             matches!(err, Reject::TooWide { width, .. } if width > 0.1),
             "{err}"
@@ -454,19 +750,24 @@ mod tests {
             .filter(|p| p[2] > 0.5 && p[2] < 0.56)
             .copied()
             .collect();
-        let line = cluster_line(&thin_short, &s, &mut SplitMix64::new(1)).unwrap();
         assert!(matches!(
-            analyse(&thin_short, None, &line, &s),
+            grasp(&thin_short, &s),
             Err(Reject::TooShort { .. })
         ));
 
-        let low: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] < 0.4).copied().collect();
-        let line = cluster_line(&low, &s, &mut SplitMix64::new(1)).unwrap();
-        let err = analyse(&low, None, &line, &s).unwrap_err();
+        // Its lower end hidden far above the grasp height.
+        let high: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] > 0.62).copied().collect();
+        let err = grasp(&high, &s).unwrap_err();
         assert!(
-            matches!(err, Reject::MissesGraspHeight { high, .. } if high < 0.41),
+            matches!(err, Reject::AboveGraspHeight { low, .. } if low > 0.615),
             "{err}"
         );
+        assert!(err.to_string().starts_with("out of reach"), "{err}");
+        // Just above it: extrapolated down, with the axis error over the gap.
+        let above: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] > 0.58).copied().collect();
+        let found = grasp(&above, &s).unwrap();
+        assert_eq!(found.detail.grasp_height, GraspHeight::Site { z_m: 0.55 });
+        assert!(found.detail.uncertainty.extrapolation_m > 0.0005);
     }
 
     #[test]
@@ -482,11 +783,7 @@ mod tests {
                 ]
             })
             .collect();
-        let line = cluster_line(&blob, &s, &mut SplitMix64::new(1)).unwrap();
-        assert!(matches!(
-            analyse(&blob, None, &line, &s),
-            Err(Reject::TooWide { .. })
-        ));
+        assert!(matches!(grasp(&blob, &s), Err(Reject::TooWide { .. })));
         // An L: 0.4 m up, then 0.4 m sideways.
         let bent: Vec<[f32; 3]> = (0..800)
             .map(|i| {
@@ -498,8 +795,7 @@ mod tests {
                 }
             })
             .collect();
-        let line = cluster_line(&bent, &s, &mut SplitMix64::new(1)).unwrap();
-        let err = analyse(&bent, None, &line, &s).unwrap_err();
+        let err = grasp(&bent, &s).unwrap_err();
         assert!(
             matches!(err, Reject::NotLineLike { .. } | Reject::TooWide { .. }),
             "{err}"

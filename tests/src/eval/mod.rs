@@ -160,19 +160,18 @@ impl Campaign {
     }
 
     fn one(&self, world: &World, controller: Controller) -> Result<TrialResult> {
-        let record = if self.logs {
-            let dir = trial_dir(&self.out, world.trial, &controller);
-            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let dir = self
+            .logs
+            .then(|| trial_dir(&self.out, world.trial, &controller));
+        if let Some(dir) = &dir {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
             let scenario = world
                 .scenario
                 .to_toml()
                 .context("writing the trial's scenario")?;
             std::fs::write(dir.join("scenario.toml"), scenario)?;
-            Some(dir.join("edge.mcap"))
-        } else {
-            None
-        };
-        trial::run(&self.setup, world, controller, record)
+        }
+        trial::run(&self.setup, world, controller, dir.as_deref())
             .with_context(|| format!("trial {} with {}", world.trial, controller.name()))
     }
 }

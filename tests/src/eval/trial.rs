@@ -6,7 +6,7 @@
 //! the trial's link event impairs. Nothing of the task is written twice: these
 //! are the deployed binaries' libraries, with the sockets taken out.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use common::fri::{MAX_DATAGRAM_LEN, MonitoringMessage};
@@ -26,6 +26,7 @@ use edge::summary::TaskSummary;
 use nalgebra::{Point3, Vector3};
 use serde::Serialize;
 use sim::config::SimConfig;
+use sim::output::RunLog;
 use sim::scenario::{PushClock, PushEvent, PushProfile};
 use sim::simulation::Simulation;
 use station::client::Client;
@@ -149,6 +150,9 @@ pub struct TrialResult {
     pub sticks_clear: Vec<bool>,
     pub perceptions: u32,
     pub reperceives: u32,
+    /// Per target set sent: how far its first grasp point is from the nearest
+    /// true one, m (the simulator's ground truth at the same moment).
+    pub vision_error_m: Vec<f64>,
     pub tasks: Vec<TaskSummary>,
     pub safety_trips: u32,
     /// Max over tasks.
@@ -184,7 +188,8 @@ const CLEAR_OF_WALL_M: f64 = 0.2;
 /// Requests the station's side has under way.
 #[derive(Debug, Clone, PartialEq)]
 enum Query {
-    Snapshot,
+    /// A view fused from this many frames.
+    Snapshot(u32),
     Command(Vec<u8>),
     Targets(Vec<u8>, String, u64),
     History(u64),
@@ -192,7 +197,9 @@ enum Query {
 
 /// The whole cell of one trial.
 struct Cell<'a> {
+    run_log: Option<RunLog>,
     world: &'a World,
+    tool: common::robot::ToolConfig,
     sim: Simulation,
     edge: Lockstep,
     service: LinkService,
@@ -204,6 +211,7 @@ struct Cell<'a> {
     next_request_id: u64,
     heartbeat_seq: u64,
     frame_index: u64,
+    vision_errors: Vec<f64>,
     log: Vec<String>,
     entered: Vec<FsmState>,
     safety_trips: u32,
@@ -213,13 +221,16 @@ struct Cell<'a> {
     next_heartbeat_ns: u64,
 }
 
-/// Runs `world` with `controller`; `record` writes the edge's flight log there.
+/// Runs `world` with `controller`; with `logs`, the edge's flight log
+/// (`edge.mcap`) and the simulator's run log (`run.jsonl`: the objects' poses at
+/// 20 Hz, the hand, grasps and releases) go into that folder.
 pub fn run(
     setup: &Setup,
     world: &World,
     controller: Controller,
-    record: Option<PathBuf>,
+    logs: Option<&Path>,
 ) -> Result<TrialResult> {
+    let record = logs.map(|dir| dir.join("edge.mcap"));
     let started = std::time::Instant::now();
     let edge_toml = controller.edge_toml(&setup.edge_toml)?;
     let config = EdgeConfig::parse(&edge_toml, Path::new("edge.toml"))?;
@@ -232,6 +243,9 @@ pub fn run(
         world.scenario.seed,
         setup.sim.fri.send_period_ms,
     )?;
+    let run_log = logs
+        .map(|dir| RunLog::create(dir, setup.sim.output.log_rate_hz, &sim))
+        .transpose()?;
     let edge = Lockstep::new(RunSettings {
         params: params.clone(),
         params_file: None,
@@ -257,7 +271,9 @@ pub fn run(
     let sequencer = Sequencer::new(setup.station.sequence, perceiver, false, &client);
     let l = &setup.station.link;
     let mut cell = Cell {
+        run_log,
         world,
+        tool: setup.robot.tool.clone(),
         sim,
         edge,
         service,
@@ -269,6 +285,7 @@ pub fn run(
         next_request_id: 1,
         heartbeat_seq: 0,
         frame_index: 0,
+        vision_errors: Vec::new(),
         log: Vec::new(),
         entered: Vec::new(),
         safety_trips: 0,
@@ -294,6 +311,9 @@ pub fn run(
             break true;
         }
     };
+    if let Some(log) = &mut cell.run_log {
+        log.flush()?;
+    }
     Ok(cell.finish(controller, timed_out, started.elapsed().as_secs_f64()))
 }
 
@@ -304,7 +324,10 @@ impl Cell<'_> {
         let answer = self.edge.receive(&tx[..len]);
         let graded = self.sim.lockstep_answer(answer);
         self.sim.finish_cycle(graded);
-        self.sim.drain_events().for_each(drop);
+        match &mut self.run_log {
+            Some(log) => log.after_cycle(&mut self.sim)?,
+            None => self.sim.drain_events().for_each(drop),
+        }
         let events: Vec<_> = self.edge.drain().collect();
         for (_, t_ns, event) in events {
             self.watch(t_ns, &event);
@@ -388,7 +411,7 @@ impl Cell<'_> {
         }
         if let Some(request) = self.sequencer.poll(now, &self.client) {
             let query = match request {
-                Request::Snapshot => Query::Snapshot,
+                Request::Snapshot { frames } => Query::Snapshot(frames),
                 Request::Command(kind) => {
                     let id = self.request_id();
                     self.client.begin_request(kind.word());
@@ -399,6 +422,9 @@ impl Cell<'_> {
                     }))
                 }
                 Request::Targets(set) => {
+                    if let Some(error) = self.vision_error(&set) {
+                        self.vision_errors.push(error);
+                    }
                     let id = self.request_id();
                     let (source, stamp) = (set.source.clone(), set.frame_stamp_ns);
                     Query::Targets(
@@ -427,6 +453,17 @@ impl Cell<'_> {
         }
     }
 
+    /// The first target's grasp point against the nearest true one.
+    fn vision_error(&self, set: &common::geometry::TargetSet) -> Option<f64> {
+        let first = set.targets.first()?;
+        let truth = self.sim.ground_truth(&self.tool).ok()?;
+        truth
+            .targets
+            .iter()
+            .map(|t| (Vector3::from(t.grasp.position) - Vector3::from(first.grasp.position)).norm())
+            .min_by(f64::total_cmp)
+    }
+
     fn request_id(&mut self) -> String {
         self.next_request_id += 1;
         format!("eval-{}-{}", self.world.trial, self.next_request_id)
@@ -439,10 +476,20 @@ impl Cell<'_> {
         }
         let controls = self.edge.controls().clone();
         let answer = match &query {
-            Query::Snapshot => {
-                self.frame_index += 1;
-                let frame = self.sim.render_frame(self.frame_index);
-                Ok(wire::encode(&self.camera.snapshot(&frame)))
+            Query::Snapshot(count) => {
+                // Successive frames of the still scene, fused as the edge fuses
+                // the frames it holds.
+                let frames: Vec<common::cloud::DepthFrame> = (0..*count)
+                    .map(|_| {
+                        self.frame_index += 1;
+                        self.sim.render_frame(self.frame_index)
+                    })
+                    .collect();
+                let frames: Vec<&common::cloud::DepthFrame> = frames.iter().collect();
+                self.camera
+                    .fuse(&frames)
+                    .map(|cloud| wire::encode(&cloud))
+                    .ok_or_else(|| "no camera frame".to_owned())
             }
             Query::Command(bytes) => self.service.request(Service::Command, bytes, &controls),
             Query::Targets(bytes, _, _) => self.service.request(Service::Targets, bytes, &controls),
@@ -464,7 +511,7 @@ impl Cell<'_> {
 
     fn deliver(&mut self, query: Query, answer: Result<Vec<u8>, String>, now: u64) {
         match query {
-            Query::Snapshot => {
+            Query::Snapshot(_) => {
                 let cloud = answer.and_then(|bytes| {
                     let cloud: ReducedCloud = wire::decode(&bytes).map_err(|e| e.to_string())?;
                     self.client
@@ -580,6 +627,7 @@ impl Cell<'_> {
             removed: self.sequencer.removed(),
             perceptions: self.sequencer.perceptions,
             reperceives: self.sequencer.reperceives_total,
+            vision_error_m: self.vision_errors,
             safety_trips: self.safety_trips,
             tracking_error_pick_m: max(|t| t.tracking_error_pick_max),
             peak_force_place_n: max(|t| t.peak_force_place),
