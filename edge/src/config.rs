@@ -203,6 +203,10 @@ pub struct AdjustConfig {
     /// Translational stiffness while searching, N/m: far below the law's lower
     /// bound, so a stick in a precarious pose is touched, not pushed over.
     pub stiffness: f64,
+    /// Translational stiffness in Reach, across the advance and between search
+    /// offsets, N/m: at the law's 100 N/m the joints' friction leaves the palm
+    /// centimetres from where it was sent.
+    pub approach_stiffness: f64,
     /// Contact: the external force changed by this much since the move began, N.
     pub contact_force: f64,
     /// Reach stops this far short of where the stick's surface should be, m.

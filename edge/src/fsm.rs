@@ -416,7 +416,7 @@ impl Fsm {
                 && !matches!(self.stage, Stage::PlaceTilt { .. }),
             hand_command: self.hand_command,
             stiffness: self.pending_stiffness.take(),
-            search_stiffness: matches!(self.stage, Stage::Adjust { .. }).then_some(self.k_search),
+            search_stiffness: self.search_stiffness(),
             field: std::mem::replace(&mut self.pending_field, FieldOp::Keep),
             soften_only: matches!(
                 self.stage,
@@ -424,6 +424,32 @@ impl Fsm {
             ),
             stiffen_only: matches!(self.stage, Stage::PlaceLower { .. }),
         }
+    }
+
+    /// The torque's K_c while reaching and searching. Reaching and moving
+    /// between search offsets, the approach stiffness, so the palm arrives where
+    /// the search is aimed; advancing, the search compliance on every base axis
+    /// the palm normal runs along, the approach stiffness across it.
+    fn search_stiffness(&self) -> Option<Vector6<f64>> {
+        let a = &self.cfg.adjust;
+        let mut k = self.k_search;
+        match self.stage {
+            Stage::ReachPreGrasp | Stage::ReachApproach => {
+                for i in 0..3 {
+                    k[i] = a.approach_stiffness;
+                }
+            }
+            Stage::Adjust { advancing, .. } => {
+                let n = self.grasp_pose().rotation * Vector3::z();
+                for i in 0..3 {
+                    if !advancing || n[i].abs() < ALONG_NORMAL {
+                        k[i] = a.approach_stiffness;
+                    }
+                }
+            }
+            _ => return None,
+        }
+        Some(k)
     }
 
     fn advance(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
@@ -1016,6 +1042,10 @@ impl SearchOffsets {
 
 /// K_c while searching: Adjust's stiffness on the translational axes, the
 /// default on the rotational ones.
+/// A base axis counts as along the palm normal when it carries this much of it
+/// (cos 60°).
+const ALONG_NORMAL: f64 = 0.5;
+
 fn search_stiffness(cfg: &FsmConfig, k_default: &Vector6<f64>) -> Vector6<f64> {
     let mut k = *k_default;
     for i in 0..3 {

@@ -2,6 +2,7 @@ pub mod approach;
 pub mod config;
 pub mod controller;
 pub mod cycle;
+pub mod event_text;
 pub mod expectancy;
 pub mod fri_loop;
 pub mod fsm;

@@ -162,6 +162,7 @@ pub const PARAMS: &[Param] = &[
     param!(fsm.reach.elbow_target_deg, "deg", 10.0, 115.0),
     param!(fsm.adjust.speed, "m/s", 0.001, 0.1),
     param!(fsm.adjust.stiffness, "N/m", 5.0, 5000.0),
+    param!(fsm.adjust.approach_stiffness, "N/m", 5.0, 5000.0),
     param!(fsm.adjust.contact_force, "N", 0.1, 50.0),
     param!(fsm.adjust.standoff, "m", 0.0, 0.2),
     param!(fsm.adjust.sigmas, "", 0.0, 10.0),

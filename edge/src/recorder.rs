@@ -271,17 +271,11 @@ pub fn cycle_input(m: &proto::CycleInput) -> Result<CycleInput, String> {
 }
 
 pub fn event_message(cycle: u64, t_ns: u64, event: &Event) -> proto::Event {
-    let detail = format!("{event:?}");
-    let kind = detail
-        .split([' ', '{', '('])
-        .next()
-        .unwrap_or_default()
-        .to_string();
     proto::Event {
         cycle,
         t_ns,
-        kind,
-        detail,
+        kind: event.kind().to_owned(),
+        detail: event.to_string(),
     }
 }
 

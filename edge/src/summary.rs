@@ -18,6 +18,7 @@ pub struct Observation {
     pub f_ext: [f64; 6],
     pub x_d: [f64; 3],
     pub x_a: [f64; 3],
+    pub q: [f64; 7],
 }
 
 impl From<&CycleRecord> for Observation {
@@ -29,6 +30,7 @@ impl From<&CycleRecord> for Observation {
             f_ext: r.f_ext,
             x_d: [r.x_d[0], r.x_d[1], r.x_d[2]],
             x_a: [r.x_a[0], r.x_a[1], r.x_a[2]],
+            q: r.q,
         }
     }
 }
@@ -105,6 +107,8 @@ pub struct TaskSummary {
     pub adjust_travel: Option<f64>,
     /// Largest |F_ext| in Adjust, N: how hard the touch search pressed.
     pub adjust_force: Option<f64>,
+    /// Per joint, the least distance to its position limit over the task, rad.
+    pub joint_clearance: Option<[f64; 7]>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -119,6 +123,8 @@ pub struct Summary {
     pub peak_force_place: Option<f64>,
     /// m.
     pub tracking_error_pick_max: Option<f64>,
+    /// Per joint, the least distance to its position limit over the run, rad.
+    pub joint_clearance: Option<[f64; 7]>,
     /// One entry per task the run started, in order.
     pub tasks: Vec<TaskSummary>,
     pub step_time_us: Percentiles,
@@ -139,6 +145,9 @@ pub struct SummaryBuilder {
     hold_k_range: Option<([f64; 6], [f64; 6])>,
     peak_force_place: Option<f64>,
     tracking_error_pick_max: Option<f64>,
+    /// The joints' position limits, rad; without them no clearance is kept.
+    position_limits: Option<[f64; 7]>,
+    joint_clearance: Option<[f64; 7]>,
     tasks: Vec<TaskSummary>,
     task: Option<TaskBuilder>,
 }
@@ -179,9 +188,21 @@ fn nominal(from: FsmState, to: FsmState) -> bool {
     )
 }
 
+/// Lowers each joint's clearance to what `q` leaves it.
+fn clearance_into(slot: &mut Option<[f64; 7]>, limits: &[f64; 7], q: &[f64; 7]) {
+    let now: [f64; 7] = std::array::from_fn(|i| limits[i] - q[i].abs());
+    let least = slot.get_or_insert(now);
+    for i in 0..7 {
+        least[i] = least[i].min(now[i]);
+    }
+}
+
 impl TaskBuilder {
-    fn observe(&mut self, o: &Observation) {
+    fn observe(&mut self, o: &Observation, limits: Option<&[f64; 7]>) {
         let f = &mut self.figures;
+        if let Some(limits) = limits {
+            clearance_into(&mut f.joint_clearance, limits, &o.q);
+        }
         if let Some((t_prev, state)) = self.last {
             *f.phase_s.entry(state.name().to_owned()).or_default() +=
                 o.t_ns.saturating_sub(t_prev) as f64 * 1e-9;
@@ -298,9 +319,18 @@ impl SummaryBuilder {
         }
     }
 
+    /// Keeps each joint's least distance to these limits, rad.
+    pub fn with_position_limits(mut self, limits: [f64; 7]) -> Self {
+        self.position_limits = Some(limits);
+        self
+    }
+
     pub fn observe(&mut self, o: &Observation) {
         if let Some(task) = &mut self.task {
-            task.observe(o);
+            task.observe(o, self.position_limits.as_ref());
+        }
+        if let Some(limits) = &self.position_limits {
+            clearance_into(&mut self.joint_clearance, limits, &o.q);
         }
         let t0 = *self.t0_ns.get_or_insert(o.t_ns);
         let t = o.t_ns.saturating_sub(t0) as f64 * 1e-9;
@@ -351,6 +381,7 @@ impl SummaryBuilder {
             k_change_hold,
             peak_force_place: self.peak_force_place,
             tracking_error_pick_max: self.tracking_error_pick_max,
+            joint_clearance: self.joint_clearance,
             tasks: self.tasks,
             step_time_us: Percentiles::micros(step_time),
             answer_latency_us: Percentiles::micros(answer_latency),
@@ -373,6 +404,7 @@ mod tests {
             f_ext: [0.0, 0.0, fz, 0.0, 0.0, 9.0],
             x_d: [0.5, 0.0, 0.3],
             x_a: [0.5, 0.0, 0.3 - err],
+            q: [0.0, 0.5, 0.0, -1.0, 0.0, 0.5, 0.0],
         }
     }
 
@@ -408,6 +440,43 @@ mod tests {
         assert_eq!(names, ["Reach", "Pick", "Hold", "PlaceDown", "Homing"]);
         assert_eq!(s.states[1].t_start, 0.001);
         assert_eq!(s.states[1].t_end, 0.002);
+    }
+
+    #[test]
+    fn joint_clearance_is_the_least_distance_to_each_limit() {
+        let limits = [2.967, 2.094, 2.967, 2.094, 2.967, 2.094, 3.054];
+        let mut b = SummaryBuilder::default().with_position_limits(limits);
+        let mut near = obs(0, FsmState::Reach, 100.0, 0.0, 0.0);
+        near.q[3] = -1.95;
+        near.q[6] = 3.0;
+        b.observe(&near);
+        b.observe(&obs(1, FsmState::Reach, 100.0, 0.0, 0.0));
+        let s = b.finish(
+            "done".into(),
+            &Histogram::new(),
+            &Histogram::new(),
+            None,
+            LoopCounters::default(),
+        );
+        let c = s.joint_clearance.expect("limits given");
+        assert!((c[3] - (2.094 - 1.95)).abs() < 1e-12, "{c:?}");
+        assert!((c[6] - 0.054).abs() < 1e-12, "{c:?}");
+        assert!((c[1] - (2.094 - 0.5)).abs() < 1e-12, "{c:?}");
+        assert!((c[0] - 2.967).abs() < 1e-12, "{c:?}");
+    }
+
+    #[test]
+    fn without_limits_no_clearance_is_claimed() {
+        let mut b = SummaryBuilder::default();
+        b.observe(&obs(0, FsmState::Reach, 100.0, 0.0, 0.0));
+        let s = b.finish(
+            "done".into(),
+            &Histogram::new(),
+            &Histogram::new(),
+            None,
+            LoopCounters::default(),
+        );
+        assert_eq!(s.joint_clearance, None);
     }
 
     fn change(b: &mut SummaryBuilder, t_ms: u64, from: FsmState, to: FsmState) {

@@ -128,6 +128,8 @@ fn smoke_lowers_confidence_before_accuracy() {
         .into_iter()
         .map(|y| stick(y, 0.02, 1.0, 0.25))
         .collect();
+    // Up to the campaign's densest smoke every frame must give an answer;
+    // beyond it a frame may fail, but say why.
     for density in [0.0, 0.3, 0.6, 1.0, 1.5, 2.0, 3.0] {
         for seed in 0..3 {
             let frame = render(
@@ -137,7 +139,14 @@ fn smoke_lowers_confidence_before_accuracy() {
                 100 + seed,
                 GRASP_HEIGHT,
             );
-            let Ok(out) = run(&frame) else { continue };
+            let out = match run(&frame) {
+                Ok(out) => out,
+                Err(e) => {
+                    assert!(density > 1.5, "σ {density}, seed {seed}: {e}");
+                    assert!(!e.to_string().is_empty());
+                    continue;
+                }
+            };
             for t in &out.targets {
                 let (e, _) = error_to_truth(t, &frame.truth).unwrap();
                 assert!(

@@ -115,12 +115,8 @@ fn flight_log(cycles: &[proto::Cycle], with_cycles: bool) -> Vec<u8> {
             let event = proto::Event {
                 cycle: c.cycle,
                 t_ns: c.t_ns,
-                kind: "StateChanged".into(),
-                detail: format!(
-                    "StateChanged {{ from: {}, to: {} }}",
-                    previous.unwrap_or_default(),
-                    c.state
-                ),
+                kind: "state".into(),
+                detail: format!("{} → {}", previous.unwrap_or_default(), c.state),
             };
             write(
                 &mut writer,

@@ -234,10 +234,7 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
          cut in Pick: LOST after {pick_lost_s:.2} s, UP {pick_up_s:.2} s after the return"
     );
     eprintln!("station link figures: {:#}", s["link"]);
-    // The task must get through Place Down and let go of the stick. Known open
-    // problem, not the link's: the final Homing can drive joint 7 into its
-    // position margin and trip its velocity limit (a compliant hold, outcome
-    // safety_stop) depending on where perception put the grasp.
+    // A cut the policy handles must not cost the task: it ends done.
     let reached: Vec<&str> = e["states"]
         .as_array()
         .map(|v| v.iter().filter_map(|st| st["name"].as_str()).collect())
@@ -247,11 +244,7 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
     if outcome != "done" {
         eprintln!("outcome {outcome} after {reached:?}");
     }
-    ensure!(
-        placed
-            && (outcome == "done" || outcome == "safety_stop" && reached.last() == Some(&"Idle")),
-        "edge: {e:#}"
-    );
+    ensure!(placed && outcome == "done", "edge: {e:#}");
     ensure!(s["outcome"].as_str() == Some(outcome), "station: {s:#}");
     ensure!(
         station_status.success() == (outcome == "done"),

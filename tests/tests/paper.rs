@@ -13,6 +13,12 @@ use system_tests::{PaperRun, binary, figure, fixed_stiffness_config, paper_run, 
 
 /// Lower bound of the translational stiffness in config/edge.toml, N/m.
 const K_MIN: f64 = 100.0;
+/// Fig. 5's K_z at the end of the 2 kg Pick, N/m, and the band around it.
+const KZ_PAPER_2KG: f64 = 1900.0;
+const KZ_BAND: f64 = 0.15;
+/// The scenario's push (15–20 N per axis) must swing |F_ext| by more than this
+/// inside Hold, N, for "K did not move" to mean anything.
+const HOLD_PUSH_SWING_N: f64 = 10.0;
 
 /// Runs share two cores: one at a time keeps answer timing representative.
 static ONE_RUN_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -109,16 +115,31 @@ fn both_paper_scenarios_complete_with_the_papers_figures() -> Result<()> {
         need(&heavy.summary, "kz_max_pick")?,
         need(&light.summary, "kz_max_pick")?,
     );
+    // Fig. 5: about 1900 N/m with 2 kg. The law gives K ∝ weight^(4/7) once
+    // loaded, so 0.7 kg lands near 1900 · 0.35^(4/7) ≈ 1040 N/m, not the
+    // paper's 1330: both are reported, the band holds the 2 kg figure.
+    ensure!(
+        (KZ_PAPER_2KG * (1.0 - KZ_BAND)..=KZ_PAPER_2KG * (1.0 + KZ_BAND)).contains(&kz_heavy),
+        "2 kg: K_z {kz_heavy:.0} N/m in Pick, the paper's {KZ_PAPER_2KG} ± {:.0} %",
+        KZ_BAND * 100.0
+    );
     ensure!(
         kz_heavy > kz_light && kz_light > 2.0 * K_MIN,
-        "the heavier stick must stiffen Pick more: {kz_heavy} vs {kz_light} N/m"
+        "the heavier stick must stiffen Pick more: {kz_heavy} vs {kz_light} N/m \
+         (paper: 1900 vs 1330)"
     );
     for (name, r) in [("2 kg", &heavy), ("0.7 kg", &light)] {
         let s = &r.summary;
         let hold = need(s, "k_change_hold")?;
+        let task = &s["tasks"][0];
+        let swing = task["force_swing_hold"].as_f64().unwrap_or(0.0);
+        ensure!(
+            swing > HOLD_PUSH_SWING_N,
+            "{name}: |F_ext| swung by {swing:.1} N in Hold: the push did not land there"
+        );
         ensure!(
             hold < 1e-6,
-            "{name}: K changed by {hold} N/m in Hold while pushed"
+            "{name}: K changed by {hold} N/m in Hold while pushed ({swing:.1} N of swing)"
         );
         let end = need(s, "kz_end_place")?;
         ensure!(

@@ -63,7 +63,7 @@ impl EventLog {
             Event::StateChanged { from, to, .. } => (from.name(), to.name()),
             _ => ("", ""),
         };
-        self.push(stamp_ns, kind(event), format!("{event:?}"), from, to);
+        self.push(stamp_ns, event.kind(), event.to_string(), from, to);
         let pushed = self.cache.back_mut().expect("just pushed");
         if let Event::TaskEnded { outcome, .. } = event {
             pushed.outcome = outcome.name().to_owned();
@@ -83,26 +83,6 @@ impl EventLog {
                 .collect(),
             oldest_seq: self.cache.front().map_or(self.next_seq, |e| e.seq),
         }
-    }
-}
-
-/// The machine-readable kind of a controller event.
-pub fn kind(event: &Event) -> &'static str {
-    match event {
-        Event::StateChanged { .. } => "state",
-        Event::SafetyTrip { .. } => "safety_trip",
-        Event::SafetyLimit { .. } => "safety_limit",
-        Event::Fault { .. } => "fault",
-        Event::TaskEnded { .. } => "task_ended",
-        Event::ReperceiveRequested { .. } => "reperceive",
-        Event::GraspConfirmed { .. } => "grasp_confirmed",
-        Event::ObjectLost { .. } => "object_lost",
-        Event::GroundContact { .. } => "ground_contact",
-        Event::CommandingChanged { .. } => "commanding",
-        Event::CommandIgnored { .. } => "command_ignored",
-        Event::TargetsAccepted { .. } => "targets_accepted",
-        Event::LinkChanged { .. } => "link",
-        Event::LinkPolicy { .. } => "link_policy",
     }
 }
 

@@ -175,7 +175,8 @@ impl Wiring {
         let sink = Sink::new(
             log_rx,
             recorder,
-            SummaryBuilder::default(),
+            SummaryBuilder::default()
+                .with_position_limits(settings.params.config().safety.position_limits),
             settings.params.config().clone(),
             events_tx,
         );

@@ -7,7 +7,7 @@ use super::log::proto;
 pub const PICK: &str = "Pick";
 
 /// Event kinds marked on the figures: what stopped or disturbed the controller.
-const MARKED_EVENTS: [&str; 2] = ["SafetyTrip", "Fault"];
+const MARKED_EVENTS: [&str; 2] = ["safety_trip", "fault"];
 
 #[derive(Debug, thiserror::Error)]
 pub enum SeriesError {
@@ -285,13 +285,13 @@ mod tests {
             ..Default::default()
         };
         let events = [
-            event("StateChanged", 5_003_000_000),
-            event("SafetyTrip", 5_008_000_000),
-            event("Fault", 5_009_500_000),
+            event("state", 5_003_000_000),
+            event("safety_trip", 5_008_000_000),
+            event("fault", 5_009_500_000),
         ];
         let marks = markers(&events, &cycles);
         assert_eq!(marks.len(), 2);
-        assert_eq!(marks[0].label, "SafetyTrip");
+        assert_eq!(marks[0].label, "safety_trip");
         assert!((marks[0].t - 0.008).abs() < 1e-12);
         assert!((marks[1].t - 0.0095).abs() < 1e-12);
     }

@@ -303,6 +303,35 @@ fn print_table(experiments: &[Experiment]) {
             println!("  {:<12} task {}: {}", e.name, i + 1, phases.join(", "));
         }
     }
+    let margin = edge::config::EdgeConfig::load(&config_dir().join("edge.toml"))
+        .map(|c| format!("{:.1}", c.safety.position_margin.to_degrees()))
+        .unwrap_or_else(|e| format!("unknown ({e})"));
+    println!(
+        "\nLeast distance of each joint to its position limit over the task (deg; the safety layer's margin is {margin}):"
+    );
+    for e in experiments {
+        for (i, t) in e.summary["tasks"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            let joints: Vec<String> = t["joint_clearance"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .enumerate()
+                .map(|(j, c)| {
+                    format!(
+                        "A{} {:.0}",
+                        j + 1,
+                        c.as_f64().unwrap_or(f64::NAN).to_degrees()
+                    )
+                })
+                .collect();
+            println!("  {:<12} task {}: {}", e.name, i + 1, joints.join(", "));
+        }
+    }
     println!("\nLink and camera (station side):");
     for e in experiments {
         let l = &e.station["link"];
