@@ -424,13 +424,7 @@ mod tests {
         for o in &run {
             b.observe(o);
         }
-        let s = b.finish(
-            "done".into(),
-            &Histogram::new(),
-            &Histogram::new(),
-            Some(0),
-            LoopCounters::default(),
-        );
+        let s = finish_counted(b, "done");
         assert_eq!(s.kz_max_pick, Some(1900.0));
         assert_eq!(s.kz_end_place, Some(100.0));
         assert_eq!(s.k_change_hold, Some(0.5));
@@ -451,13 +445,7 @@ mod tests {
         near.q[6] = 3.0;
         b.observe(&near);
         b.observe(&obs(1, FsmState::Reach, 100.0, 0.0, 0.0));
-        let s = b.finish(
-            "done".into(),
-            &Histogram::new(),
-            &Histogram::new(),
-            None,
-            LoopCounters::default(),
-        );
+        let s = finish(b, "done");
         let c = s.joint_clearance.expect("limits given");
         assert!((c[3] - (2.094 - 1.95)).abs() < 1e-12, "{c:?}");
         assert!((c[6] - 0.054).abs() < 1e-12, "{c:?}");
@@ -469,14 +457,30 @@ mod tests {
     fn without_limits_no_clearance_is_claimed() {
         let mut b = SummaryBuilder::default();
         b.observe(&obs(0, FsmState::Reach, 100.0, 0.0, 0.0));
-        let s = b.finish(
-            "done".into(),
+        let s = finish(b, "done");
+        assert_eq!(s.joint_clearance, None);
+    }
+
+    /// The summary of a run without loop figures.
+    fn finish(b: SummaryBuilder, outcome: &str) -> Summary {
+        b.finish(
+            outcome.into(),
             &Histogram::new(),
             &Histogram::new(),
             None,
             LoopCounters::default(),
-        );
-        assert_eq!(s.joint_clearance, None);
+        )
+    }
+
+    /// The same, with the allocation counter installed and at zero.
+    fn finish_counted(b: SummaryBuilder, outcome: &str) -> Summary {
+        b.finish(
+            outcome.into(),
+            &Histogram::new(),
+            &Histogram::new(),
+            Some(0),
+            LoopCounters::default(),
+        )
     }
 
     fn change(b: &mut SummaryBuilder, t_ms: u64, from: FsmState, to: FsmState) {
@@ -523,13 +527,7 @@ mod tests {
                 outcome: Outcome::ReachTimeout,
             },
         );
-        let s = b.finish(
-            "reach_timeout".into(),
-            &Histogram::new(),
-            &Histogram::new(),
-            None,
-            LoopCounters::default(),
-        );
+        let s = finish(b, "reach_timeout");
         assert_eq!(s.tasks.len(), 2);
         let (first, second) = (&s.tasks[0], &s.tasks[1]);
         assert_eq!(first.outcome.as_deref(), Some("done"));
@@ -550,13 +548,7 @@ mod tests {
     fn figures_of_phases_never_reached_are_absent() {
         let mut b = SummaryBuilder::default();
         b.observe(&obs(0, FsmState::Reach, 100.0, 0.0, 0.0));
-        let s = b.finish(
-            "reach timeout".into(),
-            &Histogram::new(),
-            &Histogram::new(),
-            None,
-            LoopCounters::default(),
-        );
+        let s = finish(b, "reach timeout");
         assert_eq!(s.kz_max_pick, None);
         assert_eq!(s.k_change_hold, None);
         assert_eq!(s.peak_force_place, None);

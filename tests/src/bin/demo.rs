@@ -286,12 +286,7 @@ fn print_table(experiments: &[Experiment]) {
     }
     println!("\nTime per phase (s):");
     for e in experiments {
-        for (i, t) in e.summary["tasks"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .enumerate()
-        {
+        for (i, t) in tasks(&e.summary) {
             let phases: Vec<String> = t["phase_s"]
                 .as_object()
                 .map(|m| {
@@ -310,12 +305,7 @@ fn print_table(experiments: &[Experiment]) {
         "\nLeast distance of each joint to its position limit over the task (deg; the safety layer's margin is {margin}):"
     );
     for e in experiments {
-        for (i, t) in e.summary["tasks"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .enumerate()
-        {
+        for (i, t) in tasks(&e.summary) {
             let joints: Vec<String> = t["joint_clearance"]
                 .as_array()
                 .into_iter()
@@ -352,4 +342,13 @@ fn print_table(experiments: &[Experiment]) {
             num(&c["ratio_to_raw"], 0),
         );
     }
+}
+
+/// The per-task summaries of one edge summary, numbered from 0.
+fn tasks(summary: &serde_json::Value) -> impl Iterator<Item = (usize, &serde_json::Value)> {
+    summary["tasks"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .enumerate()
 }
