@@ -303,6 +303,15 @@ pub struct UngraspConfig {
     pub timeout_s: f64,
     /// Back off along −z of the TCP after opening, m.
     pub retreat: f64,
+    /// While the hand opens after a placement, X_d follows where the stick
+    /// pushes the hand at up to this speed, m/s…
+    pub give_speed: f64,
+    /// …and this turn rate, rad/s…
+    pub give_angular_speed: f64,
+    /// …never farther than this from where the opening began, m…
+    pub give_reach: f64,
+    /// …nor turned more than this, rad.
+    pub give_angle: f64,
 }
 
 /// The last word before the torque leaves, independent of the task. Not remotely

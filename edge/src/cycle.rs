@@ -834,9 +834,9 @@ mod tests {
         }
     }
 
-    /// Holds X_d at the start pose under a 2 kg payload loaded over 0.5 s;
-    /// returns K_z after 4 s and the final sag.
-    fn hold_under_load(expected: bool, mass: f64) -> (f64, f64) {
+    /// Holds X_d at the start pose under a payload loaded over 0.5 s; returns
+    /// K_z once it has loaded (at [`LOADED_STEPS`]), K_z after 4 s and the sag then.
+    fn hold_under_load(expected: bool, mass: f64) -> (f64, f64, f64) {
         let cfg = sample();
         let model = model();
         let q0 = JointVector::from(cfg.fsm.homing.q);
@@ -858,7 +858,11 @@ mod tests {
         let dt = 0.001;
         let mut qd_est = JointVector::zeros();
         let mut q_prev = q0;
+        let mut k_loaded = 0.0;
         for i in 0..4000 {
+            if i == LOADED_STEPS {
+                k_loaded = tuner.stiffness()[2];
+            }
             let t = i as f64 * dt;
             let load = (t / 0.5).min(1.0) * mass * 9.81;
             let tau_ext = plant.payload_torque(&Vector6::new(0.0, 0.0, -load, 0.0, 0.0, 0.0));
@@ -890,30 +894,59 @@ mod tests {
             plant.advance(&cmd.tau, &tau_ext, dt);
         }
         let sag = x_d.translation.z - model.tcp_pose(&plant.q).translation.z;
-        (tuner.stiffness()[2], sag)
+        (k_loaded, tuner.stiffness()[2], sag)
+    }
+
+    /// The payload has loaded and the filtered force nearly settled (0.5 s ramp,
+    /// 2 Hz low-pass); later the held load's creeping filter output keeps
+    /// stiffening up to k_max.
+    const LOADED_STEPS: usize = 700;
+
+    /// K_z the law gives for the load of [`hold_under_load`] with the arm
+    /// taken as a static spring: the sag is the hanging weight over K_z, and
+    /// eqs. 4–7 run on the same load profile, with no arm, no dynamics.
+    fn law_under_load(mass: f64) -> f64 {
+        let cfg = sample();
+        let k0 = Vector6::new(100.0, 100.0, 100.0, 20.0, 20.0, 20.0);
+        let mut tuner = SelfTuner::new(&cfg.selftune, k0);
+        let dt = 0.001;
+        for i in 0..LOADED_STEPS {
+            let load = (i as f64 * dt / 0.5).min(1.0) * mass * 9.81;
+            tuner.observe(&Vector6::new(0.0, 0.0, -load, 0.0, 0.0, 0.0), dt);
+            let sag = load / tuner.stiffness()[2];
+            tuner.adapt(&Vector6::new(0.0, 0.0, sag, 0.0, 0.0, 0.0), dt, true);
+        }
+        tuner.stiffness()[2]
     }
 
     #[test]
     fn payload_raises_k_z_only_when_interaction_is_expected() {
-        let (k_on, sag_on) = hold_under_load(true, 2.0);
-        let (k_off, sag_off) = hold_under_load(false, 2.0);
+        let (k_on, _, sag_on) = hold_under_load(true, 2.0);
+        let (_, k_off, sag_off) = hold_under_load(false, 2.0);
         assert_eq!(k_off, 100.0, "K unchanged with I_e false");
         assert!(
             sag_off > 0.15,
             "compliant: 19.6 N on 100 N/m sags ~0.2 m, got {sag_off}"
         );
-        assert!(k_on > 500.0, "K_z rose to {k_on}");
+        // The arm's own dynamics and the operational-space estimate of the
+        // load move it little from what the law gives a static spring.
+        let k_law = law_under_load(2.0);
+        assert!(
+            (k_on - k_law).abs() < 0.1 * k_law && k_law < 0.9 * sample().selftune.translation.k_max,
+            "2 kg: K_z {k_on:.0} N/m on the arm, {k_law:.0} N/m from the law"
+        );
         assert!(
             sag_on < 0.5 * sag_off,
             "stiffer holds better: {sag_on} vs {sag_off}"
         );
-        let (k_light, _) = hold_under_load(true, 0.7);
+        let (k_light, _, _) = hold_under_load(true, 0.7);
         eprintln!(
             "K_z 2 kg {k_on:.0} N/m (sag {sag_on:.4} m, fixed {sag_off:.4} m), 0.7 kg {k_light:.0} N/m"
         );
+        let k_light_law = law_under_load(0.7);
         assert!(
-            k_light < k_on && k_light > 100.0,
-            "0.7 kg: {k_light}, 2 kg: {k_on}"
+            (k_light - k_light_law).abs() < 0.1 * k_light_law && k_light < k_on,
+            "0.7 kg: K_z {k_light:.0} N/m on the arm, {k_light_law:.0} N/m from the law; 2 kg {k_on:.0}"
         );
     }
 

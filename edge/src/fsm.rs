@@ -201,9 +201,21 @@ enum Stage {
     PlaceSettle {
         since: u64,
     },
-    UngraspOpen,
+    /// Opening the hand. With `give` (after a placement: the ground carries
+    /// the stick) X_d gives way where what the hand lets go of pushes it.
+    UngraspOpen {
+        give: Option<Give>,
+    },
     UngraspRetreat,
     SafeHold,
+}
+
+/// X_d following the hand while it opens: from where the opening began, as of
+/// the last cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Give {
+    from: Isometry3<f64>,
+    last_ns: u64,
 }
 
 impl Stage {
@@ -221,7 +233,7 @@ impl Stage {
             | Stage::PlaceLower { .. }
             | Stage::PlaceRelieve { .. }
             | Stage::PlaceSettle { .. } => FsmState::PlaceDown,
-            Stage::UngraspOpen | Stage::UngraspRetreat => FsmState::Ungrasp,
+            Stage::UngraspOpen { .. } | Stage::UngraspRetreat => FsmState::Ungrasp,
             Stage::SafeHold => FsmState::SafeHold,
         }
     }
@@ -644,10 +656,19 @@ impl Fsm {
             Stage::PlaceSettle { since: from } => {
                 if since(from) >= self.cfg.place_down.settle_s {
                     self.ending = None;
-                    self.enter_ungrasp(inp, events);
+                    self.enter_ungrasp(true, inp, events);
                 }
             }
-            Stage::UngraspOpen => {
+            Stage::UngraspOpen { give } => {
+                if let Some(g) = give {
+                    let dt = t.saturating_sub(g.last_ns) as f64 * 1e-9;
+                    let held = self.segment.sample(t).pose;
+                    let given = self.give_way(&held, inp.x_a, &g.from, dt);
+                    self.segment = PoseSegment::hold(given, t);
+                    self.stage = Stage::UngraspOpen {
+                        give: Some(Give { last_ns: t, ..g }),
+                    };
+                }
                 let open = inp.hand <= self.cfg.ungrasp.open_threshold;
                 let late = since(self.entered_ns) > self.cfg.ungrasp.timeout_s;
                 if open || late {
@@ -760,7 +781,10 @@ impl Fsm {
             return;
         }
         let t = inp.task_ns;
-        let start = self.segment.sample(t).pose;
+        // From where the palm is: the compliant advance may have left X_d ahead
+        // of it, against a surface too soft to reach the contact force, and the
+        // stiffer move across would then press the palm into it.
+        let start = self.touched_pose(inp);
         let end = self.standoff(attempt);
         let a = &self.cfg.adjust;
         let distance = (end.translation.vector - start.translation.vector).norm();
@@ -867,12 +891,62 @@ impl Fsm {
 
     /// X_d jumps to where the hand actually is: the spring no longer loads the
     /// hand against what it holds, so letting go releases no stored wrench.
-    fn enter_ungrasp(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
+    /// With `give`, X_d goes on following the hand while it opens
+    /// ([`Fsm::give_way`]).
+    fn enter_ungrasp(&mut self, give: bool, inp: &FsmInput, events: &mut impl EventSink) {
         let t = inp.task_ns;
         self.segment = PoseSegment::hold(*inp.x_a, t);
         self.hand_command = 0.0;
         self.pending_field = FieldOp::Release;
-        self.enter(Stage::UngraspOpen, t, inp.robot_ns, events);
+        let give = give.then_some(Give {
+            from: *inp.x_a,
+            last_ns: t,
+        });
+        self.enter(Stage::UngraspOpen { give }, t, inp.robot_ns, events);
+    }
+
+    /// X_d moved from `held` toward the hand's pose `x_a` at the give-way
+    /// speeds, never farther than the give-way reach from `from`: a stick that
+    /// leans on the opening hand pushes it without winding up a spring that
+    /// would snap the wrist back when the stick slips off; a stick that drags
+    /// the hand on is held once the reach is used up.
+    fn give_way(
+        &self,
+        held: &Isometry3<f64>,
+        x_a: &Isometry3<f64>,
+        from: &Isometry3<f64>,
+        dt: f64,
+    ) -> Isometry3<f64> {
+        let u = &self.cfg.ungrasp;
+        let toward = x_a.translation.vector - held.translation.vector;
+        let step = u.give_speed * dt;
+        let mut p = held.translation.vector
+            + if toward.norm() > step {
+                toward * (step / toward.norm())
+            } else {
+                toward
+            };
+        let off = p - from.translation.vector;
+        if off.norm() > u.give_reach {
+            p = from.translation.vector + off * (u.give_reach / off.norm());
+        }
+        let turn = held.rotation.angle_to(&x_a.rotation);
+        let max_turn = u.give_angular_speed * dt;
+        let mut r = if turn > max_turn {
+            held.rotation
+                .try_slerp(&x_a.rotation, max_turn / turn, 1e-9)
+                .unwrap_or(held.rotation)
+        } else {
+            x_a.rotation
+        };
+        let turned = from.rotation.angle_to(&r);
+        if turned > u.give_angle {
+            r = from
+                .rotation
+                .try_slerp(&r, u.give_angle / turned, 1e-9)
+                .unwrap_or(from.rotation);
+        }
+        Isometry3::from_parts(Translation3::from(p), r)
     }
 
     /// A failure with the hand empty: straight to Homing.
@@ -884,7 +958,7 @@ impl Fsm {
     /// A failure with the hand closed: open it first.
     fn fail_holding(&mut self, outcome: Outcome, inp: &FsmInput, events: &mut impl EventSink) {
         self.ending = Some(outcome);
-        self.enter_ungrasp(inp, events);
+        self.enter_ungrasp(false, inp, events);
     }
 
     /// The ground carries part of the stick: F_z rose since `baseline_z` by the
@@ -967,9 +1041,9 @@ impl Fsm {
         self.segment.elapsed_s(t) > self.segment.duration_s() + settle_s
     }
 
-    /// Where the hand met the stick: the TCP's position as measured (the
-    /// compliant X_d ran on ahead of it) with the approach's orientation. The
-    /// grasp closes there, without pressing on.
+    /// Where the hand is: the TCP's position as measured (the compliant X_d ran
+    /// on ahead of it) with the approach's orientation. At a contact the grasp
+    /// closes there, without pressing on.
     fn touched_pose(&self, inp: &FsmInput) -> Isometry3<f64> {
         Isometry3::from_parts(
             inp.x_a.translation,
@@ -1135,13 +1209,17 @@ mod tests {
         }
     }
 
-    /// The world the FSM sees: the TCP follows X_d unless `stuck`; the wall
-    /// pushes back once the TCP passes `contact_at` along the approach; a hand
-    /// that follows its command after 0.3 s; the payload weighs `weight` N while
-    /// held and lifted less than `ground_drop` below where it was picked.
+    /// The world the FSM sees: the TCP follows X_d unless `stuck`, as an
+    /// impedance of the stiffness the FSM asks for; the stick's surface lies
+    /// `contact_depth` past the expected grasp point along the approach and,
+    /// once touched, pushes the palm back as a spring of `stick_stiffness`, so
+    /// the arm lags X_d there; a hand that follows its command after 0.3 s; the
+    /// payload weighs `weight` N while held and lifted less than `ground_drop`
+    /// below where it was picked.
     struct World {
         stuck: bool,
         contact_depth: Option<f64>,
+        stick_stiffness: f64,
         closes: bool,
         weight: f64,
         drop_after_s: Option<f64>,
@@ -1155,6 +1233,7 @@ mod tests {
             World {
                 stuck: false,
                 contact_depth: Some(0.01),
+                stick_stiffness: 200.0,
                 closes: true,
                 weight: 19.6,
                 drop_after_s: None,
@@ -1169,6 +1248,10 @@ mod tests {
         events: Vec<Event>,
         outcome: Option<Outcome>,
         fsm: Fsm,
+        /// Largest |F_ext| the stick put on the palm in Adjust, N.
+        adjust_force_max: f64,
+        /// Farthest the palm pushed the stick's surface before the hand closed, m.
+        stick_pushed_max: f64,
     }
 
     fn run(world: World, max_s: f64) -> Run {
@@ -1181,6 +1264,8 @@ mod tests {
         let mut fsm = Fsm::new(&cfg, home, k, home, arm());
         let mut log = Log::default();
         let mut x_a = home;
+        let mut k_law = k;
+        let (mut adjust_force_max, mut stick_pushed_max) = (0.0f64, 0.0f64);
         let mut hand = 0.0;
         let mut hand_target_since = 0u64;
         let mut last_cmd = 0.0;
@@ -1206,8 +1291,8 @@ mod tests {
         );
         while (t as f64) * 1e-9 < max_s && fsm.is_running() {
             t += DT_NS;
-            if !world.stuck {
-                x_a = out.desired.pose;
+            if let Some(k) = out.stiffness {
+                k_law = k;
             }
             if out.hand_command != last_cmd {
                 last_cmd = out.hand_command;
@@ -1217,15 +1302,30 @@ mod tests {
                 hand = last_cmd;
             }
             let mut force = Vector6::zeros();
-            let depth = (x_a.translation.vector - grasp_tcp.translation.vector).dot(&approach);
-            if let Some(at) = world.contact_depth
-                && depth > at
-                && fsm.state() != FsmState::Pick
-                && hand < 0.5
-            {
-                force
-                    .fixed_rows_mut::<3>(0)
-                    .copy_from(&(-approach * 400.0 * (depth - at)));
+            if !world.stuck {
+                x_a = out.desired.pose;
+                let desired_depth =
+                    (x_a.translation.vector - grasp_tcp.translation.vector).dot(&approach);
+                if let Some(at) = world.contact_depth
+                    && desired_depth > at
+                    && fsm.state() != FsmState::Pick
+                    && hand < 0.5
+                {
+                    // K (X_d − X_a) = k_s·pen·a, pen = (X_a − surface)·a, solved
+                    // for the palm's penetration pen.
+                    let k_arm = out.search_stiffness.unwrap_or(k_law);
+                    let compliance: Vector3<f64> = Vector3::from_fn(|i, _| approach[i] / k_arm[i]);
+                    let ks = world.stick_stiffness;
+                    let pen = (desired_depth - at) / (1.0 + ks * compliance.dot(&approach));
+                    x_a.translation.vector -= compliance * ks * pen;
+                    force
+                        .fixed_rows_mut::<3>(0)
+                        .copy_from(&(-approach * ks * pen));
+                    stick_pushed_max = stick_pushed_max.max(pen);
+                    if fsm.state() == FsmState::Adjust {
+                        adjust_force_max = adjust_force_max.max(ks * pen);
+                    }
+                }
             }
             let held = hand > 0.5 && world.closes;
             if held && fsm.state() == FsmState::Pick && picked_z.is_none() {
@@ -1273,6 +1373,8 @@ mod tests {
             events: log.0,
             outcome: fsm.outcome(),
             fsm,
+            adjust_force_max,
+            stick_pushed_max,
         }
     }
 
@@ -1300,6 +1402,77 @@ mod tests {
                 .any(|e| matches!(e, Event::GroundContact { found: true, .. }))
         );
         assert!(r.fsm.target().is_none());
+    }
+
+    #[test]
+    fn the_touch_search_feels_a_compliant_stick_and_grasps_without_pushing_it() {
+        let contact = sample().fsm.adjust.contact_force;
+        // The target's σ is 1 cm: 4 cm past the expected surface lies beyond
+        // the search's travel, which ends there pressing less than the contact
+        // force; the search then moves on without pressing harder.
+        for (depth, ks, outcome) in [
+            (0.01, 200.0, Outcome::Done),
+            (0.025, 200.0, Outcome::Done),
+            (0.0, 1000.0, Outcome::Done),
+            (0.04, 200.0, Outcome::NoContact),
+        ] {
+            let r = run(
+                World {
+                    contact_depth: Some(depth),
+                    stick_stiffness: ks,
+                    ..World::default()
+                },
+                200.0,
+            );
+            assert_eq!(r.outcome, Some(outcome), "surface {depth} m, {ks} N/m");
+            // Detection at the contact force, then the hand closes where it is.
+            assert!(
+                r.adjust_force_max > 0.5 * contact && r.adjust_force_max < contact + 0.2,
+                "surface {depth} m, {ks} N/m: {:.2} N in Adjust",
+                r.adjust_force_max
+            );
+            assert!(
+                r.stick_pushed_max < 0.01,
+                "surface {depth} m: stick pushed {:.4} m before the grasp",
+                r.stick_pushed_max
+            );
+        }
+    }
+
+    #[test]
+    fn the_opening_hand_gives_way_at_bounded_speed_and_reach() {
+        let cfg = sample().fsm;
+        let u = cfg.ungrasp.clone();
+        let home = Isometry3::translation(0.5, 0.0, 0.5);
+        let fsm = Fsm::new(&cfg, home, Vector6::repeat(100.0), home, arm());
+        let pushed = Isometry3::from_parts(
+            Translation3::new(0.8, 0.0, 0.5),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 1.5),
+        );
+        let once = fsm.give_way(&home, &pushed, &home, 0.1);
+        let moved = (once.translation.vector - home.translation.vector).norm();
+        assert!(
+            (moved - u.give_speed * 0.1).abs() < 1e-12,
+            "{moved} m in 0.1 s"
+        );
+        let turned = home.rotation.angle_to(&once.rotation);
+        assert!(
+            (turned - u.give_angular_speed * 0.1).abs() < 1e-9,
+            "{turned} rad in 0.1 s"
+        );
+        let mut x_d = home;
+        for _ in 0..100 {
+            x_d = fsm.give_way(&x_d, &pushed, &home, 0.1);
+        }
+        let reach = (x_d.translation.vector - home.translation.vector).norm();
+        assert!((reach - u.give_reach).abs() < 1e-9, "held at {reach} m");
+        assert!((home.rotation.angle_to(&x_d.rotation) - u.give_angle).abs() < 1e-9);
+        let near = Isometry3::translation(0.501, 0.0, 0.5);
+        assert_eq!(
+            fsm.give_way(&home, &near, &home, 0.1),
+            near,
+            "a small push is followed"
+        );
     }
 
     #[test]

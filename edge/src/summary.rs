@@ -105,7 +105,8 @@ pub struct TaskSummary {
     pub max_force: Option<f64>,
     /// How far X_d advanced in Adjust, m.
     pub adjust_travel: Option<f64>,
-    /// Largest |F_ext| in Adjust, N: how hard the touch search pressed.
+    /// Largest change of F_ext (low-passed at 5 Hz) in Adjust from its value
+    /// when Adjust began, N: how hard the touch search pressed on what it found.
     pub adjust_force: Option<f64>,
     /// Per joint, the least distance to its position limit over the task, rad.
     pub joint_clearance: Option<[f64; 7]>,
@@ -165,7 +166,15 @@ struct TaskBuilder {
     place_since_ns: Option<u64>,
     hanging: (f64, u32),
     adjust_from: Option<[f64; 3]>,
+    /// F_ext when Adjust began and F_ext low-passed since: the search's contact
+    /// force is the change of the one from the other.
+    adjust_force_from: Option<([f64; 3], [f64; 3])>,
+    last_adjust_ns: Option<u64>,
 }
+
+/// Low-pass on F_ext for the Adjust contact force, Hz: the single-cycle
+/// estimate's noise (several N at the wrist) is not a force on the stick.
+const ADJUST_FORCE_FILTER_HZ: f64 = 5.0;
 
 /// The task FSM's successful arrows: any other transition is a failure arrow.
 fn nominal(from: FsmState, to: FsmState) -> bool {
@@ -210,6 +219,8 @@ impl TaskBuilder {
                 && o.state != FsmState::Adjust
                 && let Some(from) = self.adjust_from.take()
             {
+                self.adjust_force_from = None;
+                self.last_adjust_ns = None;
                 let travel = norm3(&std::array::from_fn::<f64, 3, _>(|i| o.x_d[i] - from[i]));
                 f.adjust_travel = Some(f.adjust_travel.unwrap_or(0.0) + travel);
             }
@@ -221,7 +232,19 @@ impl TaskBuilder {
         match o.state {
             FsmState::Adjust => {
                 self.adjust_from.get_or_insert(o.x_d);
-                max_into(&mut f.adjust_force, force);
+                let dt = self
+                    .last_adjust_ns
+                    .map_or(0.0, |t| o.t_ns.saturating_sub(t) as f64 * 1e-9);
+                self.last_adjust_ns = Some(o.t_ns);
+                let f3 = [o.f_ext[0], o.f_ext[1], o.f_ext[2]];
+                let (from, low) = self.adjust_force_from.get_or_insert((f3, f3));
+                let tau = 1.0 / (std::f64::consts::TAU * ADJUST_FORCE_FILTER_HZ);
+                let a = dt / (dt + tau);
+                for i in 0..3 {
+                    low[i] += (f3[i] - low[i]) * a;
+                }
+                let change: [f64; 3] = std::array::from_fn(|i| low[i] - from[i]);
+                max_into(&mut f.adjust_force, norm3(&change));
             }
             FsmState::Pick => {
                 max_into(&mut f.kz_max_pick, kz);

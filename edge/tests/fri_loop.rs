@@ -201,7 +201,12 @@ fn a_killed_edge_loses_at_most_the_last_second_of_its_log() {
 
     // What survived still replays exactly.
     let replay = edge::replay::replay(&bytes).expect("the truncated log replays");
-    assert!(replay.cycles > 0);
+    let inputs = back
+        .messages
+        .iter()
+        .filter(|m| m.topic == Topic::Input)
+        .count() as u64;
+    assert_eq!(replay.cycles, inputs, "every logged input is replayed");
     assert_eq!(replay.max_torque_difference, 0.0);
     assert_eq!(replay.state_mismatches, 0);
     let _ = std::fs::remove_dir_all(&dir);

@@ -66,14 +66,14 @@ fn smoke() {
     const SEEDS: u64 = 10;
     println!("Smoke: two sticks (r 0.02 m, 1.0 m), {SEEDS} frames per density");
     println!(
-        "density_1/m  return_share  targets/frame  confident/frame  mean_err_mm  max_err_mm  mean_conf  confident_and_>3cm_off"
+        "density_1/m  return_share  targets/frame  confident/frame  mean_err_mm  max_err_mm  mean_conf  confident_and_>3cm_off  failed_frames"
     );
     let sticks: Vec<_> = spread(2)
         .into_iter()
         .map(|y| stick(y, 0.02, 1.0, 0.25))
         .collect();
     for density in [0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0] {
-        let (mut targets, mut confident, mut bad) = (0usize, 0usize, 0usize);
+        let (mut targets, mut confident, mut bad, mut failed) = (0usize, 0usize, 0usize, 0usize);
         let (mut err_sum, mut err_max, mut conf_sum) = (0.0, 0.0f64, 0.0);
         for seed in 0..SEEDS {
             let frame = render(
@@ -83,7 +83,10 @@ fn smoke() {
                 2000 + seed,
                 GRASP_HEIGHT,
             );
-            let Ok(out) = run(&frame) else { continue };
+            let Ok(out) = run(&frame) else {
+                failed += 1;
+                continue;
+            };
             for t in &out.targets {
                 let (e, _) = error_to_truth(t, &frame.truth).unwrap_or((f64::INFINITY, 0.0));
                 targets += 1;
@@ -109,7 +112,7 @@ fn smoke() {
         // Round trip to the wall 0.75 m away.
         let share = (-2.0 * density * 0.75f64).exp();
         println!(
-            "{density:>11.2}  {share:>12.2}  {:>13.1}  {:>15.1}  {:>11.1}  {:>10.1}  {:>9.2}  {bad:>22}",
+            "{density:>11.2}  {share:>12.2}  {:>13.1}  {:>15.1}  {:>11.1}  {:>10.1}  {:>9.2}  {bad:>22}  {failed:>13}",
             per(targets),
             per(confident),
             mean(err_sum) * 1e3,

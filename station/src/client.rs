@@ -7,7 +7,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use common::monitor::{LinkMonitor, LinkState as MonitorState, MonitorConfig};
-use common::wire::{Ack, EdgeEvent, EdgeState, EventHistory};
+use common::wire::{Ack, EdgeEvent, EdgeState, EventHistory, NO_TARGETS_HELD};
 use serde::Serialize;
 
 use crate::view::{self, RecentEvent, Snapshot};
@@ -248,6 +248,8 @@ pub struct LostPeriod {
 /// The link figures of a run, as `station run --summary-json` writes them.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LinkFigures {
+    /// Heartbeat to its echo, less the time the echo waited on the edge for the
+    /// next state message: the link both ways plus each side's polling.
     pub rtt_p50_ms: Option<f64>,
     pub rtt_p99_ms: Option<f64>,
     pub state_messages: u64,
@@ -260,26 +262,56 @@ pub struct LinkFigures {
     pub undecodable: u64,
 }
 
-/// Bytes of the camera clouds received, against their raw depth frames.
+/// The camera clouds received (streamed and snapshot answers), their bytes
+/// against their raw depth frames, and the snapshot requests that failed.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct CameraFigures {
     pub frames: u64,
     pub bytes_per_frame: Option<f64>,
     /// Raw depth bytes over bytes on the wire, over all frames.
     pub ratio_to_raw: Option<f64>,
+    pub snapshots_failed: u64,
+    pub last_failure: Option<String>,
     #[serde(skip)]
     bytes: u64,
     #[serde(skip)]
     raw_bytes: u64,
+    /// Robot time of the newest cloud's frame.
+    #[serde(skip)]
+    newest_stamp_ns: Option<u64>,
 }
 
 impl CameraFigures {
-    pub fn on_cloud(&mut self, encoded_bytes: usize, source_frame_bytes: u64) {
+    pub fn on_cloud(&mut self, encoded_bytes: usize, source_frame_bytes: u64, stamp_ns: u64) {
         self.frames += 1;
         self.bytes += encoded_bytes as u64;
         self.raw_bytes += source_frame_bytes;
         self.bytes_per_frame = Some(self.bytes as f64 / self.frames as f64);
         self.ratio_to_raw = (self.bytes > 0).then(|| self.raw_bytes as f64 / self.bytes as f64);
+        self.newest_stamp_ns = self.newest_stamp_ns.max(Some(stamp_ns));
+    }
+
+    pub fn on_snapshot_failed(&mut self, error: &str) {
+        self.snapshots_failed += 1;
+        self.last_failure = Some(error.to_owned());
+    }
+
+    /// What is missing for the edge to hold targets, as far as the camera goes.
+    fn why_no_targets(&self) -> String {
+        match (self.frames, &self.last_failure) {
+            (0, None) => "no camera cloud has reached this station yet: check that the camera \
+                          runs and that the edge forwards it ([link.camera] in its config)"
+                .to_owned(),
+            (0, Some(e)) => format!(
+                "the edge has answered no camera snapshot ({} failed, the last: {e}): check \
+                 the camera on the edge",
+                self.snapshots_failed
+            ),
+            (n, _) => format!(
+                "{n} camera cloud(s) received, and perception found no stick in them: \
+                 the log says why each view gave nothing"
+            ),
+        }
     }
 }
 
@@ -387,14 +419,16 @@ impl Client {
             self.arrivals.pop_front();
         }
         // Each heartbeat is echoed by every state until the next one: only the
-        // first echo measures the round trip.
+        // first echo measures the round trip. The time the echo waited on the
+        // edge for its state message is the state period, not the link.
         if state.heartbeat_seq != self.last_echo_seq
             && state.heartbeat_sent_ns != 0
             && state.heartbeat_sent_ns <= now_ns
         {
             self.last_echo_seq = state.heartbeat_seq;
+            let echo_ns = now_ns - state.heartbeat_sent_ns;
             self.rtt_ms
-                .push((now_ns - state.heartbeat_sent_ns) as f64 / 1e6);
+                .push(echo_ns.saturating_sub(state.heartbeat_held_ns) as f64 / 1e6);
         }
         self.params_version = Some(state.params_version);
         self.events.on_reported(state.last_event_seq, now_ns);
@@ -560,7 +594,13 @@ impl Client {
     }
 
     pub fn finish_request(&mut self, word: &str, answer: &Result<Ack, String>) {
-        let text = ack_text(word, answer);
+        let mut text = ack_text(word, answer);
+        if let Ok(ack) = answer
+            && !ack.accepted
+            && ack.reason == NO_TARGETS_HELD
+        {
+            text = format!("{text}; {}", self.camera.why_no_targets());
+        }
         if self.pending.as_deref() == Some(word) {
             self.pending = None;
         }
@@ -595,6 +635,16 @@ impl Client {
             last_events: self.recent.clone(),
             pending: self.pending.clone(),
             last_ack: self.last_ack.clone(),
+            camera: view::Camera {
+                clouds: self.camera.frames,
+                newest_age_s: self
+                    .camera
+                    .newest_stamp_ns
+                    .zip(self.state.as_ref())
+                    .map(|(frame, s)| seconds(s.stamp_ns.saturating_sub(frame))),
+                snapshots_failed: self.camera.snapshots_failed,
+                last_failure: self.camera.last_failure.clone(),
+            },
             ..Snapshot::default()
         };
         if let Some((source, _)) = &self.targets {
@@ -798,6 +848,56 @@ mod tests {
     }
 
     #[test]
+    fn a_start_refused_for_want_of_targets_says_what_is_missing() {
+        let refused = Ok(Ack {
+            accepted: false,
+            reason: NO_TARGETS_HELD.into(),
+            ..Ack::default()
+        });
+        let mut c = Client::new("r1", monitor(), 0);
+        c.on_state(state(1), MS);
+        c.finish_request("start", &refused);
+        let ack = c.snapshot(MS).last_ack.unwrap();
+        assert!(
+            ack.starts_with("start refused: no targets held; no camera cloud has reached"),
+            "{ack}"
+        );
+        assert_eq!(c.snapshot(MS).camera.clouds, 0);
+
+        c.camera
+            .on_snapshot_failed("camera/snapshot: no answer within 2.0 s");
+        c.finish_request("start", &refused);
+        let ack = c.snapshot(MS).last_ack.unwrap();
+        assert!(
+            ack.contains("the edge has answered no camera snapshot (1 failed, the last: camera/snapshot: no answer"),
+            "{ack}"
+        );
+
+        c.camera.on_cloud(30_000, 614_400, 0);
+        c.finish_request("start", &refused);
+        let ack = c.snapshot(MS).last_ack.unwrap();
+        assert!(
+            ack.contains("1 camera cloud(s) received, and perception found no stick"),
+            "{ack}"
+        );
+        c.on_state(state(10), 10 * MS);
+        let camera = c.snapshot(10 * MS).camera;
+        assert_eq!((camera.clouds, camera.newest_age_s), (1, Some(0.01)));
+    }
+
+    #[test]
+    fn rtt_leaves_out_the_wait_for_the_next_state_on_the_edge() {
+        let mut c = Client::new("r1", monitor(), 0);
+        let mut s = state(1);
+        s.heartbeat_seq = 1;
+        s.heartbeat_sent_ns = 100 * MS;
+        // Echoed 9 ms after it was sent, 7.5 ms of which it sat on the edge.
+        s.heartbeat_held_ns = 7_500_000;
+        c.on_state(s, 109 * MS);
+        assert_eq!(c.link_figures(109 * MS).rtt_p50_ms, Some(1.5));
+    }
+
+    #[test]
     fn the_snapshot_carries_the_edge_state_and_the_station_link() {
         let mut c = Client::new("r1", monitor(), 0);
         assert_eq!(c.snapshot(0).link.state, view::LinkState::Lost);
@@ -897,8 +997,8 @@ mod tests {
     #[test]
     fn camera_figures_compare_with_the_raw_frame() {
         let mut f = CameraFigures::default();
-        f.on_cloud(1000, 614_400);
-        f.on_cloud(3000, 614_400);
+        f.on_cloud(1000, 614_400, 0);
+        f.on_cloud(3000, 614_400, 0);
         assert_eq!(f.bytes_per_frame, Some(2000.0));
         assert_eq!(f.ratio_to_raw, Some(307.2));
     }

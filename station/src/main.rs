@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use common::cli::CommonArgs;
 use common::robot::Handedness;
 use nalgebra::Isometry3;
+use station::ops::Designation;
 use station::perceive::{self, PerceiveOptions};
 use station::plot;
 use station::run::{self as live, RunOptions, StartMode};
@@ -26,7 +27,54 @@ enum Command {
     Params(ParamsArgs),
     Run(RunArgs),
     Perceive(PerceiveArgs),
+    Target(TargetArgs),
     Plot(PlotArgs),
+}
+
+/// Where the operator points at a stick the camera cannot make out (smoke, a
+/// bad calibration): takes a fused view from the edge's camera, sends the
+/// stick perception sees within the radius of the point, or else a target at
+/// the point whose uncertainty is the radius, which the edge's touch search
+/// verifies; with --start, starts the task (then `station run` supervises it).
+#[derive(Debug, clap::Args)]
+#[command(after_help = "\
+Examples:
+  station target --near 0.75,0.05,0.55                       # radius 5 cm
+  station target --near 0.75,0.05,0.55 --radius 0.08 --start && station run --once")]
+struct TargetArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+
+    #[command(flatten)]
+    near: NearArgs,
+
+    /// Camera frames the edge fuses into the view.
+    #[arg(long, value_name = "N", default_value_t = 15)]
+    frames: u32,
+
+    /// Start the task once the edge holds the target.
+    #[arg(long)]
+    start: bool,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+struct NearArgs {
+    /// A point on the stick, base frame, m (x,y,z).
+    #[arg(long, value_name = "x,y,z", value_parser = live::parse_point, allow_hyphen_values = true)]
+    near: Option<[f64; 3]>,
+
+    /// The stick lies within this distance of --near, m.
+    #[arg(long, value_name = "R", default_value_t = 0.05, requires = "near")]
+    radius: f64,
+}
+
+impl NearArgs {
+    fn designation(&self) -> anyhow::Result<Option<Designation>> {
+        self.near
+            .map(|p| Designation::new(p, self.radius))
+            .transpose()
+            .context("--near/--radius")
+    }
 }
 
 /// Connects to the edge, waits for one state message and prints what the
@@ -111,7 +159,8 @@ Examples:
   station run                                         # live view; s starts, p/r/a pause, resume, abort
   station run --auto-start --once --record run.mcap --summary-json summary.json
   station run --confirm > log.txt                     # Enter on stdin starts the task
-  station run --auto-start --once --timeout-s 300 --connect tcp/10.0.0.2:7447")]
+  station run --auto-start --once --timeout-s 300 --connect tcp/10.0.0.2:7447
+  station run --auto-start --near 0.75,0.05,0.55 --radius 0.06   # the operator points at the stick")]
 struct RunArgs {
     #[command(flatten)]
     common: CommonArgs,
@@ -139,6 +188,10 @@ struct RunArgs {
     /// Give up (exit 1) after this long, s.
     #[arg(long, value_name = "S")]
     timeout_s: Option<f64>,
+
+    /// The first stick is where the operator points (see `station target`).
+    #[command(flatten)]
+    near: NearArgs,
 }
 
 /// Finds stick-like debris in front of a wall in one depth cloud and prints the
@@ -216,6 +269,7 @@ fn main() -> anyhow::Result<ExitCode> {
         Command::Params(args) => params(&args),
         Command::Run(args) => run(&args),
         Command::Perceive(args) => perceive(&args).map(|()| ExitCode::SUCCESS),
+        Command::Target(args) => target(&args),
         Command::Plot(args) => {
             let report = plot::plot(&args.log, &args.out).context("station plot failed")?;
             print!("{}", plot::describe(&report));
@@ -287,6 +341,7 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
             .map(|s| seconds(s, "--timeout-s"))
             .transpose()?,
         tui: view::is_terminal(),
+        designation: args.near.designation()?,
     };
     let summary = live::run(&args.common, &opts).context("station run failed")?;
     if summary.timed_out {
@@ -295,6 +350,27 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     }
     Ok(if args.once {
         ExitCode::from(summary.exit_code())
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn target(args: &TargetArgs) -> anyhow::Result<ExitCode> {
+    let Some(designation) = args.near.designation()? else {
+        anyhow::bail!("station target needs --near x,y,z");
+    };
+    let sent = live::designate(&args.common, &designation, args.frames, args.start)
+        .context("station target failed")?;
+    println!("{}", sent.line);
+    let answers =
+        std::iter::once(("targets", &sent.targets)).chain(sent.start.iter().map(|a| ("start", a)));
+    let mut refused = false;
+    for (word, ack) in answers {
+        println!("{}", station::client::ack_text(word, &Ok(ack.clone())));
+        refused |= !ack.accepted;
+    }
+    Ok(if refused {
+        ExitCode::from(REFUSED)
     } else {
         ExitCode::SUCCESS
     })

@@ -17,7 +17,7 @@ use serde::Serialize;
 
 use crate::client::{CameraFigures, LinkFigures};
 use crate::config::StationConfig;
-use crate::ops::{Perceiver, Request, Sequencer};
+use crate::ops::{Designation, Perceiver, Request, Sequencer};
 use crate::perception::Hand;
 use crate::session::{Edge, Options, RequestError, SessionError, lock};
 use crate::view::{self, Action, Snapshot};
@@ -113,6 +113,66 @@ pub fn params_set(
     let ack = edge.params(set.to_vec(), if_version)?;
     edge.close()?;
     Ok(ack)
+}
+
+/// What `station target` sent and how the edge answered.
+#[derive(Debug, Clone)]
+pub struct Designated {
+    /// Which target was sent and why (perception's stick or a hypothesis).
+    pub line: String,
+    pub targets: Ack,
+    /// The answer to START, when asked to start.
+    pub start: Option<Ack>,
+}
+
+/// `station target --near`: a fused view from the edge's camera, the target
+/// the designation gives on it, sent to the edge; with `start`, the task
+/// started on it (a `station run` then attaches and supervises it).
+pub fn designate(
+    common: &CommonArgs,
+    designation: &Designation,
+    frames: u32,
+    start: bool,
+) -> Result<Designated, RunError> {
+    let cfg = load_config(common)?;
+    let hand = Hand::from(&RobotConfig::load(&cfg.robot)?.tool);
+    let edge = Edge::connect(common, cfg.link, &Options::default())?;
+    wait_for_edge(&edge, cfg.link.request_timeout());
+    let perceiver = Perceiver {
+        config: cfg.perception.clone(),
+        camera: cfg.camera.isometry(),
+        hand,
+        grasp_height: cfg.grasp_height,
+    };
+    let cloud = edge.camera_snapshot(frames)?;
+    let view = perceiver.perceive(&cloud);
+    let (set, mut line) = designation.target_set(cloud.stamp_ns, view.as_ref().ok());
+    if let Err(e) = &view {
+        line.push_str(&format!(" (perception: {e})"));
+    }
+    let targets = edge.send_targets(&set)?;
+    let start = if start && targets.accepted {
+        Some(edge.command(TaskCommandKind::Start)?)
+    } else {
+        None
+    };
+    edge.close()?;
+    Ok(Designated {
+        line,
+        targets,
+        start,
+    })
+}
+
+/// `x,y,z` in metres, as `--near` takes it.
+pub fn parse_point(text: &str) -> Result<[f64; 3], String> {
+    let values: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{text:?}: {e}; expected x,y,z in metres"))?;
+    <[f64; 3]>::try_from(values)
+        .map_err(|v| format!("{text:?}: {} values; expected x,y,z in metres", v.len()))
 }
 
 /// `KEY=VALUE` of `station params set`: a number, or the word of a choice
@@ -251,6 +311,8 @@ pub struct RunOptions {
     pub timeout: Option<Duration>,
     /// The live view; plain lines otherwise.
     pub tui: bool,
+    /// The operator's pointing for the first stick.
+    pub designation: Option<Designation>,
 }
 
 /// What `station run --summary-json` writes.
@@ -263,6 +325,9 @@ pub struct Summary {
     pub reason: Option<String>,
     /// Sticks removed (tasks that ended done).
     pub removed: u32,
+    /// The edge was already running a task when this station came, and the
+    /// station supervised it (a restarted station).
+    pub attached: bool,
     pub timed_out: bool,
     /// Frames that gave targets.
     pub perceptions: u32,
@@ -325,12 +390,15 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
         hand,
         grasp_height: cfg.grasp_height,
     };
-    let sequencer = Sequencer::new(
+    let mut sequencer = Sequencer::new(
         cfg.sequence,
         perceiver,
         opts.start != StartMode::Auto,
         &edge.client(),
     );
+    if let Some(d) = opts.designation {
+        sequencer.designate(d);
+    }
     let shared = Arc::new(Shared {
         edge,
         sequencer: Mutex::new(sequencer),
@@ -456,6 +524,7 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
                 crate::ops::Verdict::Clear { .. } => None,
             }),
             removed: sequencer.removed(),
+            attached: sequencer.attached(),
             timed_out: timed_out_flag,
             perceptions: sequencer.perceptions,
             reperceives: sequencer.reperceives_total,

@@ -615,15 +615,27 @@ impl Edge {
     pub fn camera_snapshot(&self, frames: u32) -> Result<ReducedCloud, RequestError> {
         let key = keys::camera_snapshot(&self.robot);
         let selector = format!("{key}?frames={frames}");
-        let bytes = self.requester().raw(&selector, None, Priority::DataHigh)?;
-        let cloud: ReducedCloud =
-            wire::decode(&bytes).map_err(|source| RequestError::Undecodable {
-                key: key.clone(),
-                source,
-            })?;
+        let answer = self
+            .requester()
+            .raw(&selector, None, Priority::DataHigh)
+            .and_then(|bytes| {
+                let cloud: ReducedCloud =
+                    wire::decode(&bytes).map_err(|source| RequestError::Undecodable {
+                        key: key.clone(),
+                        source,
+                    })?;
+                Ok((bytes, cloud))
+            });
+        let (bytes, cloud) = match answer {
+            Ok(answer) => answer,
+            Err(e) => {
+                self.client().camera.on_snapshot_failed(&e.to_string());
+                return Err(e);
+            }
+        };
         self.client()
             .camera
-            .on_cloud(bytes.len(), cloud.source_frame_bytes);
+            .on_cloud(bytes.len(), cloud.source_frame_bytes, cloud.stamp_ns);
         self.record_raw(SNAPSHOT_TOPIC, "ReducedCloud", cloud.stamp_ns, &bytes);
         if let Some(record) = &self.shared.record {
             record.job(RecordJob::Cloud(Box::new(cloud.clone())));
@@ -826,7 +838,7 @@ fn on_cloud(shared: &Shared, bytes: &[u8], topic: &'static str) {
     shared
         .client()
         .camera
-        .on_cloud(bytes.len(), cloud.source_frame_bytes);
+        .on_cloud(bytes.len(), cloud.source_frame_bytes, cloud.stamp_ns);
     if let Some(record) = &shared.record {
         record.raw(topic, "ReducedCloud", cloud.stamp_ns, bytes.to_vec());
         record.job(RecordJob::Cloud(Box::new(cloud)));

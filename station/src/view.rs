@@ -72,6 +72,8 @@ pub struct Snapshot {
     pub link: Link,
     pub recorder: Recorder,
     pub targets: Targets,
+    #[serde(default)]
+    pub camera: Camera,
     pub params_version: Option<u64>,
     /// Oldest first, at most [`MAX_EVENTS`].
     pub last_events: Vec<RecentEvent>,
@@ -139,6 +141,17 @@ pub struct Recorder {
     pub messages: u64,
     pub bytes: u64,
     pub error: Option<String>,
+}
+
+/// What the station has had from the camera, through the edge.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Camera {
+    /// Clouds received: streamed ones and snapshot answers.
+    pub clouds: u64,
+    /// Robot seconds since the newest cloud's frame; None before the first.
+    pub newest_age_s: Option<f64>,
+    pub snapshots_failed: u64,
+    pub last_failure: Option<String>,
 }
 
 /// The grasp targets the edge works from.
@@ -422,6 +435,12 @@ fn render_recorder(frame: &mut Frame, area: Rect, snap: &Snapshot) {
         "targets  {}",
         targets_text(&snap.targets)
     )));
+    let camera = Line::from(format!("camera   {}", camera_text(&snap.camera)));
+    lines.push(if snap.camera.clouds == 0 {
+        camera.style(Style::new().fg(Color::Yellow))
+    } else {
+        camera
+    });
     lines.push(Line::from(format!(
         "params   {}",
         params_text(snap.params_version)
@@ -501,6 +520,7 @@ pub fn plain_line(snap: &Snapshot) -> String {
             None => "off".to_string(),
         },
     );
+    line.push_str(&format!(" cam={}", snap.camera.clouds));
     let extras = [
         ("outcome", &snap.outcome),
         ("safety", &snap.safety),
@@ -579,6 +599,7 @@ pub fn status_text(snap: &Snapshot) -> String {
         field("rec error", err.clone());
     }
     field("targets", targets_text(&snap.targets));
+    field("camera", camera_text(&snap.camera));
     field("params", params_text(snap.params_version));
     field(
         "pending",
@@ -618,6 +639,21 @@ fn targets_text(t: &Targets) -> String {
         Some(age) => format!("{} from {source}, {age:.1} s old", t.count),
         None => format!("{} from {source}", t.count),
     }
+}
+
+fn camera_text(c: &Camera) -> String {
+    let mut text = match c.newest_age_s {
+        _ if c.clouds == 0 => "no cloud received".to_string(),
+        Some(age) => format!("{} clouds, newest frame {age:.1} s old", c.clouds),
+        None => format!("{} clouds", c.clouds),
+    };
+    if let Some(e) = &c.last_failure {
+        text.push_str(&format!(
+            "; {} snapshot(s) failed, the last: {e}",
+            c.snapshots_failed
+        ));
+    }
+    text
 }
 
 fn params_text(version: Option<u64>) -> String {
@@ -741,6 +777,12 @@ mod tests {
                 count: 3,
                 source: "perception".to_string(),
                 age_s: Some(4.25),
+            },
+            camera: Camera {
+                clouds: 4,
+                newest_age_s: Some(4.25),
+                snapshots_failed: 0,
+                last_failure: None,
             },
             params_version: Some(7),
             last_events: Vec::new(),
@@ -934,7 +976,7 @@ mod tests {
         assert_eq!(
             plain_line(&picking()),
             "t=12.345s Pick Im=1 If=1 Ie=1 K=[100 100 1848 20 20 20] F=[0.5 -1.2 12.0 0.0 0.1 -0.1] \
-             link=UP rtt=1.2ms loss=0.0% heard=0.02s rec=1234 msgs"
+             link=UP rtt=1.2ms loss=0.0% heard=0.02s rec=1234 msgs cam=4"
         );
     }
 
@@ -949,7 +991,7 @@ mod tests {
         assert!(!line.contains('\n'));
         assert!(
             line.ends_with(
-                "link=LOST rtt=- loss=0.0% heard=never rec=off outcome=Success pending=abort"
+                "link=LOST rtt=- loss=0.0% heard=never rec=off cam=4 outcome=Success pending=abort"
             ),
             "{line}"
         );
@@ -968,6 +1010,7 @@ mod tests {
             "link       UP, rtt 1.2 ms, loss 0.0 %, heard 0.02 s ago, state 100 Hz\n",
             "recorder   run.mcap: 1234 msgs, 1.5 MiB\n",
             "targets    3 from perception, 4.2 s old\n",
+            "camera     4 clouds, newest frame 4.2 s old\n",
             "params     v7\n",
             "events\n     10.000 s  Approach -> Pick\n",
         ] {

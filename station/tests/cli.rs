@@ -100,4 +100,27 @@ fn unreadable_or_absurd_input_fails_with_a_named_problem() {
     let bad_pose = station(&["perceive", "--cloud", "x.ply", "--camera-pose", "1,2,3"]);
     assert!(!bad_pose.status.success());
     assert!(String::from_utf8_lossy(&bad_pose.stderr).contains("expected 7"));
+
+    // A designation is checked before anything connects.
+    for (args, needle) in [
+        (
+            vec!["target", "--near", "0.7,0.1"],
+            "2 values; expected x,y,z in metres",
+        ),
+        (
+            vec!["target", "--near", "0.7,a,0.5"],
+            "expected x,y,z in metres",
+        ),
+        (
+            vec!["target", "--near", "0.7,0,0.5", "--radius", "0.3"],
+            "radius 0.300 m is outside 0.01..0.09 m",
+        ),
+        (vec!["target"], "station target needs --near x,y,z"),
+        (vec!["run", "--radius", "0.05"], "--near"),
+    ] {
+        let out = station(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} must fail");
+        assert!(stderr.contains(needle), "{args:?}: {stderr}");
+    }
 }

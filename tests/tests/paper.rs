@@ -46,6 +46,40 @@ fn need(summary: &Value, key: &str) -> Result<f64> {
 }
 
 /// `edge replay` of the run's log must reproduce every torque exactly.
+/// Fig. 5's shape from the flight log: within a state, K_z rises only on
+/// cycles with I_e (the law is gated by it), and it does rise in Pick.
+/// Reach and Adjust set their own search stiffness; state entries set K_c.
+fn ensure_k_rises_only_with_ie(name: &str, run: &PaperRun) -> Result<()> {
+    use edge::recorder::{Topic, proto};
+    use prost::Message as _;
+    let bytes = std::fs::read(&run.log).context("reading the flight log")?;
+    let log = edge::recorder::read_messages(&bytes).context("opening the flight log")?;
+    let mut last: Option<proto::Cycle> = None;
+    let (mut rises, mut rises_without_ie) = (0u64, Vec::new());
+    for m in log.messages.iter().filter(|m| m.topic == Topic::Cycle) {
+        let c = proto::Cycle::decode(&m.data[..]).context("a cycle decodes")?;
+        if let Some(p) = &last
+            && p.state == c.state
+            && !matches!(c.state.as_str(), "Reach" | "Adjust")
+            && c.k_diag[2] > p.k_diag[2]
+        {
+            if c.i_e {
+                rises += 1;
+            } else {
+                rises_without_ie.push((c.t_ns as f64 * 1e-9, c.state.clone()));
+            }
+        }
+        last = Some(c);
+    }
+    ensure!(
+        rises_without_ie.is_empty(),
+        "{name}: K_z rose without I_e at {:?}",
+        &rises_without_ie[..rises_without_ie.len().min(5)]
+    );
+    ensure!(rises > 100, "{name}: K_z rose on only {rises} cycles");
+    Ok(())
+}
+
 fn ensure_replays_exactly(run: &PaperRun) -> Result<()> {
     let out = Command::new(binary("edge")?)
         .arg("replay")
@@ -154,6 +188,9 @@ fn both_paper_scenarios_complete_with_the_papers_figures() -> Result<()> {
             s["counters"]["dropped_records"].as_u64() == Some(0),
             "{name}: the recorder dropped records: {s:#}"
         );
+    }
+    for (name, r) in [("2 kg", &heavy), ("0.7 kg", &light)] {
+        ensure_k_rises_only_with_ie(name, r)?;
     }
     ensure_replays_exactly(&heavy)?;
     ensure_python_reads(&heavy)?;

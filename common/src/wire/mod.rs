@@ -49,6 +49,10 @@ pub const FILE_DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "
 /// earlier START went unanswered reads it as "that START arrived".
 pub const TASK_RUNNING: &str = "a task is running";
 
+/// The reason of an [`Ack`] refusing a START because the edge holds no target:
+/// the station then says what is missing.
+pub const NO_TARGETS_HELD: &str = "no targets held";
+
 use thiserror::Error;
 
 use crate::geometry::GeometryError;

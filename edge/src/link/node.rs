@@ -276,7 +276,8 @@ impl MainThread {
     }
 
     fn publish_state(&mut self) {
-        let Some(bytes) = self.service.state(&self.controls.status()) else {
+        let now = self.now_ns();
+        let Some(bytes) = self.service.state(&self.controls.status(), now) else {
             return;
         };
         if self.state_pub.put(bytes).wait().is_ok() {

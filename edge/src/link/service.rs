@@ -11,8 +11,8 @@ use std::collections::{HashMap, VecDeque};
 use common::geometry::TargetSet;
 use common::monitor::{LinkMonitor, LinkState};
 use common::wire::{
-    self, Ack, CommandRequest, EdgeState, Heartbeat, ParamInfo, ParamProblem, ParamsRequest,
-    TASK_RUNNING, TargetsRequest, TaskCommandKind, WireMessage,
+    self, Ack, CommandRequest, EdgeState, Heartbeat, NO_TARGETS_HELD, ParamInfo, ParamProblem,
+    ParamsRequest, TASK_RUNNING, TargetsRequest, TaskCommandKind, WireMessage,
 };
 
 use super::config::LinkConfig;
@@ -42,7 +42,9 @@ pub struct LinkService {
     persist: Option<Persist>,
     log: EventLog,
     monitor: LinkMonitor,
-    heartbeat_echo: (u64, u64),
+    /// The newest heartbeat: its seq, the station's send time and when it
+    /// arrived here (the service's clock).
+    heartbeat_echo: (u64, u64, u64),
     last_trip: String,
     answers: HashMap<String, Ack>,
     answer_order: VecDeque<String>,
@@ -62,7 +64,7 @@ impl LinkService {
             monitor: LinkMonitor::new(link.heartbeat, now_ns),
             params,
             persist,
-            heartbeat_echo: (0, 0),
+            heartbeat_echo: (0, 0, 0),
             last_trip: String::new(),
             answers: HashMap::new(),
             answer_order: VecDeque::new(),
@@ -90,7 +92,7 @@ impl LinkService {
         match wire::decode::<Heartbeat>(payload) {
             Ok(hb) => {
                 self.monitor.heard(now_ns);
-                self.heartbeat_echo = (hb.seq, hb.sent_ns);
+                self.heartbeat_echo = (hb.seq, hb.sent_ns, now_ns);
             }
             Err(_) => self.malformed += 1,
         }
@@ -144,9 +146,10 @@ impl LinkService {
         wire::encode(&self.log.history(after_seq))
     }
 
-    /// The state message of `status`, encoded; `None` before the first cycle
-    /// (the record holds zero quaternions: nothing to say yet).
-    pub fn state(&self, status: &Status) -> Option<Vec<u8>> {
+    /// The state message of `status`, encoded at `now_ns` (the clock of
+    /// [`LinkService::heartbeat`]); `None` before the first cycle (the record
+    /// holds zero quaternions: nothing to say yet).
+    pub fn state(&self, status: &Status, now_ns: u64) -> Option<Vec<u8>> {
         let r = &status.record;
         let pose = |x: &[f64; 7]| common::wire::Pose {
             position: Some([x[0], x[1], x[2]].into()),
@@ -178,6 +181,7 @@ impl LinkService {
             params_version: self.params.version(),
             heartbeat_seq: self.heartbeat_echo.0,
             heartbeat_sent_ns: self.heartbeat_echo.1,
+            heartbeat_held_ns: now_ns.saturating_sub(self.heartbeat_echo.2),
             last_event_seq: self.log.last_seq(),
             targets: u32::from(status.targets),
             late_answers: status.counters.late_answers,
@@ -253,7 +257,7 @@ impl LinkService {
             // Targets acked a moment ago may not have reached the RT thread yet
             // (it takes them at its next cycle, before the start).
             TaskCommandKind::Start if status.targets == 0 && !self.targets_sent => {
-                (None, Some("no targets held"))
+                (None, Some(NO_TARGETS_HELD))
             }
             TaskCommandKind::Start => (Some(TaskCommand::Start), None),
             TaskCommandKind::Pause if !running => (None, Some("no task is running")),

@@ -2,6 +2,8 @@
 //! scene stick by stick. Its shells are `station run` (over Zenoh) and the
 //! evaluation's in-process lockstep.
 
+pub mod designation;
 pub mod sequencer;
 
-pub use sequencer::{Perceiver, Request, SequenceConfig, Sequencer, Verdict};
+pub use designation::{Designation, DesignationError};
+pub use sequencer::{Perceiver, Request, SequenceConfig, Sequencer, Verdict, View};

@@ -17,6 +17,7 @@ use common::wire::{Ack, ReducedCloud, TASK_RUNNING, TaskCommandKind};
 use nalgebra::{Isometry3, Point3};
 use serde::Deserialize;
 
+use super::Designation;
 use crate::client::Client;
 use crate::perception::{
     self, Cloud, FrozenClock, GraspHeight, Hand, Perception, PerceptionConfig, PerceptionError,
@@ -312,6 +313,12 @@ pub struct Sequencer {
     /// The last task end acted on (its event seq).
     handled_end: u64,
     last_outcome: Option<String>,
+    /// The first task watched was already running on the edge when this
+    /// station came: it supervises that task to its end.
+    attached: bool,
+    /// The operator's pointing, used for the next target set until a task
+    /// from it ends done.
+    designation: Option<Designation>,
     lines: Vec<String>,
 }
 
@@ -345,8 +352,21 @@ impl Sequencer {
             handled_requests: client.reperceive_requests(),
             handled_end: client.last_task_end().map_or(0, |e| e.seq),
             last_outcome: None,
+            attached: false,
+            designation: None,
             lines: Vec::new(),
         }
+    }
+
+    /// The next target set comes from `designation` (perception's stick near
+    /// it, or a hypothesis the touch search verifies) instead of the view alone.
+    pub fn designate(&mut self, designation: Designation) {
+        self.designation = Some(designation);
+    }
+
+    /// This station found a task under way and supervised it.
+    pub fn attached(&self) -> bool {
+        self.attached
     }
 
     pub fn verdict(&self) -> Option<&Verdict> {
@@ -389,6 +409,9 @@ impl Sequencer {
             return None;
         }
         match self.phase.clone() {
+            Phase::Perceive { .. } if self.tasks == 0 && self.attach(client) => {
+                self.poll(now_ns, client)
+            }
             Phase::Perceive { empty, not_before } if now_ns >= not_before => {
                 let frames = self.frames_for(empty);
                 self.pending = Some(Pending::Snapshot { frames });
@@ -423,6 +446,29 @@ impl Sequencer {
         }
     }
 
+    /// Before this station's first task: a task the edge reports running (a
+    /// station before this one started it) is watched to its end instead of
+    /// perceiving a scene the arm is working in.
+    fn attach(&mut self, client: &Client) -> bool {
+        let Some(state) = client.state() else {
+            return false;
+        };
+        if state.fsm_state == "Idle" || !state.outcome.is_empty() {
+            return false;
+        }
+        self.tasks = 1;
+        self.attached = true;
+        self.lines.push(format!(
+            "attached to the task running on the edge ({} at t={:.3}s); supervising it to its end",
+            state.fsm_state,
+            seconds(state.stamp_ns)
+        ));
+        self.phase = Phase::Watch {
+            since: state.stamp_ns,
+        };
+        true
+    }
+
     /// Frames to fuse into a view after `empty` views that gave nothing.
     fn frames_for(&self, empty: u32) -> u32 {
         let ladder = &self.cfg.fuse_frames;
@@ -431,6 +477,19 @@ impl Sequencer {
 
     /// The answer to a [`Request::Snapshot`]: perceived here.
     pub fn on_snapshot(&mut self, now_ns: u64, answer: Result<ReducedCloud, String>) {
+        if let (Some(d), Ok(cloud)) = (self.designation, &answer) {
+            match self.perceiver.perceive(cloud) {
+                Ok(view) => self.on_view(now_ns, Ok(view)),
+                Err(e) => {
+                    let awaited = matches!(self.pending.take(), Some(Pending::Snapshot { .. }));
+                    if awaited && matches!(self.phase, Phase::Perceive { .. }) {
+                        let note = format!(" (perception: {e})");
+                        self.designated(d, cloud.stamp_ns, None, &note);
+                    }
+                }
+            }
+            return;
+        }
         let view = match answer {
             Ok(cloud) => self
                 .perceiver
@@ -451,6 +510,9 @@ impl Sequencer {
         let Phase::Perceive { empty, .. } = self.phase else {
             return;
         };
+        if let (Some(d), Ok(view)) = (self.designation, &view) {
+            return self.designated(d, view.stamp_ns, Some(view), "");
+        }
         let fused = match frames {
             1 => "1 frame".to_owned(),
             n => format!("{n} fused frames"),
@@ -498,6 +560,15 @@ impl Sequencer {
         } else {
             self.give_up(format!("{problem}; none in {empty} views"));
         }
+    }
+
+    /// The answer to a snapshot while the operator's designation stands: its
+    /// target set, whatever the view held.
+    fn designated(&mut self, d: Designation, stamp_ns: u64, view: Option<&View>, note: &str) {
+        let (set, line) = d.target_set(stamp_ns, view);
+        self.perceptions += 1;
+        self.lines.push(format!("{line}{note}"));
+        self.phase = Phase::Publish { set };
     }
 
     /// The answer to a [`Request::Targets`] or a start.
@@ -601,6 +672,7 @@ impl Sequencer {
         } else if outcome == "done" {
             self.removed += 1;
             self.reperceives = 0;
+            self.designation = None;
             self.phase = fresh;
         } else if asked && self.reperceives < self.cfg.max_reperceives {
             self.reperceives += 1;
@@ -798,6 +870,62 @@ mod tests {
         assert_eq!(s.verdict(), Some(&Verdict::Clear { removed: 2 }));
         assert_eq!(s.verdict().map(Verdict::outcome), Some("done"));
         assert_eq!(s.perceptions, 2);
+    }
+
+    #[test]
+    fn a_station_that_finds_a_task_running_supervises_it_to_its_end() {
+        let mut c = client();
+        let mut s = sequencer(false, &c);
+        let running = common::wire::EdgeState {
+            stamp_ns: 40 * S,
+            fsm_state: "Hold".into(),
+            stiffness: vec![100.0; 6],
+            f_ext: vec![0.0; 6],
+            ..common::wire::EdgeState::default()
+        };
+        c.on_state(running, 40 * S);
+        assert_eq!(s.poll(40 * S, &c), None, "no view while the arm works");
+        assert!(s.attached());
+        assert!(
+            s.take_lines()[0].starts_with("attached to the task running on the edge (Hold"),
+            "the operator is told"
+        );
+        c.on_event(event(1, 70 * S, TASK_ENDED_KIND, "done"));
+        assert_eq!(s.poll(71 * S, &c), Some(Request::Snapshot { frames: 1 }));
+        assert_eq!(s.removed(), 1);
+        for i in 0..3 {
+            s.on_view(71 * S + i * 10 * S, Ok(view(0, 71 * S)));
+            s.poll(71 * S + (i + 1) * 10 * S, &c);
+        }
+        assert_eq!(s.verdict(), Some(&Verdict::Clear { removed: 1 }));
+    }
+
+    #[test]
+    fn a_designation_sends_a_target_where_the_view_saw_none_and_ends_with_the_task() {
+        let mut c = client();
+        let mut s = sequencer(false, &c);
+        s.designate(Designation::new([0.75, 0.1, 0.55], 0.06).unwrap());
+        assert_eq!(s.poll(S, &c), Some(Request::Snapshot { frames: 1 }));
+        s.on_view(S, Ok(view(0, S)));
+        let Some(Request::Targets(set)) = s.poll(S, &c) else {
+            panic!("the designation is sent at once")
+        };
+        assert_eq!((set.source.as_str(), set.targets.len()), ("operator", 1));
+        assert!((set.targets[0].uncertainty_m - 0.02).abs() < 1e-12);
+        assert!(s.take_lines()[0].contains("no stick seen within 0.060 m"));
+        s.on_ack(S, ack(true, "", S));
+        assert_eq!(
+            s.poll(S, &c),
+            Some(Request::Command(TaskCommandKind::Start))
+        );
+        s.on_ack(S, ack(true, "", S + 1));
+        c.on_event(event(1, 60 * S, TASK_ENDED_KIND, "done"));
+        assert_eq!(s.poll(61 * S, &c), Some(Request::Snapshot { frames: 1 }));
+        s.on_view(61 * S, Ok(view(1, 61 * S)));
+        let Some(Request::Targets(set)) = s.poll(61 * S, &c) else {
+            panic!("perception's targets once the designated stick is gone")
+        };
+        assert_eq!(set.source, "perception");
     }
 
     #[test]

@@ -31,7 +31,7 @@ use sim::scenario::{PushClock, PushEvent, PushProfile};
 use sim::simulation::Simulation;
 use station::client::Client;
 use station::config::StationConfig;
-use station::ops::{Perceiver, Request, Sequencer, Verdict};
+use station::ops::{Designation, Perceiver, Request, Sequencer, Verdict};
 use station::perception::Hand;
 
 use super::net::{Due, Net, Requests};
@@ -153,6 +153,9 @@ pub struct TrialResult {
     /// Per target set sent: how far its first grasp point is from the nearest
     /// true one, m (the simulator's ground truth at the same moment).
     pub vision_error_m: Vec<f64>,
+    /// Per hand closed on a stick: the farthest any stick's centre moved from
+    /// the start of Reach until then, m (ground truth).
+    pub stick_moved_before_grasp_m: Vec<f64>,
     pub tasks: Vec<TaskSummary>,
     pub safety_trips: u32,
     /// Max over tasks.
@@ -212,6 +215,9 @@ struct Cell<'a> {
     heartbeat_seq: u64,
     frame_index: u64,
     vision_errors: Vec<f64>,
+    /// The sticks' centres when the current task entered Reach.
+    sticks_at_reach: Vec<Vector3<f64>>,
+    stick_moves: Vec<f64>,
     log: Vec<String>,
     entered: Vec<FsmState>,
     safety_trips: u32,
@@ -268,7 +274,10 @@ pub fn run(
         hand: Hand::from(&setup.robot.tool),
         grasp_height: world.grasp_height,
     };
-    let sequencer = Sequencer::new(setup.station.sequence, perceiver, false, &client);
+    let mut sequencer = Sequencer::new(setup.station.sequence, perceiver, false, &client);
+    if let Some(p) = world.pointed {
+        sequencer.designate(Designation::new(p.point, p.radius_m)?);
+    }
     let l = &setup.station.link;
     let mut cell = Cell {
         run_log,
@@ -286,6 +295,8 @@ pub fn run(
         heartbeat_seq: 0,
         frame_index: 0,
         vision_errors: Vec::new(),
+        sticks_at_reach: Vec::new(),
+        stick_moves: Vec::new(),
         log: Vec::new(),
         entered: Vec::new(),
         safety_trips: 0,
@@ -338,6 +349,23 @@ impl Cell<'_> {
 
     /// Starts the trial's push and link event on the phases they wait for.
     fn watch(&mut self, t_ns: u64, event: &Event) {
+        if let Event::StateChanged { from, to, .. } = event {
+            let centres = || {
+                (0..self.sim.world.sticks.len())
+                    .map(|i| self.sim.world.stick_pose(i).translation.vector)
+                    .collect::<Vec<_>>()
+            };
+            if *to == FsmState::Reach {
+                self.sticks_at_reach = centres();
+            } else if *from == FsmState::Grasp && *to == FsmState::Pick {
+                let moved = centres()
+                    .iter()
+                    .zip(&self.sticks_at_reach)
+                    .map(|(now, then)| (now - then).norm())
+                    .fold(0.0, f64::max);
+                self.stick_moves.push(moved);
+            }
+        }
         match event {
             Event::SafetyTrip { .. } => self.safety_trips += 1,
             Event::StateChanged { to, .. } if !self.entered.contains(to) => {
@@ -373,7 +401,7 @@ impl Cell<'_> {
         self.service.tick(now, &controls);
         if now >= self.next_state_ns {
             self.next_state_ns = now + self.state_period_ns;
-            if let Some(bytes) = self.service.state(&controls.status())
+            if let Some(bytes) = self.service.state(&controls.status(), now)
                 && self.net.passes(now)
             {
                 match wire::decode::<EdgeState>(&bytes) {
@@ -514,11 +542,16 @@ impl Cell<'_> {
             Query::Snapshot(_) => {
                 let cloud = answer.and_then(|bytes| {
                     let cloud: ReducedCloud = wire::decode(&bytes).map_err(|e| e.to_string())?;
-                    self.client
-                        .camera
-                        .on_cloud(bytes.len(), cloud.source_frame_bytes);
+                    self.client.camera.on_cloud(
+                        bytes.len(),
+                        cloud.source_frame_bytes,
+                        cloud.stamp_ns,
+                    );
                     Ok(cloud)
                 });
+                if let Err(e) = &cloud {
+                    self.client.camera.on_snapshot_failed(e);
+                }
                 self.sequencer.on_snapshot(now, cloud);
             }
             Query::Command(bytes) => {
@@ -628,6 +661,7 @@ impl Cell<'_> {
             perceptions: self.sequencer.perceptions,
             reperceives: self.sequencer.reperceives_total,
             vision_error_m: self.vision_errors,
+            stick_moved_before_grasp_m: self.stick_moves,
             safety_trips: self.safety_trips,
             tracking_error_pick_m: max(|t| t.tracking_error_pick_max),
             peak_force_place_n: max(|t| t.peak_force_place),

@@ -261,6 +261,17 @@ pub struct World {
     pub smoke: f64,
     /// Robot time the trial may take, s.
     pub time_limit_s: f64,
+    /// Where the operator points at the first stick; the campaign never does.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pointed: Option<Pointed>,
+}
+
+/// An operator's designation (`station run --near x,y,z --radius R`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Pointed {
+    /// Base frame, m.
+    pub point: [f64; 3],
+    pub radius_m: f64,
 }
 
 /// The seed of trial `k` of campaign seed `s`: a trial's world never depends on
@@ -455,6 +466,7 @@ pub fn world(ranges: &Ranges, seed: u64, trial: u64) -> World {
         calibration: [shift, turn],
         smoke,
         time_limit_s,
+        pointed: None,
     }
 }
 
