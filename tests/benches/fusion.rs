@@ -51,11 +51,24 @@ fn main() {
     println!(
         "density_1/m  frames  found/sticks  median_err_mm  p90_err_mm  max_err_mm  mean_conf  views_failed"
     );
+    // A world with a stick whose top is below the site's grasp height has no
+    // ground-truth grasp at that height (perception lowers it): left out, and said.
+    let worlds: Vec<_> = (0..WORLDS)
+        .map(|k| world(&ranges, 7, k))
+        .filter(|w| {
+            Simulation::new(&sim_cfg, &robot, w.scenario.clone(), w.scenario.seed, 2)
+                .and_then(|sim| sim.ground_truth(&robot.tool))
+                .is_ok()
+        })
+        .collect();
+    println!(
+        "{} of the {WORLDS} worlds have a ground-truth grasp at the site's height",
+        worlds.len()
+    );
     for density in DENSITIES {
         for frames in FRAMES {
             let mut row = Row::default();
-            for k in 0..WORLDS {
-                let w = world(&ranges, 7, k);
+            for w in &worlds {
                 let mut scenario = w.scenario.clone();
                 scenario.smoke = vec![SmokeKey { t: 0.0, density }];
                 scenario.camera_error = CameraError::default();
