@@ -303,6 +303,14 @@ pub fn period_tolerant_sim_config() -> Result<String> {
     Ok(toml::to_string(&doc)?)
 }
 
+/// Writes [`period_tolerant_sim_config`] to `dir/sim.toml` and returns its path.
+pub fn period_tolerant_sim_config_in(dir: &Path) -> Result<PathBuf> {
+    let path = dir.join("sim.toml");
+    std::fs::write(&path, period_tolerant_sim_config()?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
 /// `config/edge.toml` with the translational stiffness fixed at `k` (N/m): the
 /// default set to `k` and the self-tuning law's α and β zeroed.
 pub fn fixed_stiffness_config(k: f64) -> Result<String> {

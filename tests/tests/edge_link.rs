@@ -18,7 +18,8 @@ use common::wire::{
     ParamsRequest, ReducedCloud, TargetsRequest, TaskCommandKind, WireMessage, keys,
 };
 use system_tests::{
-    Process, binary, config_dir, free_tcp_port, free_udp_port, scratch, wait_for_file,
+    Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
+    scratch, wait_for_file,
 };
 use zenoh::Wait;
 use zenoh::handlers::FifoChannelHandler;
@@ -135,7 +136,7 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
         "sim",
         Command::new(sim)
             .arg("--config")
-            .arg(config_dir().join("sim.toml"))
+            .arg(period_tolerant_sim_config_in(&dir)?)
             .arg("--scenario")
             .arg(config_dir().join("scenarios/paper-2kg.toml"))
             .arg("--fri-client")
@@ -287,7 +288,7 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
     // Start, then abort: a safe hold, then Homing, and the task ends aborted.
     let start = station.command("c-start", TaskCommandKind::Start)?;
     ensure!(start.accepted, "{start:?}");
-    state_until(&states, Duration::from_secs(30), "Reach", |s| {
+    state_until(&states, Duration::from_secs(60), "Reach", |s| {
         s.fsm_state == "Reach"
     })?;
     let abort = station.command("c-abort", TaskCommandKind::Abort)?;

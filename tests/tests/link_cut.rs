@@ -16,7 +16,8 @@ use common::wire::{self, EdgeState, keys};
 use serde_json::Value;
 use system_tests::proxy::TcpProxy;
 use system_tests::{
-    Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config, scratch,
+    Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
+    scratch,
 };
 use zenoh::Wait;
 use zenoh::handlers::FifoChannelHandler;
@@ -121,8 +122,7 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
             .args(["--timeout", "400"])
             .stdout(Stdio::null()),
     )?;
-    let sim_config = dir.join("sim.toml");
-    std::fs::write(&sim_config, period_tolerant_sim_config()?)?;
+    let sim_config = period_tolerant_sim_config_in(&dir)?;
     let _sim = Process::spawn(
         "sim",
         Command::new(sim)

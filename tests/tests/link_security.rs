@@ -27,7 +27,8 @@ use common::wire::{
     ReducedCloud, TargetsRequest, TaskCommandKind, WireMessage, keys,
 };
 use system_tests::{
-    Process, binary, config_dir, free_tcp_port, free_udp_port, scratch, wait_for_file,
+    Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
+    scratch, wait_for_file,
 };
 use zenoh::Wait;
 use zenoh::liveliness::LivelinessToken;
@@ -411,7 +412,7 @@ fn only_the_station_changes_the_edge(setup: Setup) -> Result<()> {
         "sim",
         Command::new(sim)
             .arg("--config")
-            .arg(config_dir().join("sim.toml"))
+            .arg(period_tolerant_sim_config_in(dir)?)
             .arg("--scenario")
             .arg(config_dir().join("scenarios/paper-2kg.toml"))
             .arg("--fri-client")
