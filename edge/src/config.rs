@@ -277,7 +277,7 @@ pub struct PlaceDownConfig {
     /// Move Away went and away from the wall, before it is lowered, rad.
     pub tilt: f64,
     /// How much of the lean is away from the wall (0: all toward the side, 1:
-    /// as much away from the wall as toward the side).
+    /// as much away from the wall as toward the side; the ratio of the two).
     pub lean_from_wall: f64,
     /// Lowering speed, m/s.
     pub lower_speed: f64,

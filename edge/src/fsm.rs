@@ -543,6 +543,10 @@ impl Fsm {
                             light_since: None,
                         };
                     } else {
+                        // The hand closed beside the stick or it slipped through:
+                        // the stick most likely still stands, so a fresh view is
+                        // worth another try.
+                        events.push(Event::ReperceiveRequested { t_ns: inp.robot_ns });
                         self.fail_holding(Outcome::GraspNotConfirmed, inp, events);
                     }
                     return;
@@ -1569,7 +1573,7 @@ mod tests {
     }
 
     #[test]
-    fn a_grasp_without_weight_is_not_confirmed() {
+    fn a_grasp_without_weight_is_not_confirmed_and_asks_to_re_perceive() {
         let r = run(
             World {
                 weight: 0.0,
@@ -1582,6 +1586,11 @@ mod tests {
             vec![Homing, Reach, Adjust, Grasp, Pick, Ungrasp, Homing, Idle]
         );
         assert_eq!(r.outcome, Some(Outcome::GraspNotConfirmed));
+        assert!(
+            r.events
+                .iter()
+                .any(|e| matches!(e, Event::ReperceiveRequested { .. }))
+        );
     }
 
     #[test]

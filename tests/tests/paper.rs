@@ -45,6 +45,11 @@ fn need(summary: &Value, key: &str) -> Result<f64> {
     figure(summary, key).with_context(|| format!("the summary has no {key}: {summary:#}"))
 }
 
+/// A figure of the run's one task (those the run summary does not sum up).
+fn task_figure(summary: &Value, key: &str) -> Option<f64> {
+    summary["tasks"].get(0).and_then(|t| figure(t, key))
+}
+
 /// `edge replay` of the run's log must reproduce every torque exactly.
 /// Fig. 5's shape from the flight log: within a state, K_z rises only on
 /// cycles with I_e (the law is gated by it), and it does rise in Pick.
@@ -215,8 +220,9 @@ fn self_tuning_beats_fixed_stiffness_baselines() -> Result<()> {
         Some(&fixed_stiffness_config(2000.0)?),
     )?;
 
-    let mut table =
-        String::from("2 kg stick          outcome     tracking_error_pick_max  peak_force_place\n");
+    let mut table = String::from(
+        "2 kg stick          outcome     tracking_error_pick_max  peak_force_place  contact_force_place\n",
+    );
     for (name, r) in [
         ("self-tuning", &tuned),
         ("fixed K = 100", &soft),
@@ -225,10 +231,11 @@ fn self_tuning_beats_fixed_stiffness_baselines() -> Result<()> {
         let s = &r.summary;
         let show = |key| figure(s, key).map_or("-".to_string(), |v| format!("{v:.4}"));
         table += &format!(
-            "{name:18}  {:10}  {:>21} m  {:>14} N\n",
+            "{name:18}  {:10}  {:>21} m  {:>14} N  {:>17} N\n",
             s["outcome"].as_str().unwrap_or("?"),
             show("tracking_error_pick_max"),
             show("peak_force_place"),
+            task_figure(s, "contact_force_place").map_or("-".to_string(), |v| format!("{v:.4}")),
         );
     }
     eprintln!("{table}");
@@ -239,11 +246,16 @@ fn self_tuning_beats_fixed_stiffness_baselines() -> Result<()> {
         tuned_error < soft_error,
         "tracking error in Pick {tuned_error} m is not below the soft baseline's {soft_error} m"
     );
-    let tuned_force = need(&tuned.summary, "peak_force_place")?;
-    let stiff_force = need(&stiff.summary, "peak_force_place")?;
+    // What the ground pressed on the hand, over the hanging weight: the peak
+    // |F_ext| in Place Down is mostly that weight, the same for every stiffness.
+    let contact = |r: &PaperRun| {
+        task_figure(&r.summary, "contact_force_place")
+            .with_context(|| format!("no contact_force_place in {:#}", r.summary))
+    };
+    let (tuned_force, stiff_force) = (contact(&tuned)?, contact(&stiff)?);
     ensure!(
         tuned_force < stiff_force,
-        "peak force in Place Down {tuned_force} N is not below the stiff baseline's {stiff_force} N"
+        "ground contact force in Place Down {tuned_force} N is not below the stiff baseline's {stiff_force} N"
     );
     for r in [tuned, soft, stiff] {
         let _ = std::fs::remove_dir_all(&r.dir);

@@ -20,8 +20,8 @@ use serde::Deserialize;
 use super::Designation;
 use crate::client::Client;
 use crate::perception::{
-    self, Cloud, FrozenClock, GraspHeight, Hand, Perception, PerceptionConfig, PerceptionError,
-    Request as Perceive,
+    self, Cloud, FrozenClock, GraspHeight, Hand, Lying, Perception, PerceptionConfig,
+    PerceptionError, Request as Perceive,
 };
 
 /// `[sequence]` of the station's configuration.
@@ -43,6 +43,9 @@ pub struct SequenceConfig {
     pub max_reperceives: u32,
     /// Tasks started in one sequence, whatever their outcome.
     pub max_tasks: u32,
+    /// A stick lying on the floor nearer the wall than this (its centre, m)
+    /// still blocks the site: the scene is not clear, and the operator is told.
+    pub lying_near_wall_m: f64,
 }
 
 impl Default for SequenceConfig {
@@ -55,6 +58,7 @@ impl Default for SequenceConfig {
             start_attempts: 10,
             max_reperceives: 3,
             max_tasks: 12,
+            lying_near_wall_m: 0.2,
         }
     }
 }
@@ -93,6 +97,7 @@ impl Validate for SequenceConfig {
             "",
         );
         v.range("max_tasks", f64::from(self.max_tasks), 1.0, 1000.0, "");
+        v.range("lying_near_wall_m", self.lying_near_wall_m, 0.0, 5.0, "m");
     }
 }
 
@@ -194,6 +199,16 @@ impl View {
             .join("; ")
     }
 
+    /// The sticks this view saw lying on the floor within `near_m` of the wall.
+    fn lying_near_wall(&self, near_m: f64) -> Vec<Lying> {
+        self.perception
+            .rejected
+            .iter()
+            .filter_map(|r| r.lying)
+            .filter(|l| l.from_wall_m < near_m)
+            .collect()
+    }
+
     /// Why the view holds no target: what stood in front of the wall and the
     /// rule each cluster failed.
     fn why_empty(&self) -> String {
@@ -237,6 +252,9 @@ pub enum Verdict {
         reason: String,
         /// The edge's outcome of the last task, when one ended.
         last_outcome: Option<String>,
+        /// Sticks the last view saw lying on the floor near the wall: no task
+        /// here lifts them.
+        lying: u32,
     },
 }
 
@@ -250,6 +268,7 @@ impl Verdict {
                 last_outcome: Some(o),
                 ..
             } => o,
+            Verdict::GaveUp { lying, .. } if *lying > 0 => "stick_lying",
             Verdict::GaveUp { removed, .. } if *removed == 0 => "no_targets",
             Verdict::GaveUp { .. } => "gave_up",
         }
@@ -319,6 +338,8 @@ pub struct Sequencer {
     /// The operator's pointing, used for the next target set until a task
     /// from it ends done.
     designation: Option<Designation>,
+    /// What the newest view without a target saw lying near the wall.
+    lying: Vec<Lying>,
     lines: Vec<String>,
 }
 
@@ -354,6 +375,7 @@ impl Sequencer {
             last_outcome: None,
             attached: false,
             designation: None,
+            lying: Vec::new(),
             lines: Vec::new(),
         }
     }
@@ -531,11 +553,14 @@ impl Sequencer {
                 };
                 return;
             }
-            Ok(view) => format!(
-                "no targets in the view at t={:.3}s ({fused}): {}",
-                seconds(view.stamp_ns),
-                view.why_empty()
-            ),
+            Ok(view) => {
+                self.lying = view.lying_near_wall(self.cfg.lying_near_wall_m);
+                format!(
+                    "no targets in the view at t={:.3}s ({fused}): {}",
+                    seconds(view.stamp_ns),
+                    view.why_empty()
+                )
+            }
             Err(e) => format!("{e} ({fused})"),
         };
         let empty = empty + 1;
@@ -549,6 +574,25 @@ impl Sequencer {
                 empty,
                 not_before: after(now_ns, self.cfg.perceive_retry_s),
             };
+        } else if !self.lying.is_empty() {
+            let sticks: Vec<String> = self
+                .lying
+                .iter()
+                .map(|l| {
+                    let [x, y, _] = l.centre;
+                    format!(
+                        "{:.2} m long at x={x:.2}, y={y:.2} m, {:.2} m from the wall",
+                        l.length_m, l.from_wall_m
+                    )
+                })
+                .collect();
+            self.give_up(format!(
+                "{problem}; {} stick(s) lie on the floor within {:.2} m of the wall ({}): \
+                 this task lifts leaning sticks only, clear them by hand",
+                sticks.len(),
+                self.cfg.lying_near_wall_m,
+                sticks.join("; ")
+            ));
         } else if self.removed > 0 && self.last_outcome.as_deref() == Some("done") {
             self.lines.push(format!(
                 "{problem}; none in {empty} views after {} removal(s): the scene is clear",
@@ -698,6 +742,7 @@ impl Sequencer {
             removed: self.removed,
             reason,
             last_outcome: self.last_outcome.clone().filter(|o| o != "done"),
+            lying: self.lying.len() as u32,
         });
     }
 }
@@ -810,6 +855,7 @@ mod tests {
             .map(|&(points, reason)| Rejected {
                 points,
                 reason: reason.into(),
+                lying: None,
             })
             .collect();
         v
@@ -870,6 +916,48 @@ mod tests {
         assert_eq!(s.verdict(), Some(&Verdict::Clear { removed: 2 }));
         assert_eq!(s.verdict().map(Verdict::outcome), Some("done"));
         assert_eq!(s.perceptions, 2);
+    }
+
+    #[test]
+    fn a_stick_lying_by_the_wall_is_reported_not_called_clear() {
+        let lying = |from_wall_m: f64| Rejected {
+            points: 400,
+            reason: "lies on the floor".into(),
+            lying: Some(Lying {
+                centre: [0.8 - from_wall_m, 0.3, 0.03],
+                length_m: 0.6,
+                from_wall_m,
+            }),
+        };
+        for (near, far, verdict) in [(true, true, "stick_lying"), (false, true, "done")] {
+            let mut c = client();
+            let mut s = sequencer(false, &c);
+            let started = start_one(&mut s, &c, S, 1);
+            c.on_event(event(1, started + 50 * S, TASK_ENDED_KIND, "done"));
+            let mut t = started + 51 * S;
+            while s.verdict().is_none() {
+                assert!(matches!(s.poll(t, &c), Some(Request::Snapshot { .. })));
+                let mut v = view(0, t);
+                v.perception.rejected = [(near, 0.12), (far, 0.5)]
+                    .iter()
+                    .filter(|(seen, _)| *seen)
+                    .map(|&(_, d)| lying(d))
+                    .collect();
+                s.on_view(t, Ok(v));
+                t += 2 * S;
+            }
+            let v = s.verdict().unwrap();
+            assert_eq!(v.outcome(), verdict, "{v:?}");
+            if let Verdict::GaveUp { reason, lying, .. } = v {
+                assert_eq!(*lying, 1, "only the one by the wall counts");
+                assert!(
+                    reason.contains("1 stick(s) lie on the floor")
+                        && reason.contains("x=0.68, y=0.30")
+                        && reason.contains("clear them by hand"),
+                    "{reason}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -98,6 +98,11 @@ pub struct StickConfig {
     pub merge_distance: f64,
     /// At most this many points per cluster take part in the cylinder iterations.
     pub fit_points: u32,
+    /// A cluster whose line is within this of horizontal, deg, and whose every
+    /// point is within `lying_max_height` of the floor (m) is a stick lying on
+    /// the floor: not a target, but reported.
+    pub lying_max_tilt_deg: f64,
+    pub lying_max_height: f64,
 }
 
 /// Each factor of the confidence ramps linearly from 0 at its bad end to 1 at its good end.
@@ -181,6 +186,8 @@ impl Default for PerceptionConfig {
                 merge_angle_deg: 5.0,
                 merge_distance: 0.02,
                 fit_points: 2000,
+                lying_max_tilt_deg: 20.0,
+                lying_max_height: 0.12,
             },
             confidence: ConfidenceConfig {
                 residual: [0.003, 0.008],
@@ -308,6 +315,14 @@ impl Validate for StickConfig {
         v.range("merge_angle_deg", self.merge_angle_deg, 0.0, 45.0, "deg");
         v.range("merge_distance", self.merge_distance, 0.0, 0.5, "m");
         v.range("fit_points", f64::from(self.fit_points), 20.0, 1e6, "");
+        v.range(
+            "lying_max_tilt_deg",
+            self.lying_max_tilt_deg,
+            0.0,
+            45.0,
+            "deg",
+        );
+        v.range("lying_max_height", self.lying_max_height, 0.01, 0.5, "m");
     }
 }
 

@@ -33,7 +33,7 @@ use moments::Moments;
 use plane::{Plane, PlaneSearch, distance_f32};
 use rng::SplitMix64;
 use stick::{Found, Pixels, Scene};
-pub use stick::{GraspHeight, TargetDetail, Uncertainty};
+pub use stick::{GraspHeight, Lying, TargetDetail, Uncertainty};
 
 /// Fewer valid returns than this cannot hold a wall and a stick.
 const MIN_VALID_POINTS: usize = 100;
@@ -120,6 +120,8 @@ pub struct WallPlane {
 pub struct Rejected {
     pub points: u32,
     pub reason: String,
+    /// Set when the cluster is a stick lying on the floor.
+    pub lying: Option<Lying>,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -221,7 +223,7 @@ pub fn perceive(
     }
     lap(clock, &mut timing.wall, &mut since);
 
-    remove_floor(&mut front, cfg);
+    let floor = remove_floor(&mut front, cfg);
     lap(clock, &mut timing.floor, &mut since);
 
     drop_unsupported(&mut front, cloud.grid, cfg);
@@ -245,7 +247,14 @@ pub fn perceive(
         confidence: &cfg.confidence,
         uncertainty: &cfg.uncertainty,
     };
-    let (found, rejected) = fit_clusters(&front, &clusters, cloud.grid, &scene, cfg.seed);
+    let (found, rejected) = fit_clusters(
+        &front,
+        &clusters,
+        cloud.grid,
+        &scene,
+        floor.as_ref(),
+        cfg.seed,
+    );
     let (targets, details) = found.into_iter().map(|f| (f.target, f.detail)).unzip();
     lap(clock, &mut timing.fit, &mut since);
     timing.total = clock.now_ms() - start;
@@ -398,10 +407,11 @@ fn split_by_wall(
     (inliers, behind, front)
 }
 
-fn remove_floor(front: &mut BasePoints, cfg: &PerceptionConfig) {
+/// Removes the floor's points from `front` and returns the floor, when one is found.
+fn remove_floor(front: &mut BasePoints, cfg: &PerceptionConfig) -> Option<Plane> {
     let f = &cfg.floor;
     if f.iterations == 0 || front.points.len() < f.min_points as usize {
-        return;
+        return None;
     }
     let search = PlaneSearch {
         iterations: f.iterations,
@@ -410,11 +420,8 @@ fn remove_floor(front: &mut BasePoints, cfg: &PerceptionConfig) {
         abs_normal_z: (f.max_tilt_deg.to_radians().cos(), 1.0),
     };
     let mut rng = SplitMix64::new(cfg.seed.wrapping_add(1));
-    let Some(floor) = plane::ransac(&front.points, &search, &mut rng)
-        .and_then(|h| plane::refit(&front.points, &h.plane, &search))
-    else {
-        return;
-    };
+    let floor = plane::ransac(&front.points, &search, &mut rng)
+        .and_then(|h| plane::refit(&front.points, &h.plane, &search))?;
     let c = floor.coefficients();
     let thr = f.threshold as f32;
     let on_floor = |p: &[f32; 3]| distance_f32(&c, p).abs() < thr;
@@ -426,13 +433,14 @@ fn remove_floor(front: &mut BasePoints, cfg: &PerceptionConfig) {
         .for_each(|p| m.add(p));
     let (_, spread) = m.principal_axes();
     if m.count() < f.min_points as usize || spread[1].max(0.0).sqrt() < f.min_spread {
-        return;
+        return None;
     }
     let keep: Vec<bool> = front.points.iter().map(|p| !on_floor(p)).collect();
     let mut k = keep.iter();
     front.points.retain(|_| *k.next().unwrap_or(&true));
     let mut k = keep.iter();
     front.pixels.retain(|_| *k.next().unwrap_or(&true));
+    Some(floor)
 }
 
 /// Keeps the points with enough neighbours: smoke's early returns lie alone,
@@ -470,6 +478,7 @@ fn fit_clusters(
     clusters: &[Vec<u32>],
     grid: Option<Grid>,
     scene: &Scene<'_>,
+    floor: Option<&Plane>,
     seed: u64,
 ) -> (Vec<Found>, Vec<Rejected>) {
     let gather = |idx: &[u32]| -> (Vec<[f32; 3]>, Vec<u32>) {
@@ -521,6 +530,19 @@ fn fit_clusters(
         } else {
             stick::cluster_line(&points, scene, &mut rng_for(g))
         };
+        if let (Some(line), Some(floor)) = (&line, floor)
+            && let Some(lying) = stick::lying(&points, line, floor, scene)
+        {
+            rejected.push(Rejected {
+                points: points.len() as u32,
+                reason: format!(
+                    "lies on the floor: {:.2} m long, {:.2} m from the wall",
+                    lying.length_m, lying.from_wall_m
+                ),
+                lying: Some(lying),
+            });
+            continue;
+        }
         let outcome = match line {
             Some(line) => {
                 let px = grid.map(|gr| Pixels {
@@ -536,6 +558,7 @@ fn fit_clusters(
             Err(reason) => rejected.push(Rejected {
                 points: points.len() as u32,
                 reason: reason.to_string(),
+                lying: None,
             }),
         }
     }
@@ -667,6 +690,56 @@ mod tests {
             "{:?}",
             out.rejected
         );
+    }
+
+    #[test]
+    fn a_stick_lying_on_the_floor_is_reported_with_where_it_lies() {
+        // Lying along y, 0.15 m in front of the wall, beside one that leans.
+        let lying = (
+            Vector3::new(0.65, -0.3, 0.03),
+            Vector3::y(),
+            0.03,
+            (0.0, 0.4),
+        );
+        let scene = ToyScene {
+            wall: true,
+            floor: true,
+            sticks: vec![stick_at(0.25, 0.02), lying],
+        };
+        // High and looking down 35°, so the floor in front of the wall is in view.
+        let down = 35f64.to_radians();
+        let z = Vector3::new(down.cos(), 0.0, -down.sin());
+        let x = -Vector3::y();
+        let pose = Isometry3::from_parts(
+            nalgebra::Translation3::new(-0.3, 0.0, 1.0),
+            nalgebra::UnitQuaternion::from_rotation_matrix(
+                &nalgebra::Rotation3::from_basis_unchecked(&[x, z.cross(&x), z]),
+            ),
+        );
+        let pts = scene.render_from(&pose, W, H, F);
+        let cfg = PerceptionConfig::default();
+        let req = Request {
+            base_from_camera: pose,
+            hand: hand(Handedness::Right),
+            grasp_height: 0.55,
+            config: &cfg,
+        };
+        let cloud = Cloud {
+            points: &pts,
+            grid: Some(Grid {
+                width: W,
+                height: H,
+            }),
+        };
+        let out = perceive(cloud, &req, &mut FrozenClock).unwrap();
+        assert_eq!(out.targets.len(), 1, "{:?}", out.rejected);
+        let found: Vec<Lying> = out.rejected.iter().filter_map(|r| r.lying).collect();
+        let [l] = found[..] else {
+            panic!("one lying stick: {:?}", out.rejected);
+        };
+        assert!((l.from_wall_m - 0.15).abs() < 0.02, "{l:?}");
+        assert!((l.centre[1] + 0.1).abs() < 0.05, "{l:?}");
+        assert!(l.length_m > 0.3 && l.length_m < 0.42, "{l:?}");
     }
 
     #[test]

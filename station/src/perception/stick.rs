@@ -231,6 +231,46 @@ pub struct Found {
     pub detail: TargetDetail,
 }
 
+/// A stick lying on the floor, seen in front of the wall.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Lying {
+    /// Middle of its seen extent, base frame, m.
+    pub centre: [f64; 3],
+    /// Seen length, m.
+    pub length_m: f64,
+    /// Distance of the centre from the wall plane, m.
+    pub from_wall_m: f64,
+}
+
+/// `Some` when the cluster on `line` lies on the floor: the line near
+/// horizontal, every point low above `floor`, and at least a palm long (shorter
+/// is a fragment, not a stick).
+pub fn lying(points: &[[f32; 3]], line: &Line, floor: &Plane, scene: &Scene<'_>) -> Option<Lying> {
+    let cfg = scene.stick;
+    if line.direction.z.abs() > cfg.lying_max_tilt_deg.to_radians().sin() {
+        return None;
+    }
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for p in points {
+        let p = to_f64(p);
+        if floor.signed_distance(&p).abs() > cfg.lying_max_height {
+            return None;
+        }
+        let t = line.param(&p);
+        (lo, hi) = (lo.min(t), hi.max(t));
+    }
+    let length_m = hi - lo;
+    if !(length_m >= scene.hand.palm_width) {
+        return None;
+    }
+    let centre = line.point + line.direction * (0.5 * (lo + hi));
+    Some(Lying {
+        centre: centre.into(),
+        length_m,
+        from_wall_m: scene.wall.signed_distance(&centre),
+    })
+}
+
 /// The stick test and, for a stick, its target.
 pub fn analyse(
     points: &[[f32; 3]],

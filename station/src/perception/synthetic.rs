@@ -59,7 +59,17 @@ pub fn toy_camera_pose() -> nalgebra::Isometry3<f64> {
 
 impl ToyScene {
     pub fn render(&self, width: usize, height: usize, focal: f64) -> Vec<[f32; 3]> {
-        let pose = toy_camera_pose();
+        self.render_from(&toy_camera_pose(), width, height, focal)
+    }
+
+    /// As [`ToyScene::render`], from a camera at `pose` (base from camera).
+    pub fn render_from(
+        &self,
+        pose: &nalgebra::Isometry3<f64>,
+        width: usize,
+        height: usize,
+        focal: f64,
+    ) -> Vec<[f32; 3]> {
         let eye = pose.translation.vector;
         let mut out = Vec::with_capacity(width * height);
         for row in 0..height {
