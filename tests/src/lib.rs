@@ -274,8 +274,8 @@ pub fn figure(summary: &Value, key: &str) -> Option<f64> {
 /// the real-time demo and tests about the link, not FRI timing: a development machine has no real-time kernel
 /// and runs sim, edge, station and the camera on two cores, where stalls of
 /// several milliseconds happen and end commanding as a real controller would
-/// (that behaviour has its own tests).
-pub fn period_tolerant_sim_config() -> Result<String> {
+/// (that behaviour has its own tests). Written to `dir/sim.toml`; returns its path.
+pub fn period_tolerant_sim_config_in(dir: &Path) -> Result<PathBuf> {
     let text = std::fs::read_to_string(config_dir().join("sim.toml"))?;
     let mut doc: toml::Table = text.parse().context("parsing config/sim.toml")?;
     // The copy lives elsewhere: its robot file by absolute path.
@@ -300,13 +300,8 @@ pub fn period_tolerant_sim_config() -> Result<String> {
     fri.insert("good_max_late".into(), toml::Value::Integer(30));
     fri.insert("good_max_missed".into(), toml::Value::Integer(15));
     fri.insert("timeout_ms".into(), toml::Value::Float(100.0));
-    Ok(toml::to_string(&doc)?)
-}
-
-/// Writes [`period_tolerant_sim_config`] to `dir/sim.toml` and returns its path.
-pub fn period_tolerant_sim_config_in(dir: &Path) -> Result<PathBuf> {
     let path = dir.join("sim.toml");
-    std::fs::write(&path, period_tolerant_sim_config()?)
+    std::fs::write(&path, toml::to_string(&doc)?)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(path)
 }

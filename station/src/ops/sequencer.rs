@@ -541,6 +541,7 @@ impl Sequencer {
         };
         let problem = match view {
             Ok(view) if !view.perception.targets.is_empty() => {
+                self.lying.clear();
                 self.perceptions += 1;
                 self.lines.push(format!(
                     "perception: {} target(s) in the view at t={:.3}s ({fused}): {}",

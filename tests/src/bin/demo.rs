@@ -15,7 +15,7 @@ use clap::Parser;
 use serde_json::Value;
 use system_tests::{
     Process, RUN_TIMEOUT, binary, config_dir, free_tcp_port, free_udp_port,
-    period_tolerant_sim_config, workspace,
+    period_tolerant_sim_config_in, workspace,
 };
 
 const EXAMPLES: &str = "\
@@ -137,11 +137,7 @@ fn run_experiment(bins: &Binaries, name: &str, speed: &str, dir: &Path) -> Resul
     // tolerates the stalls that would end commanding under the strict defaults.
     let sim_config = match speed {
         "max" => config_dir().join("sim.toml"),
-        _ => {
-            let path = dir.join("sim.toml");
-            std::fs::write(&path, period_tolerant_sim_config()?)?;
-            path
-        }
+        _ => period_tolerant_sim_config_in(dir)?,
     };
     let mut sim_cmd = Command::new(&bins.sim);
     sim_cmd
