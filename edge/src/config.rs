@@ -279,6 +279,10 @@ pub struct PlaceDownConfig {
     /// How much of the lean is away from the wall (0: all toward the side, 1:
     /// as much away from the wall as toward the side; the ratio of the two).
     pub lean_from_wall: f64,
+    /// A released stick falls along a line that stays this far from the base's
+    /// axis, m, where the arm stands: the lean away from the wall is cut back
+    /// until it does (never below a fall along the circle about the base).
+    pub clear_of_base: f64,
     /// Lowering speed, m/s.
     pub lower_speed: f64,
     /// Lowest the hand goes looking for the ground, m.

@@ -163,6 +163,12 @@ pub enum Event {
     ObjectLost {
         t_ns: u64,
     },
+    /// The hand closed holding nothing; the touch search goes on at this
+    /// lateral offset, m.
+    GraspMissed {
+        t_ns: u64,
+        next_offset_m: f64,
+    },
     /// Place Down stopped lowering: with ground contact, or at its lowest point.
     GroundContact {
         t_ns: u64,

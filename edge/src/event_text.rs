@@ -20,6 +20,7 @@ impl Event {
             Event::ReperceiveRequested { .. } => "reperceive",
             Event::GraspConfirmed { .. } => "grasp_confirmed",
             Event::ObjectLost { .. } => "object_lost",
+            Event::GraspMissed { .. } => "grasp_missed",
             Event::GroundContact { .. } => "ground_contact",
             Event::CommandingChanged { .. } => "commanding",
             Event::CommandIgnored { .. } => "command_ignored",
@@ -135,6 +136,11 @@ impl fmt::Display for Event {
                 write!(f, "grasp confirmed: {weight_n:.1} N in the hand")
             }
             Event::ObjectLost { .. } => f.write_str("object lost from the hand"),
+            Event::GraspMissed { next_offset_m, .. } => write!(
+                f,
+                "no weight in the closed hand: opening, touching again at {:+.0} cm across the stick",
+                next_offset_m * 100.0
+            ),
             Event::GroundContact { found: true, .. } => f.write_str("ground contact"),
             Event::GroundContact { found: false, .. } => {
                 f.write_str("lowest point reached without ground contact")

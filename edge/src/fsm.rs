@@ -265,6 +265,11 @@ pub struct Fsm {
     stick_in_tcp: Vector3<f64>,
     pending_stiffness: Option<Vector6<f64>>,
     pending_field: FieldOp,
+    /// The touch search's offset the hand last closed at; `None` without the
+    /// search (a grasp Adjust did not place cannot be retried beside itself).
+    grasp_attempt: Option<usize>,
+    /// After an empty grasp: the offset to search from once the hand is open.
+    retry_attempt: Option<usize>,
 }
 
 impl Fsm {
@@ -298,6 +303,8 @@ impl Fsm {
             stick_in_tcp: Vector3::z(),
             pending_stiffness: None,
             pending_field: FieldOp::Keep,
+            grasp_attempt: None,
+            retry_attempt: None,
         }
     }
 
@@ -366,6 +373,7 @@ impl Fsm {
         self.target = Some(target);
         self.grasp_tcp = None;
         self.ending = None;
+        self.retry_attempt = None;
         self.enter_homing(task_ns, robot_ns, events);
     }
 
@@ -495,6 +503,7 @@ impl Fsm {
                 if self.touched(inp.filtered, &self.f_free) {
                     // Nearer than vision said: the hand is at it already.
                     let at = self.touched_pose(inp);
+                    self.grasp_attempt = self.cfg.adjust.enabled.then_some(0);
                     self.enter_grasp(at, inp, events);
                 } else if self.passed(inp) {
                     self.enter_adjust(inp, events);
@@ -509,6 +518,7 @@ impl Fsm {
             } => {
                 if self.touched(inp.filtered, &baseline) {
                     let at = self.touched_pose(inp);
+                    self.grasp_attempt = Some(attempt);
                     self.enter_grasp(at, inp, events);
                 } else if self.segment.finished(t) {
                     if advancing {
@@ -543,11 +553,7 @@ impl Fsm {
                             light_since: None,
                         };
                     } else {
-                        // The hand closed beside the stick or it slipped through:
-                        // the stick most likely still stands, so a fresh view is
-                        // worth another try.
-                        events.push(Event::ReperceiveRequested { t_ns: inp.robot_ns });
-                        self.fail_holding(Outcome::GraspNotConfirmed, inp, events);
+                        self.missed_grasp(inp, events);
                     }
                     return;
                 }
@@ -593,9 +599,17 @@ impl Fsm {
                         self.cfg.move_away.offset,
                         &from_wall,
                         self.cfg.place_down.lean_from_wall,
+                        self.cfg.place_down.clear_of_base,
                         &start.translation.vector,
                     );
-                    let end = leaned(&start, &self.stick_in_tcp, self.cfg.place_down.tilt, &away);
+                    let below = self.target.as_ref().map_or(0.0, seen_below_grasp);
+                    let end = leaned(
+                        &start,
+                        &self.stick_in_tcp,
+                        self.cfg.place_down.tilt,
+                        &away,
+                        below,
+                    );
                     self.enter(
                         Stage::PlaceTilt {
                             baseline_z: inp.force[2],
@@ -692,6 +706,22 @@ impl Fsm {
             }
             Stage::UngraspRetreat => {
                 if self.segment.finished(t) {
+                    if let Some(attempt) =
+                        self.retry_attempt.take().filter(|_| self.ending.is_none())
+                    {
+                        self.enter(
+                            Stage::Adjust {
+                                attempt,
+                                advancing: false,
+                                baseline: *inp.filtered,
+                            },
+                            t,
+                            inp.robot_ns,
+                            events,
+                        );
+                        self.next_search(attempt, inp, events);
+                        return;
+                    }
                     if self.ending.is_none() {
                         self.ending = Some(Outcome::Done);
                     }
@@ -741,6 +771,7 @@ impl Fsm {
     fn enter_adjust(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
         if !self.cfg.adjust.enabled {
             let at = self.segment.sample(inp.task_ns).pose;
+            self.grasp_attempt = None;
             self.enter_grasp(at, inp, events);
             return;
         }
@@ -953,6 +984,28 @@ impl Fsm {
         Isometry3::from_parts(Translation3::from(p), r)
     }
 
+    /// The hand closed but holds no weight: it closed beside the stick, which
+    /// the touch found at the palm's edge. Open, back off, and search on from the
+    /// next offset of the pattern; with none left the stick most likely still
+    /// stands where vision saw it, so a fresh view is worth another try.
+    fn missed_grasp(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
+        let next = self.grasp_attempt.map(|a| a + 1);
+        match next {
+            Some(attempt) if attempt < self.search_offsets().len() => {
+                events.push(Event::GraspMissed {
+                    t_ns: inp.robot_ns,
+                    next_offset_m: self.search_offsets().offset(attempt),
+                });
+                self.retry_attempt = Some(attempt);
+                self.enter_ungrasp(false, inp, events);
+            }
+            _ => {
+                events.push(Event::ReperceiveRequested { t_ns: inp.robot_ns });
+                self.fail_holding(Outcome::GraspNotConfirmed, inp, events);
+            }
+        }
+    }
+
     /// A failure with the hand empty: straight to Homing.
     fn fail(&mut self, outcome: Outcome, inp: &FsmInput, events: &mut impl EventSink) {
         self.ending = Some(outcome);
@@ -1132,14 +1185,19 @@ fn search_stiffness(cfg: &FsmConfig, k_default: &Vector6<f64>) -> Vector6<f64> {
     k
 }
 
-/// `pose` turned about its own origin so that the stick it holds (its axis
-/// `stick_in_tcp`, TCP frame, upper end) leans `angle` from the vertical toward
-/// the horizontal direction `toward`: released, it falls that way.
+/// `pose` turned so that the stick it holds (its axis `stick_in_tcp`, TCP frame,
+/// upper end) leans `angle` from the vertical toward the horizontal direction
+/// `toward`: released, it falls that way. The turn is about the point of the
+/// stick `pivot_below` metres below the hand, which stays where it is: turned
+/// about the hand, the lower end of a long stick would swing toward the wall by
+/// as much as the upper end leans away from it, into the wall or onto the spot
+/// it would then fall from.
 pub fn leaned(
     pose: &Isometry3<f64>,
     stick_in_tcp: &Vector3<f64>,
     angle: f64,
     toward: &Vector3<f64>,
+    pivot_below: f64,
 ) -> Isometry3<f64> {
     let Some(toward) = Vector3::new(toward.x, toward.y, 0.0).try_normalize(1e-6) else {
         return *pose;
@@ -1148,27 +1206,64 @@ pub fn leaned(
     let wanted = toward * angle.sin() + Vector3::z() * angle.cos();
     let turn =
         UnitQuaternion::rotation_between(&now, &wanted).unwrap_or_else(UnitQuaternion::identity);
-    Isometry3::from_parts(pose.translation, turn * pose.rotation)
+    let p = pose.translation.vector + (wanted - now) * pivot_below;
+    Isometry3::from_parts(Translation3::from(p), turn * pose.rotation)
+}
+
+/// How far along the stick its lowest seen point lies below the grasp point, m:
+/// where Place Down turns it about (the foot may be lower, out of view).
+fn seen_below_grasp(target: &TaskTarget) -> f64 {
+    let axis = target.grasp.rotation * Vector3::x();
+    let p0 = Vector3::from(target.field.p0);
+    (target.grasp.translation.vector - p0).dot(&axis).max(0.0)
 }
 
 /// Where Place Down leans the upper end: the way Move Away went, off the site
-/// the robot works next, and away from the wall by `from_wall_weight` (`from_wall`
-/// points from the wall toward the robot), so the stick falls clear of both; or
-/// outward from the base when Move Away went straight up.
+/// the robot works next, and away from the wall by up to `from_wall_weight`
+/// (`from_wall` points from the wall toward the robot), so the stick falls clear
+/// of both; or outward from the base when Move Away went straight up. Away from
+/// the wall is also toward the base, where the arm stands: the weight is cut back
+/// until the fall line from `hand` passes no nearer the base's axis than
+/// `clear_of_base`, and a fall never points back toward the base (with no
+/// weight that clears, the stick falls along the circle about the base).
 pub fn lean_direction(
     move_away: [f64; 3],
     from_wall: &Vector3<f64>,
     from_wall_weight: f64,
+    clear_of_base: f64,
     hand: &Vector3<f64>,
 ) -> Vector3<f64> {
+    let at = Vector3::new(hand.x, hand.y, 0.0);
     let side = Vector3::new(move_away[0], move_away[1], 0.0);
     let Some(side) = side.try_normalize(1e-6) else {
-        return Vector3::new(hand.x, hand.y, 0.0);
+        return at;
     };
     let back = Vector3::new(from_wall.x, from_wall.y, 0.0)
         .try_normalize(1e-6)
         .unwrap_or_else(Vector3::zeros);
-    side + back * from_wall_weight
+    let Some(outward) = at.try_normalize(1e-6) else {
+        return side + back * from_wall_weight;
+    };
+    // Nearest the base's axis the ray from the hand along `d` comes.
+    let nearest = |d: &Vector3<f64>| {
+        if d.dot(&at) >= 0.0 {
+            at.norm()
+        } else {
+            at.cross(&d.normalize()).norm()
+        }
+    };
+    const STEPS: u32 = 20;
+    (0..=STEPS)
+        .map(|k| side + back * (from_wall_weight * f64::from(STEPS - k) / f64::from(STEPS)))
+        .find(|d| nearest(d) >= clear_of_base)
+        .unwrap_or_else(|| {
+            let lean = side + back * from_wall_weight;
+            if lean.dot(&outward) < 0.0 {
+                lean - outward * lean.dot(&outward)
+            } else {
+                lean
+            }
+        })
 }
 
 #[cfg(test)]
@@ -1230,6 +1325,10 @@ mod tests {
         ground_drop: f64,
         /// The lower end is on the ground this long after Place Down begins.
         ground_after_place_s: Option<f64>,
+        /// Where the stick stands across the approach (along the grasp's TCP x)
+        /// from where vision put it, m: the hand holds it only when it closes
+        /// within 2 cm of that.
+        stick_across: f64,
     }
 
     impl Default for World {
@@ -1243,6 +1342,7 @@ mod tests {
                 drop_after_s: None,
                 ground_drop: 0.3,
                 ground_after_place_s: None,
+                stick_across: 0.0,
             }
         }
     }
@@ -1279,6 +1379,8 @@ mod tests {
         let tgt = target();
         let grasp_tcp = fsm.grasp_pose_of(&tgt);
         let approach = grasp_tcp.rotation * Vector3::z();
+        let across = grasp_tcp.rotation * Vector3::x();
+        let mut on_stick = false;
         fsm.start(Some(tgt), 0, 0, &mut log);
         let mut states = vec![fsm.state()];
         let mut t = 0u64;
@@ -1303,6 +1405,11 @@ mod tests {
                 hand_target_since = t;
             }
             if t - hand_target_since > 300_000_000 && (world.closes || last_cmd == 0.0) {
+                if hand < 0.5 && last_cmd >= 0.5 {
+                    let lateral =
+                        (x_a.translation.vector - grasp_tcp.translation.vector).dot(&across);
+                    on_stick = (lateral - world.stick_across).abs() <= 0.02;
+                }
                 hand = last_cmd;
             }
             let mut force = Vector6::zeros();
@@ -1331,7 +1438,7 @@ mod tests {
                     }
                 }
             }
-            let held = hand > 0.5 && world.closes;
+            let held = hand > 0.5 && world.closes && on_stick;
             if held && fsm.state() == FsmState::Pick && picked_z.is_none() {
                 picked_z = Some(x_a.translation.z);
                 grasped_at = Some(t);
@@ -1573,17 +1680,50 @@ mod tests {
     }
 
     #[test]
-    fn a_grasp_without_weight_is_not_confirmed_and_asks_to_re_perceive() {
+    fn a_grasp_beside_the_stick_opens_and_touches_again_at_the_next_offset() {
+        let step = sample().fsm.adjust.lateral_step;
+        let r = run(
+            World {
+                stick_across: step,
+                ..World::default()
+            },
+            300.0,
+        );
+        assert_eq!(
+            r.states,
+            vec![
+                Homing, Reach, Adjust, Grasp, Pick, Ungrasp, Adjust, Grasp, Pick, Hold, MoveAway,
+                PlaceDown, Ungrasp, Homing, Idle
+            ]
+        );
+        assert_eq!(r.outcome, Some(Outcome::Done));
+        let missed: Vec<f64> = r
+            .events
+            .iter()
+            .filter_map(|e| match e {
+                Event::GraspMissed { next_offset_m, .. } => Some(*next_offset_m),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(missed, [step]);
+    }
+
+    #[test]
+    fn a_grasp_without_weight_at_every_offset_is_not_confirmed_and_asks_to_re_perceive() {
         let r = run(
             World {
                 weight: 0.0,
                 ..World::default()
             },
-            200.0,
+            300.0,
         );
+        // The target's uncertainty lets the search try 0, +s and −s.
         assert_eq!(
             r.states,
-            vec![Homing, Reach, Adjust, Grasp, Pick, Ungrasp, Homing, Idle]
+            vec![
+                Homing, Reach, Adjust, Grasp, Pick, Ungrasp, Adjust, Grasp, Pick, Ungrasp, Adjust,
+                Grasp, Pick, Ungrasp, Homing, Idle
+            ]
         );
         assert_eq!(r.outcome, Some(Outcome::GraspNotConfirmed));
         assert!(
@@ -1710,19 +1850,48 @@ mod tests {
         let away = lean_direction(
             [-0.04, 0.4, 0.1],
             &-Vector3::x(),
-            1.0,
+            0.3,
+            0.3,
             &pose.translation.vector,
         );
-        let placed = leaned(&pose, &stick_in_tcp, 0.35, &away);
+        let placed = leaned(&pose, &stick_in_tcp, 0.35, &away, 0.0);
         let up = placed.rotation * stick_in_tcp;
         assert!((up.z - 0.35f64.cos()).abs() < 1e-12, "leans 0.35 rad: {up}");
         let horizontal = Vector3::new(up.x, up.y, 0.0).normalize();
-        let expected = (Vector3::new(-0.04, 0.4, 0.0).normalize() - Vector3::x()).normalize();
+        let expected = (Vector3::new(-0.04, 0.4, 0.0).normalize() - Vector3::x() * 0.3).normalize();
         assert!(
             (horizontal - expected).norm() < 1e-9,
             "{horizontal} vs {expected}"
         );
         assert_eq!(placed.translation, pose.translation);
+    }
+
+    #[test]
+    fn a_fall_line_keeps_clear_of_the_base_and_never_points_back_at_it() {
+        let nearest = |hand: &Vector3<f64>, d: &Vector3<f64>| {
+            let at = Vector3::new(hand.x, hand.y, 0.0);
+            at.cross(&d.normalize()).norm()
+        };
+        // Far to the left, the whole lean away from the wall clears the base.
+        let far_left = Vector3::new(0.45, 0.7, 0.55);
+        let full = lean_direction([0.0, 0.4, 0.0], &-Vector3::x(), 3.0, 0.55, &far_left);
+        assert_eq!(full, Vector3::new(-3.0, 1.0, 0.0));
+        // Nearer the base it is cut back to the least that passes 0.55 m off.
+        let near = Vector3::new(0.5, 0.35, 0.55);
+        let cut = lean_direction([0.0, 0.4, 0.0], &-Vector3::x(), 3.0, 0.55, &near);
+        assert!(cut.x < 0.0 && cut.x > -3.0, "{cut}");
+        assert!(nearest(&near, &cut) >= 0.55, "{}", nearest(&near, &cut));
+        let more = cut + Vector3::new(-0.3, 0.0, 0.0);
+        assert!(nearest(&near, &more) < 0.55, "the cut is the least needed");
+        // Closer than the clearance anywhere: along the circle, not inward.
+        let close = Vector3::new(0.4, 0.2, 0.55);
+        let along = lean_direction([0.0, 0.4, 0.0], &-Vector3::x(), 3.0, 0.55, &close);
+        let outward = Vector3::new(0.4, 0.2, 0.0).normalize();
+        assert!(along.dot(&outward).abs() < 1e-12, "{along}");
+        assert!(
+            along.x < 0.0 && along.y > 0.0,
+            "off the wall, to the side: {along}"
+        );
     }
 
     #[test]
@@ -1732,10 +1901,35 @@ mod tests {
             [0.0, 0.0, 0.2],
             &-Vector3::x(),
             1.0,
+            0.5,
             &pose.translation.vector,
         );
-        let up = leaned(&pose, &Vector3::z(), 0.5, &away).rotation * Vector3::z();
+        let up = leaned(&pose, &Vector3::z(), 0.5, &away, 0.0).rotation * Vector3::z();
         let outward = Vector3::new(0.5, 0.3, 0.0).normalize();
         assert!((up.dot(&outward) - 0.5f64.sin()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_stick_is_tilted_about_its_lower_end_not_the_hand() {
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.5, 0.3, 0.6),
+            UnitQuaternion::from_euler_angles(0.3, -0.4, 1.1),
+        );
+        let stick_world = Vector3::new(20f64.to_radians().sin(), 0.0, 20f64.to_radians().cos());
+        let stick_in_tcp = pose.rotation.inverse() * stick_world;
+        let below = 0.45;
+        let foot = |p: &Isometry3<f64>| p.translation.vector - p.rotation * stick_in_tcp * below;
+        let placed = leaned(
+            &pose,
+            &stick_in_tcp,
+            0.35,
+            &Vector3::new(-1.0, 1.0, 0.0),
+            below,
+        );
+        assert!((foot(&placed) - foot(&pose)).norm() < 1e-12);
+        let up = placed.rotation * stick_in_tcp;
+        assert!((up.z - 0.35f64.cos()).abs() < 1e-12, "leans 0.35 rad: {up}");
+        // The hand moved the way the stick leans, off the wall.
+        assert!(placed.translation.x < pose.translation.x);
     }
 }

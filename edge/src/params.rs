@@ -183,6 +183,7 @@ pub const PARAMS: &[Param] = &[
     param!(fsm.hold.duration_s, "s", 0.0, 600.0),
     param!(fsm.place_down.tilt, "rad", 0.0, 1.6),
     param!(fsm.place_down.lean_from_wall, "", 0.0, 10.0),
+    param!(fsm.place_down.clear_of_base, "m", 0.0, 2.0),
     param!(fsm.place_down.lower_speed, "m/s", 0.005, 0.5),
     param!(fsm.place_down.max_lower, "m", 0.0, 1.5),
     param!(fsm.place_down.contact_force, "N", 0.1, 100.0),

@@ -115,7 +115,13 @@ impl Stick {
                 .cross(&(p - self.pose.translation.vector))
     }
 
-    /// Semi-implicit Euler under the summed contact force and torque (about the centre of mass).
+    /// Semi-implicit Euler under the summed contact force and torque (about the
+    /// centre of mass). The torque steps the angular momentum, and the rotation
+    /// between torques is the torque-free motion of a symmetric top, exact: the
+    /// axis precesses about the momentum at |L|/I_across while the stick spins
+    /// about its own axis. Stepping the velocity with the explicit gyroscopic
+    /// term instead gains energy every step on a body whose axial inertia is a
+    /// thousandth of its transverse one, until a tumbling stick's spin runs away.
     pub fn integrate(
         &mut self,
         dt: f64,
@@ -124,17 +130,18 @@ impl Stick {
         torque: &Vector3<f64>,
     ) {
         self.velocity += (force / self.mass + gravity) * dt;
-        let inertia = self.inertia_world();
-        let gyroscopic = self
-            .angular_velocity
-            .cross(&(inertia * self.angular_velocity));
-        if let Some(inv) = inertia.try_inverse() {
-            self.angular_velocity += inv * (torque - gyroscopic) * dt;
-        }
         self.pose.translation.vector += self.velocity * dt;
-        self.pose.rotation =
-            UnitQuaternion::from_scaled_axis(self.angular_velocity * dt) * self.pose.rotation;
+        let body = self.inertia_body();
+        let (across, axial) = (body[(0, 0)], body[(2, 2)]);
+        let momentum = self.inertia_world() * self.angular_velocity + torque * dt;
+        let axis = self.pose.rotation * Vector3::z();
+        // ω = L / I_across + s (1 − I_axial / I_across) a, s = L·a / I_axial.
+        let spin = momentum.dot(&axis) / axial * (1.0 - axial / across);
+        let precession = UnitQuaternion::from_scaled_axis(momentum / across * dt);
+        let own = UnitQuaternion::from_scaled_axis(Vector3::z() * spin * dt);
+        self.pose.rotation = precession * self.pose.rotation * own;
         self.pose.rotation.renormalize();
+        self.angular_velocity = momentum / across + self.pose.rotation * Vector3::z() * spin;
     }
 
     pub fn kinetic_energy(&self) -> f64 {
@@ -163,6 +170,22 @@ mod tests {
             placement: Placement::Leaning,
             yaw_deg: 5.0,
         }
+    }
+
+    #[test]
+    fn a_thin_stick_tumbling_freely_keeps_its_energy_and_momentum() {
+        let mut s = Stick::from_spec(&spec(StickShape::Cylinder), 0.8);
+        // Spinning fast about its own axis and tumbling: the case that ran away.
+        s.angular_velocity = s.pose.rotation * Vector3::new(3.0, 0.0, 40.0);
+        let momentum = |s: &Stick| s.inertia_world() * s.angular_velocity;
+        let (e0, l0) = (s.kinetic_energy(), momentum(&s));
+        let dt = 1.0 / 5000.0;
+        for _ in 0..50_000 {
+            s.integrate(dt, &Vector3::zeros(), &Vector3::zeros(), &Vector3::zeros());
+        }
+        let (e1, l1) = (s.kinetic_energy(), momentum(&s));
+        assert!((e1 - e0).abs() < 1e-6 * e0, "energy {e0} -> {e1}");
+        assert!((l1 - l0).norm() < 1e-6 * l0.norm(), "momentum {l0} -> {l1}");
     }
 
     #[test]

@@ -324,6 +324,8 @@ pub struct Sequencer {
     tasks: u32,
     /// Fresh views asked for by the edge for the current stick.
     reperceives: u32,
+    /// Target sets the edge refused in a row.
+    refusals: u32,
     /// Frames perceived and target sets the edge accepted.
     pub perceptions: u32,
     pub reperceives_total: u32,
@@ -368,6 +370,7 @@ impl Sequencer {
             removed: 0,
             tasks: 0,
             reperceives: 0,
+            refusals: 0,
             perceptions: 0,
             reperceives_total: 0,
             handled_requests: client.reperceive_requests(),
@@ -628,6 +631,7 @@ impl Sequencer {
     fn on_targets_ack(&mut self, now_ns: u64, answer: Result<Ack, String>) {
         match answer {
             Ok(ack) if ack.accepted => {
+                self.refusals = 0;
                 self.lines.push("targets on the edge".to_owned());
                 self.phase = Phase::AwaitGo;
                 if self.confirm {
@@ -640,6 +644,16 @@ impl Sequencer {
                     Ok(ack) => format!("refused: {}", ack.reason),
                     Err(e) => format!("not answered: {e}"),
                 };
+                // A scene whose every view the edge refuses does not change
+                // by looking again forever.
+                self.refusals += 1;
+                if self.refusals >= self.cfg.perceive_attempts {
+                    self.give_up(format!(
+                        "the targets of {} views in a row were {why}",
+                        self.refusals
+                    ));
+                    return;
+                }
                 self.lines
                     .push(format!("targets {why}; perceiving a new frame"));
                 self.phase = Phase::Perceive {
@@ -917,6 +931,30 @@ mod tests {
         assert_eq!(s.verdict(), Some(&Verdict::Clear { removed: 2 }));
         assert_eq!(s.verdict().map(Verdict::outcome), Some("done"));
         assert_eq!(s.perceptions, 2);
+    }
+
+    #[test]
+    fn targets_the_edge_keeps_refusing_end_in_a_give_up_not_a_loop() {
+        let c = client();
+        let mut s = sequencer(false, &c);
+        let mut t = S;
+        let mut views = 0;
+        while s.verdict().is_none() && views < 100 {
+            assert!(matches!(s.poll(t, &c), Some(Request::Snapshot { .. })));
+            s.on_view(t, Ok(view(1, t)));
+            assert!(matches!(s.poll(t, &c), Some(Request::Targets(_))));
+            s.on_ack(t, ack(false, "no target reaches the minimum confidence", t));
+            views += 1;
+            t += 2 * S;
+        }
+        assert_eq!(views, 3, "the test sequencer's perceive_attempts");
+        let Some(Verdict::GaveUp { reason, .. }) = s.verdict() else {
+            panic!("{:?}", s.verdict());
+        };
+        assert!(
+            reason.contains("3 views in a row") && reason.contains("minimum confidence"),
+            "{reason}"
+        );
     }
 
     #[test]

@@ -84,7 +84,8 @@ pub struct StickConfig {
     /// Largest angle between a stick and the wall plane, deg (beyond it y_g = n_w × x_g
     /// is ill-defined).
     pub max_wall_angle_deg: f64,
-    /// How far beyond the seen ends of a stick the grasp height may lie, m.
+    /// How far below the lowest seen point of a stick the grasp height may
+    /// lie, m (its foot may be hidden).
     pub grasp_reach: f64,
     /// A stick seen only farther below the grasp height is grasped a palm
     /// width below its seen top, but not below this height, m: the hand would

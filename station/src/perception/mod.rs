@@ -585,6 +585,9 @@ mod tests {
         }
     }
 
+    /// Half a palm below the top of the toy camera's view (0.547 m at the wall).
+    const SITE_HEIGHT: f64 = 0.5;
+
     fn stick_at(y: f64, radius: f64) -> (Vector3<f64>, Vector3<f64>, f64, (f64, f64)) {
         let dir = Vector3::new(-0.25, 0.0, 0.97).normalize();
         (Vector3::new(0.55, y, 0.0), dir, radius, (0.0, 1.0))
@@ -600,7 +603,7 @@ mod tests {
         let req = Request {
             base_from_camera: toy_camera_pose(),
             hand: hand(handedness),
-            grasp_height: 0.55,
+            grasp_height: SITE_HEIGHT,
             config: &cfg,
         };
         let grid = organised.then_some(Grid {
@@ -641,7 +644,7 @@ mod tests {
                 assert!((y - (y0 - r)).abs() < 0.005, "{ys:?}");
             }
             for t in &out.targets {
-                assert!((t.grasp.position[2] - 0.55).abs() < 1e-9);
+                assert!((t.grasp.position[2] - SITE_HEIGHT).abs() < 1e-9);
                 let x = Vector3::from(t.grasp.x_axis);
                 assert!(
                     x.angle(&Vector3::new(-0.25, 0.0, 0.97)) < 1f64.to_radians(),
@@ -721,7 +724,7 @@ mod tests {
         let req = Request {
             base_from_camera: pose,
             hand: hand(Handedness::Right),
-            grasp_height: 0.55,
+            grasp_height: SITE_HEIGHT,
             config: &cfg,
         };
         let cloud = Cloud {
@@ -761,7 +764,7 @@ mod tests {
         let req = Request {
             base_from_camera: toy_camera_pose(),
             hand: hand(Handedness::Right),
-            grasp_height: 0.55,
+            grasp_height: SITE_HEIGHT,
             config: &cfg,
         };
         let grid = Some(Grid {
@@ -794,7 +797,7 @@ mod tests {
         let req = Request {
             base_from_camera: toy_camera_pose(),
             hand: hand(Handedness::Right),
-            grasp_height: 0.55,
+            grasp_height: SITE_HEIGHT,
             config: &cfg,
         };
         let pts = vec![[f32::NAN; 3]; 12];

@@ -400,9 +400,12 @@ pub fn analyse(
 }
 
 /// Where along `axis` (seen from `t_min` to `t_max`) to grasp: at the site's
-/// height when it lies within the grasp reach of the seen part (a top or foot
-/// may be out of view or hidden), and otherwise, for a stick whose seen top is
-/// lower, as high as it can be held: a palm width below that top.
+/// height when at least half a palm of the seen stick stands above it (and it
+/// lies within the grasp reach of the seen foot, which may be hidden), and
+/// otherwise, for a stick whose seen top is lower, as high as it can be held: a
+/// palm width below that top. Never where nothing was seen: a hand closed over
+/// a top that ends short of the palm's middle holds nothing, and a top out of
+/// view still leaves the seen part to hold.
 fn grasp_along(
     axis: &Line,
     t_min: f64,
@@ -423,7 +426,7 @@ fn grasp_along(
             height: site,
         });
     }
-    if t_site <= t_max + reach {
+    if t_site <= t_max - scene.hand.palm_width / 2.0 {
         return Ok((t_site, GraspHeight::Site { z_m: site }));
     }
     let t_highest = t_max - scene.hand.palm_width;
@@ -685,13 +688,20 @@ mod tests {
         assert!((pos.z - z_m).abs() < 1e-9);
         assert!((pos - on_axis - Vector3::new(0.0, -0.01, 0.0)).norm() < 0.004);
         assert_eq!(found.detail.uncertainty.extrapolation_m, 0.0);
-        // Seen up to within the grasp reach (5 cm) of the site's height, it
-        // keeps it: the top may be out of view. The grasp past the seen top
-        // is uncertain by the axis error over the gap.
-        let tall: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] < 0.52).copied().collect();
+        // Seen up to just below the site's height, it is grasped on what was
+        // seen, not above it: a hand closed over a top short of the palm's
+        // middle holds nothing.
+        let near: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] < 0.57).copied().collect();
+        let found = grasp(&near, &scene(&cfg, Handedness::Right)).unwrap();
+        assert!(
+            matches!(found.detail.grasp_height, GraspHeight::Lowered { z_m, .. } if z_m < 0.5),
+            "{:?}",
+            found.detail.grasp_height
+        );
+        // With half a palm of it above the site's height, the site it is.
+        let tall: Vec<[f32; 3]> = thin.iter().filter(|p| p[2] < 0.6).copied().collect();
         let found = grasp(&tall, &scene(&cfg, Handedness::Right)).unwrap();
         assert_eq!(found.detail.grasp_height, GraspHeight::Site { z_m: 0.55 });
-        assert!(found.detail.uncertainty.extrapolation_m > 0.0005);
         // Not below the lowest grasp.
         cfg.stick.min_grasp_height = 0.35;
         let err = grasp(&low, &scene(&cfg, Handedness::Right)).unwrap_err();
