@@ -618,7 +618,11 @@ impl Fsm {
                         inp.robot_ns,
                         events,
                     );
-                    self.segment = PoseSegment::timed(start, end, t, &m);
+                    // Timed by the turn: the hand's travel is the turn about the
+                    // lower end, which stays put, not a move of its own.
+                    let turn = start.rotation.angle_to(&end.rotation);
+                    let duration = (turn / m.angular_speed).max(m.min_duration_s);
+                    self.segment = PoseSegment::new(start, end, t, duration);
                 }
             }
             Stage::PlaceTilt { baseline_z } => {
