@@ -993,12 +993,12 @@ impl Fsm {
     /// next offset of the pattern; with none left the stick most likely still
     /// stands where vision saw it, so a fresh view is worth another try.
     fn missed_grasp(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
-        let next = self.grasp_attempt.map(|a| a + 1);
-        match next {
-            Some(attempt) if attempt < self.search_offsets().len() => {
+        let offsets = self.search_offsets();
+        match self.grasp_attempt.map(|a| a + 1) {
+            Some(attempt) if attempt < offsets.len() => {
                 events.push(Event::GraspMissed {
                     t_ns: inp.robot_ns,
-                    next_offset_m: self.search_offsets().offset(attempt),
+                    next_offset_m: offsets.offset(attempt),
                 });
                 self.retry_attempt = Some(attempt);
                 self.enter_ungrasp(false, inp, events);
