@@ -163,8 +163,18 @@ impl Station {
 
     fn read_params(&self, id: &str) -> Result<Ack> {
         let req = params_request(id, &[]);
-        self.query::<Ack>(keys::params(&self.robot), Some(wire::encode(&req)))?
-            .map_err(|e| anyhow!("params refused with an error: {e}"))
+        // The edge's state can reach this session before the declaration of its
+        // queryable does: a query then ends at once without a reply.
+        let deadline = Instant::now() + ANSWER;
+        let answer = loop {
+            match self.query::<Ack>(keys::params(&self.robot), Some(wire::encode(&req))) {
+                Err(_) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+                answer => break answer?,
+            }
+        };
+        answer.map_err(|e| anyhow!("params refused with an error: {e}"))
     }
 
     /// `set` as of the latest state: the edge takes only fresh targets.

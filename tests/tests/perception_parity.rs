@@ -128,7 +128,7 @@ fn the_campaign_s_worlds_give_the_same_targets_both_ways() {
     let mut differ = Vec::new();
     let mut compared = 0;
     for k in 0..12 {
-        let w = world(&ranges, 7, k);
+        let w = world(&ranges, 7, k, &|_| true);
         let (full, snapshot) = both(&f, w.scenario.clone(), w.grasp_height);
         let mut matched = full.targets.len() == snapshot.targets.len()
             && full.targets.len() == w.scenario.sticks.len();

@@ -38,6 +38,7 @@ fn paper_world(trial: u64) -> World {
         smoke: 0.0,
         time_limit_s: 240.0,
         pointed: None,
+        redrawn: 0,
     }
 }
 

@@ -342,6 +342,9 @@ pub struct Sequencer {
     designation: Option<Designation>,
     /// What the newest view without a target saw lying near the wall.
     lying: Vec<Lying>,
+    /// The newest view without a target saw something standing that failed
+    /// the stick test: the scene is not clear.
+    standing: bool,
     lines: Vec<String>,
 }
 
@@ -379,6 +382,7 @@ impl Sequencer {
             attached: false,
             designation: None,
             lying: Vec::new(),
+            standing: false,
             lines: Vec::new(),
         }
     }
@@ -559,6 +563,7 @@ impl Sequencer {
             }
             Ok(view) => {
                 self.lying = view.lying_near_wall(self.cfg.lying_near_wall_m);
+                self.standing = view.perception.rejected.iter().any(|r| r.lying.is_none());
                 format!(
                     "no targets in the view at t={:.3}s ({fused}): {}",
                     seconds(view.stamp_ns),
@@ -596,6 +601,11 @@ impl Sequencer {
                 sticks.len(),
                 self.cfg.lying_near_wall_m,
                 sticks.join("; ")
+            ));
+        } else if self.standing {
+            self.give_up(format!(
+                "{problem}; none in {empty} views: what stands in front of the wall is \
+                 no stick the hand can take, clear it by hand"
             ));
         } else if self.removed > 0 && self.last_outcome.as_deref() == Some("done") {
             self.lines.push(format!(
@@ -957,6 +967,22 @@ mod tests {
         );
     }
 
+    /// One stick removed, then `view_of(t)` for every view after it until the
+    /// sequencer's verdict.
+    fn after_one_removal(view_of: impl Fn(u64) -> View) -> Verdict {
+        let mut c = client();
+        let mut s = sequencer(false, &c);
+        let started = start_one(&mut s, &c, S, 1);
+        c.on_event(event(1, started + 50 * S, TASK_ENDED_KIND, "done"));
+        let mut t = started + 51 * S;
+        while s.verdict().is_none() {
+            assert!(matches!(s.poll(t, &c), Some(Request::Snapshot { .. })));
+            s.on_view(t, Ok(view_of(t)));
+            t += 2 * S;
+        }
+        s.verdict().cloned().expect("a verdict")
+    }
+
     #[test]
     fn a_stick_lying_by_the_wall_is_reported_not_called_clear() {
         let lying = |from_wall_m: f64| Rejected {
@@ -969,25 +995,17 @@ mod tests {
             }),
         };
         for (near, far, verdict) in [(true, true, "stick_lying"), (false, true, "done")] {
-            let mut c = client();
-            let mut s = sequencer(false, &c);
-            let started = start_one(&mut s, &c, S, 1);
-            c.on_event(event(1, started + 50 * S, TASK_ENDED_KIND, "done"));
-            let mut t = started + 51 * S;
-            while s.verdict().is_none() {
-                assert!(matches!(s.poll(t, &c), Some(Request::Snapshot { .. })));
+            let v = after_one_removal(|t| {
                 let mut v = view(0, t);
                 v.perception.rejected = [(near, 0.12), (far, 0.5)]
                     .iter()
                     .filter(|(seen, _)| *seen)
                     .map(|&(_, d)| lying(d))
                     .collect();
-                s.on_view(t, Ok(v));
-                t += 2 * S;
-            }
-            let v = s.verdict().unwrap();
+                v
+            });
             assert_eq!(v.outcome(), verdict, "{v:?}");
-            if let Verdict::GaveUp { reason, lying, .. } = v {
+            if let Verdict::GaveUp { reason, lying, .. } = &v {
                 assert_eq!(*lying, 1, "only the one by the wall counts");
                 assert!(
                     reason.contains("1 stick(s) lie on the floor")
@@ -997,6 +1015,19 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn something_standing_that_is_no_stick_is_not_called_clear() {
+        let wide = "too wide: 0.170 m, not narrower than the palm (0.085 m)";
+        let v = after_one_removal(|t| rejected(t, &[(2257, wide)]));
+        let Verdict::GaveUp { reason, .. } = v else {
+            panic!("{v:?}");
+        };
+        assert!(
+            reason.contains("too wide: 0.170 m") && reason.contains("clear it by hand"),
+            "{reason}"
+        );
     }
 
     #[test]

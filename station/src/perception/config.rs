@@ -104,6 +104,11 @@ pub struct StickConfig {
     /// the floor: not a target, but reported.
     pub lying_max_tilt_deg: f64,
     pub lying_max_height: f64,
+    /// A cluster too wide for the palm is two sticks side by side when two
+    /// lines explain it with an empty space this wide between them (m), which
+    /// holds at most `split_gap_share` of its points (smoke returns).
+    pub split_gap: f64,
+    pub split_gap_share: f64,
 }
 
 /// Each factor of the confidence ramps linearly from 0 at its bad end to 1 at its good end.
@@ -189,6 +194,8 @@ impl Default for PerceptionConfig {
                 fit_points: 2000,
                 lying_max_tilt_deg: 20.0,
                 lying_max_height: 0.12,
+                split_gap: 0.01,
+                split_gap_share: 0.02,
             },
             confidence: ConfidenceConfig {
                 residual: [0.003, 0.008],
@@ -324,6 +331,8 @@ impl Validate for StickConfig {
             "deg",
         );
         v.range("lying_max_height", self.lying_max_height, 0.01, 0.5, "m");
+        v.range("split_gap", self.split_gap, 0.001, 0.2, "m");
+        v.range("split_gap_share", self.split_gap_share, 0.0, 0.5, "");
     }
 }
 

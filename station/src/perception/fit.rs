@@ -32,6 +32,22 @@ impl Line {
     }
 }
 
+/// The least-squares line of `points`, pointing up; `None` for fewer than two.
+pub fn least_squares_line<'a>(points: impl IntoIterator<Item = &'a [f32; 3]>) -> Option<Line> {
+    let mut points = points.into_iter().peekable();
+    let mut m = Moments::new(to_f64(points.peek()?));
+    points.for_each(|p| m.add(p));
+    if m.count() < 2 {
+        return None;
+    }
+    let (axes, _) = m.principal_axes();
+    let up = if axes[2].z < 0.0 { -axes[2] } else { axes[2] };
+    Some(Line {
+        point: m.mean(),
+        direction: up,
+    })
+}
+
 /// How the line RANSAC runs.
 #[derive(Debug, Clone, Copy)]
 pub struct LineSearch {

@@ -18,6 +18,7 @@ pub mod fit;
 mod moments;
 pub mod plane;
 pub mod rng;
+pub mod split;
 pub mod stick;
 #[cfg(test)]
 pub(crate) mod synthetic;
@@ -247,12 +248,18 @@ pub fn perceive(
         confidence: &cfg.confidence,
         uncertainty: &cfg.uncertainty,
     };
+    let split = split::SplitRule {
+        gap: cfg.stick.split_gap,
+        gap_share: cfg.stick.split_gap_share,
+        min_points: cfg.cluster.min_points as usize,
+    };
     let (found, rejected) = fit_clusters(
         &front,
         &clusters,
         cloud.grid,
         &scene,
         floor.as_ref(),
+        &split,
         cfg.seed,
     );
     let (targets, details) = found.into_iter().map(|f| (f.target, f.detail)).unzip();
@@ -471,6 +478,57 @@ fn drop_unsupported(front: &mut BasePoints, grid: Option<Grid>, cfg: &Perception
     front.pixels.retain(|_| *k.next().unwrap_or(&true));
 }
 
+/// How many times a too-wide cluster may split: up to four sticks side by side.
+const SPLITS: u32 = 2;
+
+/// Points of one cluster (or part of one), their pixels, and their line.
+struct Part<'a> {
+    points: &'a [[f32; 3]],
+    pixels: &'a [u32],
+    line: fit::Line,
+}
+
+/// The stick test on `part`; a part too wide for the palm that is two sticks
+/// side by side is tested as both, `splits` more times at most.
+fn analyse_part(
+    part: &Part<'_>,
+    grid: Option<Grid>,
+    scene: &Scene<'_>,
+    split: &split::SplitRule,
+    splits: u32,
+    targets: &mut Vec<Found>,
+    rejected: &mut Vec<Rejected>,
+) {
+    let px = grid.map(|gr| Pixels {
+        indices: part.pixels,
+        width: gr.width,
+    });
+    let reason = match stick::analyse(part.points, px, &part.line, scene) {
+        Ok(t) => return targets.push(t),
+        Err(reason) => reason,
+    };
+    let halves = (splits > 0 && matches!(reason, stick::Reject::TooWide { .. }))
+        .then(|| split::side_by_side(part.points, &part.line, &scene.wall.normal, split))
+        .flatten();
+    let Some(halves) = halves else {
+        return rejected.push(Rejected {
+            points: part.points.len() as u32,
+            reason: reason.to_string(),
+            lying: None,
+        });
+    };
+    for half in halves {
+        let points: Vec<[f32; 3]> = half.indices.iter().map(|&i| part.points[i]).collect();
+        let pixels: Vec<u32> = half.indices.iter().map(|&i| part.pixels[i]).collect();
+        let half = Part {
+            points: &points,
+            pixels: &pixels,
+            line: half.line,
+        };
+        analyse_part(&half, grid, scene, split, splits - 1, targets, rejected);
+    }
+}
+
 /// Line per cluster, collinear pieces merged, then the stick test; sticks in
 /// removal order (right to left for a right hand).
 fn fit_clusters(
@@ -479,6 +537,7 @@ fn fit_clusters(
     grid: Option<Grid>,
     scene: &Scene<'_>,
     floor: Option<&Plane>,
+    split: &split::SplitRule,
     seed: u64,
 ) -> (Vec<Found>, Vec<Rejected>) {
     let gather = |idx: &[u32]| -> (Vec<[f32; 3]>, Vec<u32>) {
@@ -543,21 +602,26 @@ fn fit_clusters(
             });
             continue;
         }
-        let outcome = match line {
+        match line {
             Some(line) => {
-                let px = grid.map(|gr| Pixels {
-                    indices: &pixels,
-                    width: gr.width,
-                });
-                stick::analyse(&points, px, &line, scene)
+                let part = Part {
+                    points: &points,
+                    pixels: &pixels,
+                    line,
+                };
+                analyse_part(
+                    &part,
+                    grid,
+                    scene,
+                    split,
+                    SPLITS,
+                    &mut targets,
+                    &mut rejected,
+                );
             }
-            None => Err(stick::Reject::NoLine),
-        };
-        match outcome {
-            Ok(t) => targets.push(t),
-            Err(reason) => rejected.push(Rejected {
+            None => rejected.push(Rejected {
                 points: points.len() as u32,
-                reason: reason.to_string(),
+                reason: stick::Reject::NoLine.to_string(),
                 lying: None,
             }),
         }
@@ -652,6 +716,26 @@ mod tests {
                 );
                 t.check().unwrap();
             }
+        }
+    }
+
+    /// 1.5 cm between their surfaces, inside the cluster tolerance (2 cm): one
+    /// cluster, too wide for the palm, that is two sticks.
+    #[test]
+    fn two_sticks_nearer_than_the_cluster_tolerance_are_two_targets() {
+        let scene = ToyScene {
+            wall: true,
+            floor: true,
+            sticks: vec![stick_at(0.0, 0.02), stick_at(0.055, 0.02)],
+        };
+        for organised in [true, false] {
+            let out = run(&scene, Handedness::Right, organised).unwrap();
+            let ys: Vec<f64> = out.targets.iter().map(|t| t.grasp.position[1]).collect();
+            assert_eq!(ys.len(), 2, "organised {organised}: {:?}", out.rejected);
+            assert!(
+                (ys[0] + 0.02).abs() < 0.005 && (ys[1] - 0.035).abs() < 0.005,
+                "organised {organised}: {ys:?}"
+            );
         }
     }
 

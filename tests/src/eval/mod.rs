@@ -76,11 +76,7 @@ impl Campaign {
     pub fn run(&self, mut progress: impl FnMut(Progress)) -> Result<Outcome> {
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating {}", self.out.display()))?;
-        let worlds: Vec<World> = self
-            .trials
-            .iter()
-            .map(|&k| world::world(&self.ranges, self.seed, k))
-            .collect();
+        let worlds = self.worlds();
         let work: Vec<(usize, Controller)> = (0..worlds.len())
             .flat_map(|w| self.controllers.iter().map(move |c| (w, *c)))
             .collect();
@@ -157,6 +153,32 @@ impl Campaign {
             results,
             wall_s: started.elapsed().as_secs_f64(),
         })
+    }
+
+    /// Every trial's world, drawn on the campaign's jobs: the stand check
+    /// settles each draw in the simulator.
+    fn worlds(&self) -> Vec<World> {
+        let stands = |s: &sim::scenario::Scenario| trial::sticks_stand(&self.setup, s);
+        let next = AtomicUsize::new(0);
+        let mut worlds: Vec<World> = std::thread::scope(|scope| {
+            let workers: Vec<_> = (0..self.jobs.max(1))
+                .map(|_| {
+                    scope.spawn(|| {
+                        let mut mine = Vec::new();
+                        while let Some(&k) = self.trials.get(next.fetch_add(1, Ordering::Relaxed)) {
+                            mine.push(world::world(&self.ranges, self.seed, k, &stands));
+                        }
+                        mine
+                    })
+                })
+                .collect();
+            workers
+                .into_iter()
+                .flat_map(|w| w.join().expect("a world draw does not panic"))
+                .collect()
+        });
+        worlds.sort_by_key(|w| self.trials.iter().position(|&k| k == w.trial));
+        worlds
     }
 
     fn one(&self, world: &World, controller: Controller) -> Result<TrialResult> {

@@ -23,7 +23,9 @@ pub fn wilson(successes: usize, n: usize) -> [f64; 2] {
     let z2 = Z95 * Z95;
     let centre = (p + z2 / (2.0 * n)) / (1.0 + z2 / n);
     let half = Z95 / (1.0 + z2 / n) * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt();
-    [(centre - half).max(0.0), (centre + half).min(1.0)]
+    // The interval holds p; rounding would put an all-success run's upper end
+    // a hair below 1.
+    [(centre - half).clamp(0.0, p), (centre + half).clamp(p, 1.0)]
 }
 
 /// Nearest-rank quantile of sorted values.
@@ -444,10 +446,7 @@ mod tests {
         let [lo, hi] = wilson(0, 10);
         assert!(lo == 0.0 && (hi - 0.2775).abs() < 5e-4, "{hi}");
         let [lo, hi] = wilson(10, 10);
-        assert!(
-            (hi - 1.0).abs() < 1e-12 && (lo - 0.7225).abs() < 5e-4,
-            "{lo}"
-        );
+        assert!(hi == 1.0 && (lo - 0.7225).abs() < 5e-4, "{lo} {hi}");
     }
 
     #[test]

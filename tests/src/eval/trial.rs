@@ -227,6 +227,35 @@ struct Cell<'a> {
     next_heartbeat_ns: u64,
 }
 
+/// How far a stick's upper end may move while the simulator settles the world
+/// for it still to count as standing where it was placed, m.
+const STANDS_WITHIN_M: f64 = 0.02;
+
+/// Whether every stick of `scenario` stays leaning where it was placed once the
+/// simulator has settled it (up to 10 s of physics, the arm at home). A
+/// scenario the simulator refuses counts as standing: its trial then fails
+/// with that error.
+pub fn sticks_stand(setup: &Setup, scenario: &sim::scenario::Scenario) -> bool {
+    let wall_x = scenario.world.wall_x;
+    let Ok(sim) = Simulation::new(
+        &setup.sim,
+        &setup.robot,
+        scenario.clone(),
+        scenario.seed,
+        setup.sim.fri.send_period_ms,
+    ) else {
+        return true;
+    };
+    scenario
+        .sticks
+        .iter()
+        .zip(&sim.world.sticks)
+        .all(|(spec, settled)| {
+            let placed = sim::stick::Stick::from_spec(spec, wall_x).axis_points().1;
+            (settled.axis_points().1 - placed).norm() <= STANDS_WITHIN_M
+        })
+}
+
 /// Runs `world` with `controller`; with `logs`, the edge's flight log
 /// (`edge.mcap`) and the simulator's run log (`run.jsonl`: the objects' poses at
 /// 20 Hz, the hand, grasps and releases) go into that folder.

@@ -264,6 +264,9 @@ pub struct World {
     /// Where the operator points at the first stick; the campaign never does.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pointed: Option<Pointed>,
+    /// Stick draws thrown away because a stick did not stay leaning.
+    #[serde(default)]
+    pub redrawn: u32,
 }
 
 /// An operator's designation (`station run --near x,y,z --radius R`).
@@ -340,13 +343,11 @@ fn segment_distance(a0: [f64; 3], a1: [f64; 3], b0: [f64; 3], b1: [f64; 3]) -> f
 /// makes do with fewer.
 const PLACEMENT_TRIES: usize = 50;
 
-/// Trial `trial` of campaign `seed`.
-pub fn world(ranges: &Ranges, seed: u64, trial: u64) -> World {
-    let trial_seed = trial_seed(seed, trial);
-    let mut rng = ChaCha8Rng::seed_from_u64(trial_seed);
-    let s = &ranges.sticks;
-    let wall_x = draw(&mut rng, ranges.wall.x_m);
-    let grasp_height = draw(&mut rng, ranges.wall.grasp_height_m);
+/// Draws of a trial's sticks before it makes do with ones that do not stand.
+const STAND_TRIES: u32 = 20;
+
+/// The sticks of one draw, each clear of those before it.
+fn draw_sticks(rng: &mut ChaCha8Rng, s: &StickRanges, wall_x: f64) -> Vec<StickSpec> {
     let count = rng.random_range(s.count[0]..=s.count[1]);
     let mut sticks: Vec<StickSpec> = Vec::new();
     let mut axes = Vec::new();
@@ -356,13 +357,13 @@ pub fn world(ranges: &Ranges, seed: u64, trial: u64) -> World {
             let spec = StickSpec {
                 name: format!("stick-{i}"),
                 shape,
-                length: draw(&mut rng, s.length_m),
-                radius: draw(&mut rng, s.radius_m),
-                mass: draw(&mut rng, s.mass_kg),
-                friction: draw(&mut rng, s.friction),
-                foot: [draw(&mut rng, s.foot_x_m), draw(&mut rng, s.foot_y_m)],
+                length: draw(rng, s.length_m),
+                radius: draw(rng, s.radius_m),
+                mass: draw(rng, s.mass_kg),
+                friction: draw(rng, s.friction),
+                foot: [draw(rng, s.foot_x_m), draw(rng, s.foot_y_m)],
                 placement: Placement::Leaning,
-                yaw_deg: draw(&mut rng, s.yaw_deg),
+                yaw_deg: draw(rng, s.yaw_deg),
             };
             let (a, b) = axis(&spec, wall_x);
             let clear = sticks.iter().zip(&axes).all(|(other, (c, d))| {
@@ -375,6 +376,23 @@ pub fn world(ranges: &Ranges, seed: u64, trial: u64) -> World {
                 break;
             }
         }
+    }
+    sticks
+}
+
+/// Trial `trial` of campaign `seed`. `stands` tells whether a draw's sticks stay
+/// leaning as placed (the simulator settles them): a stick that slides down the
+/// wall before the robot moves is not debris to clear, so such a draw is redrawn.
+pub fn world(ranges: &Ranges, seed: u64, trial: u64, stands: &dyn Fn(&Scenario) -> bool) -> World {
+    let trial_seed = trial_seed(seed, trial);
+    let mut rng = ChaCha8Rng::seed_from_u64(trial_seed);
+    let wall_x = draw(&mut rng, ranges.wall.x_m);
+    let grasp_height = draw(&mut rng, ranges.wall.grasp_height_m);
+    let mut sticks = draw_sticks(&mut rng, &ranges.sticks, wall_x);
+    let mut redrawn = 0;
+    while redrawn < STAND_TRIES && !stands(&standing(trial_seed, wall_x, grasp_height, &sticks)) {
+        sticks = draw_sticks(&mut rng, &ranges.sticks, wall_x);
+        redrawn += 1;
     }
     let v = &ranges.vision;
     let smoke = draw(&mut rng, v.smoke_density);
@@ -444,18 +462,9 @@ pub fn world(ranges: &Ranges, seed: u64, trial: u64) -> World {
         name: format!("eval-{seed}-{trial}"),
         description: format!("Trial {trial} of the evaluation campaign with seed {seed}."),
         duration: time_limit_s + 60.0,
-        seed: trial_seed,
-        initial_joint_position_deg: sim::scenario::HOME_DEG,
-        world: WorldSpec {
-            wall_x,
-            grasp_height,
-        },
-        sticks,
-        pushes: Vec::new(),
-        mass_changes: Vec::new(),
         smoke: smoke_keys,
-        link_events: Vec::new(),
         camera_error,
+        ..standing(trial_seed, wall_x, grasp_height, &sticks)
     };
     World {
         trial,
@@ -467,6 +476,28 @@ pub fn world(ranges: &Ranges, seed: u64, trial: u64) -> World {
         smoke,
         time_limit_s,
         pointed: None,
+        redrawn,
+    }
+}
+
+/// The sticks alone, in clear air: what the stand check settles.
+fn standing(seed: u64, wall_x: f64, grasp_height: f64, sticks: &[StickSpec]) -> Scenario {
+    Scenario {
+        name: "stand-check".into(),
+        description: String::new(),
+        duration: 1.0,
+        seed,
+        initial_joint_position_deg: sim::scenario::HOME_DEG,
+        world: WorldSpec {
+            wall_x,
+            grasp_height,
+        },
+        sticks: sticks.to_vec(),
+        pushes: Vec::new(),
+        mass_changes: Vec::new(),
+        smoke: Vec::new(),
+        link_events: Vec::new(),
+        camera_error: CameraError::default(),
     }
 }
 
@@ -481,16 +512,16 @@ mod tests {
     #[test]
     fn a_trial_gets_the_same_world_from_its_seed_and_index() {
         let r = ranges();
-        assert_eq!(world(&r, 7, 3), world(&r, 7, 3));
-        assert_ne!(world(&r, 7, 3), world(&r, 7, 4));
-        assert_ne!(world(&r, 7, 3), world(&r, 8, 3));
+        assert_eq!(world(&r, 7, 3, &|_| true), world(&r, 7, 3, &|_| true));
+        assert_ne!(world(&r, 7, 3, &|_| true), world(&r, 7, 4, &|_| true));
+        assert_ne!(world(&r, 7, 3, &|_| true), world(&r, 8, 3, &|_| true));
     }
 
     #[test]
     fn worlds_stay_inside_their_ranges_and_sticks_never_overlap() {
         let r = ranges();
         for k in 0..200 {
-            let w = world(&r, 11, k);
+            let w = world(&r, 11, k, &|_| true);
             let s = &w.scenario;
             let n = s.sticks.len() as u32;
             assert!(n >= 1 && n <= r.sticks.count[1], "trial {k}: {n} sticks");
@@ -519,6 +550,22 @@ mod tests {
                 assert!(f <= r.push.force_n[1] + 1e-9);
             }
         }
+    }
+
+    /// Trial 38 of seed 7 first draws a 2.8 kg capsule with friction 0.32 that
+    /// slides down the wall sideways before the robot moves.
+    #[test]
+    fn a_draw_whose_sticks_slide_down_the_wall_is_drawn_again() {
+        let r = ranges();
+        let setup = crate::eval::trial::Setup::load(&crate::config_dir()).expect("setup");
+        let stands = |s: &Scenario| crate::eval::trial::sticks_stand(&setup, s);
+        let first = world(&r, 7, 38, &|_| true);
+        assert_eq!(first.redrawn, 0);
+        assert!(!stands(&first.scenario), "the first draw's sticks stand");
+        let checked = world(&r, 7, 38, &stands);
+        assert!(checked.redrawn >= 1 && stands(&checked.scenario));
+        assert_ne!(checked.scenario.sticks, first.scenario.sticks);
+        assert_eq!(checked.scenario.world, first.scenario.world);
     }
 
     #[test]
