@@ -7,7 +7,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use common::cli::CommonArgs;
 use common::robot::Handedness;
 use nalgebra::Isometry3;
-use station::ops::Designation;
+use station::ops::{DEFAULT_RADIUS_M, Designation};
 use station::perceive::{self, PerceiveOptions};
 use station::plot;
 use station::run::{self as live, RunOptions, StartMode};
@@ -64,7 +64,7 @@ struct NearArgs {
     near: Option<[f64; 3]>,
 
     /// The stick lies within this distance of --near, m.
-    #[arg(long, value_name = "R", default_value_t = 0.05, requires = "near")]
+    #[arg(long, value_name = "R", default_value_t = DEFAULT_RADIUS_M, requires = "near")]
     radius: f64,
 }
 

@@ -86,7 +86,11 @@ pub fn status(common: &CommonArgs, timeout: Duration) -> Result<Snapshot, RunErr
     }
     // The state carries the version too; a slow parameter service costs only the RTT.
     let _ = edge.params(Vec::new(), None);
-    let snapshot = edge.snapshot();
+    let sequence = edge.station_sequence()?;
+    let snapshot = Snapshot {
+        sequence: sequence.as_ref().map(view::Sequence::from),
+        ..edge.snapshot()
+    };
     edge.close()?;
     Ok(snapshot)
 }
@@ -473,6 +477,7 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
                 Action::Abort => {
                     let _ = commands_tx.send(TaskCommandKind::Abort);
                 }
+                Action::Designate(d) => lock(&shared.sequencer).designate(d),
                 Action::Quit => {}
             },
         )
@@ -571,9 +576,10 @@ fn sequence(shared: &Shared) {
             let mut sequencer = lock(&shared.sequencer);
             let request = sequencer.poll(now, &client);
             lock(&shared.lines).extend(sequencer.take_lines());
-            if sequencer.verdict().is_some() {
-                return;
-            }
+            let robot_ns = client.state().map_or(0, |s| s.stamp_ns);
+            drop(client);
+            // Over is not the end: an operator's designation starts it again.
+            shared.edge.report_sequence(sequencer.report(robot_ns));
             request
         };
         match request {

@@ -18,11 +18,12 @@ use common::link::{self, LinkError, Role};
 use common::wire::keys::{self, InvalidRobotId, RobotId};
 use common::wire::{
     self, Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, Heartbeat, ParamValue,
-    ParamsRequest, ReducedCloud, TargetsRequest, TaskCommandKind, WireError, WireMessage,
+    ParamsRequest, ReducedCloud, SequenceReport, TargetsRequest, TaskCommandKind, WireError,
+    WireMessage,
 };
 use nalgebra::{Quaternion, UnitQuaternion};
 use zenoh::liveliness::LivelinessToken;
-use zenoh::pubsub::Subscriber;
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::ConsolidationMode;
 use zenoh::sample::{Sample, SampleKind};
@@ -40,6 +41,10 @@ pub const SNAPSHOT_TOPIC: &str = "/camera/snapshot";
 pub const TARGETS_TOPIC: &str = "/station/targets";
 pub const COMMANDS_TOPIC: &str = "/station/commands";
 pub const ACKS_TOPIC: &str = "/station/acks";
+pub const SEQUENCE_TOPIC: &str = "/station/sequence";
+
+/// An unchanged sequence report goes to the edge again after this long.
+const SEQUENCE_REPEAT: Duration = Duration::from_secs(1);
 
 /// The station's monotonic clock: ns since the station started. Heartbeats
 /// carry it and the edge echoes it, so round trips need no synchronised clocks.
@@ -283,6 +288,8 @@ struct Shared {
     record: Option<RecordSink>,
     /// Wakes the history worker.
     history: Mutex<Sender<()>>,
+    /// The sequencer's newest report and when it last went to the edge.
+    sequence: Mutex<Option<(SequenceReport, Instant)>>,
 }
 
 impl Shared {
@@ -320,6 +327,7 @@ pub struct Edge {
     recorder_stats: Arc<Mutex<view::Recorder>>,
     _subscribers: Vec<Subscriber<()>>,
     _token: Option<LivelinessToken>,
+    sequence_pub: Option<Publisher<'static>>,
     closed: bool,
 }
 
@@ -349,6 +357,7 @@ impl Edge {
             clock,
             record: recorder.as_ref().map(|r| r.sink.clone()),
             history: Mutex::new(history_tx),
+            sequence: Mutex::new(None),
         });
         let mut edge = Edge {
             session,
@@ -362,6 +371,7 @@ impl Edge {
             recorder_stats,
             _subscribers: Vec::new(),
             _token: None,
+            sequence_pub: None,
             closed: false,
         };
         edge.subscribe()?;
@@ -389,10 +399,16 @@ impl Edge {
     pub fn snapshot(&self) -> view::Snapshot {
         let now = self.shared.clock.now_ns();
         let recorder = lock(&self.recorder_stats).clone();
+        let sequence = lock(&self.shared.sequence)
+            .as_ref()
+            .map(|(report, _)| view::Sequence::from(report));
         let mut client = self.client();
         client.set_recorder(recorder);
         client.tick(now);
-        client.snapshot(now)
+        view::Snapshot {
+            sequence,
+            ..client.snapshot(now)
+        }
     }
 
     fn subscribe(&mut self) -> Result<(), SessionError> {
@@ -478,7 +494,7 @@ impl Edge {
         Ok(())
     }
 
-    /// The station's token and heartbeat.
+    /// The station's token, heartbeat and the publisher of its sequence.
     fn supervise(&mut self) -> Result<(), SessionError> {
         let token = self
             .session
@@ -487,6 +503,14 @@ impl Edge {
             .wait()
             .map_err(zenoh_error("declaring the station's liveliness token"))?;
         self._token = Some(token);
+        let sequence = self
+            .session
+            .declare_publisher(keys::station_sequence(&self.robot))
+            .priority(Priority::DataHigh)
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zenoh_error("declaring the sequence publisher"))?;
+        self.sequence_pub = Some(sequence);
         let publisher = self
             .session
             .declare_publisher(keys::heartbeat(&self.robot))
@@ -652,6 +676,65 @@ impl Edge {
         })
     }
 
+    /// Sends the sequencer's newest report to the edge, which keeps it for
+    /// `station status` and makes its end an event: when more than its stamp
+    /// changed, and every [`SEQUENCE_REPEAT`] so a restarted edge has it too.
+    /// Recorded when more than its stamp changed.
+    pub fn report_sequence(&self, report: SequenceReport) {
+        let mut last = lock(&self.shared.sequence);
+        let changed = last.as_ref().is_none_or(|(old, _)| {
+            SequenceReport {
+                stamp_ns: report.stamp_ns,
+                ..old.clone()
+            } != report
+        });
+        let due = last
+            .as_ref()
+            .is_none_or(|(_, sent)| sent.elapsed() >= SEQUENCE_REPEAT);
+        if changed || due {
+            let bytes = wire::encode(&report);
+            if changed {
+                self.record_raw(SEQUENCE_TOPIC, "SequenceReport", report.stamp_ns, &bytes);
+            }
+            if let Some(publisher) = &self.sequence_pub {
+                // Reliable, and small: a congested link delays it, nothing more.
+                let _ = publisher.put(bytes).wait();
+            }
+            *last = Some((report, Instant::now()));
+        } else if let Some((old, _)) = last.as_mut() {
+            old.stamp_ns = report.stamp_ns;
+        }
+    }
+
+    /// The newest sequence report of a station supervising this robot, as the
+    /// edge keeps it; None when none has reported. One query: `station status`
+    /// must not wait out retries.
+    pub fn station_sequence(&self) -> Result<Option<SequenceReport>, RequestError> {
+        let key = keys::station_sequence(&self.robot);
+        let timeout = self.link.request_timeout();
+        let replies = self
+            .session
+            .get(&key)
+            .consolidation(ConsolidationMode::None)
+            .priority(Priority::DataHigh)
+            .timeout(timeout)
+            .wait()
+            .map_err(|e| RequestError::Zenoh {
+                key: key.clone(),
+                reason: e.to_string(),
+            })?;
+        let deadline = Instant::now() + timeout + Duration::from_millis(100);
+        let Ok(reply) = replies.recv_deadline(deadline) else {
+            return Ok(None);
+        };
+        let Some(Ok(sample)) = reply.map(|r| r.into_result()) else {
+            return Ok(None);
+        };
+        wire::decode(&sample.payload().to_bytes())
+            .map(Some)
+            .map_err(|source| RequestError::Undecodable { key, source })
+    }
+
     /// Stops the heartbeat, withdraws the token, closes the session and
     /// finishes the recording.
     pub fn close(mut self) -> Result<(), SessionError> {
@@ -661,6 +744,7 @@ impl Edge {
     fn shutdown(&mut self) -> Result<(), SessionError> {
         self.stop.store(true, Ordering::Relaxed);
         self._token = None;
+        self.sequence_pub = None;
         self._subscribers.clear();
         // The history worker ends when the last sender of its wake-up goes.
         let (dead, _) = mpsc::channel();

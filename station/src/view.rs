@@ -2,12 +2,13 @@
 //! drawn as a live terminal view for `station run`, as one line per update when
 //! the output is not a terminal, and as text or JSON for `station status`.
 //!
-//! Everything here is sans-IO except [`run_tui`]: whoever talks to the edge fills a
+//! Everything here is sans-IO except [`run_tui_while`]: whoever talks to the edge fills a
 //! [`Snapshot`], and the view only reads it.
 
 use std::io::{self, IsTerminal as _};
 use std::time::{Duration, Instant};
 
+use common::wire::SequenceReport;
 use ratatui::Frame;
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -15,6 +16,8 @@ use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Paragraph, Row, Table};
 use serde::{Deserialize, Serialize};
+
+use crate::ops::Designation;
 
 /// How many recent events a snapshot keeps.
 pub const MAX_EVENTS: usize = 8;
@@ -24,20 +27,22 @@ const FRAME_PERIOD: Duration = Duration::from_millis(100);
 
 /// Below this size the panes do not fit and the compact view is drawn instead.
 const FULL_MIN_WIDTH: u16 = 80;
-const FULL_MIN_HEIGHT: u16 = 22;
+const FULL_MIN_HEIGHT: u16 = 24;
 
-const HINTS: [(&str, &str); 5] = [
+const HINTS: [(&str, &str); 6] = [
     ("s", "start"),
     ("p", "pause"),
     ("r", "resume"),
-    ("a", "abort (safe hold, then homing)"),
+    ("a", "abort (hold, home)"),
+    ("d", "designate"),
     ("q", "quit"),
 ];
-const COMPACT_HINTS: [(&str, &str); 5] = [
+const COMPACT_HINTS: [(&str, &str); 6] = [
     ("s", "start"),
     ("p", "pause"),
     ("r", "resume"),
     ("a", "abort"),
+    ("d", "designate"),
     ("q", "quit"),
 ];
 
@@ -80,6 +85,10 @@ pub struct Snapshot {
     /// An operator command sent and not yet acknowledged.
     pub pending: Option<String>,
     pub last_ack: Option<String>,
+    /// The supervising station's clearing of the scene; None when no station
+    /// runs one.
+    #[serde(default)]
+    pub sequence: Option<Sequence>,
 }
 
 impl Snapshot {
@@ -164,6 +173,57 @@ pub struct Targets {
     pub age_s: Option<f64>,
 }
 
+/// Where the station's clearing of the scene stands.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Sequence {
+    /// "looking", "running", "clear", "gave up", …
+    pub phase: String,
+    /// Clear or gave up: the station does nothing more on its own.
+    pub over: bool,
+    /// Tasks that ended done, and tasks started.
+    pub removed: u32,
+    pub tasks: u32,
+    /// Once over: "done", or the word of what stopped it.
+    pub outcome: Option<String>,
+    /// What was tried and why it failed, once it gave up.
+    pub reason: Option<String>,
+    /// What the station did and saw most recently, oldest first.
+    pub steps: Vec<String>,
+}
+
+impl From<&SequenceReport> for Sequence {
+    fn from(r: &SequenceReport) -> Self {
+        let text = |s: &str| (!s.is_empty()).then(|| s.to_owned());
+        Sequence {
+            phase: r.phase().word().to_owned(),
+            over: r.phase().is_over(),
+            removed: r.removed,
+            tasks: r.tasks,
+            outcome: text(&r.outcome),
+            reason: text(&r.reason),
+            steps: r.steps.clone(),
+        }
+    }
+}
+
+impl Sequence {
+    /// One line: the phase, what is done, and how it ended.
+    pub fn summary(&self) -> String {
+        let mut line = format!(
+            "{}, {} removed in {} task(s)",
+            self.phase, self.removed, self.tasks
+        );
+        if let Some(outcome) = &self.outcome {
+            line += &format!(", outcome {outcome}");
+        }
+        line
+    }
+
+    fn gave_up(&self) -> bool {
+        self.over && self.reason.is_some()
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RecentEvent {
     pub t_s: f64,
@@ -171,14 +231,91 @@ pub struct RecentEvent {
 }
 
 /// What the operator asked for with a key.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Action {
     Start,
     Pause,
     Resume,
     /// Safe hold, then Homing.
     Abort,
+    /// The stick is about here: the next target comes from this pointing.
+    Designate(Designation),
     Quit,
+}
+
+/// The live view's keyboard: a key acts at once, except `d`, which opens a
+/// line for a designation (`x,y,z` or `x,y,z,radius`, m) that Enter sends and
+/// Esc drops.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Keys {
+    /// The designation being typed.
+    prompt: Option<String>,
+    /// Why the one typed last was refused.
+    refused: Option<String>,
+}
+
+impl Keys {
+    pub fn on_key(&mut self, key: KeyEvent) -> Option<Action> {
+        if key.kind != KeyEventKind::Press {
+            return None;
+        }
+        let Some(text) = &mut self.prompt else {
+            let plain = !key.modifiers.intersects(!KeyModifiers::SHIFT);
+            if plain && matches!(key.code, KeyCode::Char('d' | 'D')) {
+                self.prompt = Some(String::new());
+                return None;
+            }
+            return key_action(key);
+        };
+        if key.modifiers.contains(KeyModifiers::CONTROL) {
+            return (key.code == KeyCode::Char('c')).then_some(Action::Quit);
+        }
+        match key.code {
+            KeyCode::Esc => {
+                self.prompt = None;
+                self.refused = None;
+                None
+            }
+            KeyCode::Enter => match Designation::parse(text) {
+                Ok(d) => {
+                    self.prompt = None;
+                    self.refused = None;
+                    Some(Action::Designate(d))
+                }
+                Err(e) => {
+                    self.refused = Some(e.to_string());
+                    None
+                }
+            },
+            KeyCode::Backspace => {
+                text.pop();
+                None
+            }
+            KeyCode::Char(c) if c.is_ascii_digit() || ".,-+ ".contains(c) => {
+                text.push(c);
+                None
+            }
+            _ => None,
+        }
+    }
+
+    /// The footer while a designation is typed.
+    fn prompt_lines(&self) -> Option<Vec<Line<'static>>> {
+        let text = self.prompt.as_ref()?;
+        let mut lines = vec![Line::from(vec![
+            Span::styled(
+                "designate near x,y,z[,radius] m",
+                Style::new().add_modifier(Modifier::BOLD),
+            ),
+            Span::raw(format!(" (Enter sends, Esc drops): {text}_")),
+        ])];
+        lines.extend(
+            self.refused
+                .as_ref()
+                .map(|why| Line::styled(why.clone(), Style::new().fg(Color::Red))),
+        );
+        Some(lines)
+    }
 }
 
 /// The action a key press asks for. Ctrl-C and Esc quit too, since raw mode keeps
@@ -212,14 +349,17 @@ pub fn key_action(key: KeyEvent) -> Option<Action> {
 }
 
 /// Draws the whole view into the frame.
-pub fn render(frame: &mut Frame, snap: &Snapshot) {
+pub fn render(frame: &mut Frame, snap: &Snapshot, keys: &Keys) {
     let area = frame.area();
     if area.width < FULL_MIN_WIDTH || area.height < FULL_MIN_HEIGHT {
-        render_compact(frame, area, snap);
+        render_compact(frame, area, snap, keys);
         return;
     }
+    // The sequence takes two lines of the header: where it stands, and why it
+    // gave up or what it did last.
+    let header_rows = if snap.sequence.is_some() { 6 } else { 4 };
     let [header, lamps, tables, bottom, footer] = Layout::vertical([
-        Constraint::Length(4),
+        Constraint::Length(header_rows),
         Constraint::Length(3),
         Constraint::Length(8),
         Constraint::Fill(1),
@@ -249,13 +389,14 @@ pub fn render(frame: &mut Frame, snap: &Snapshot) {
         Layout::horizontal([Constraint::Percentage(40), Constraint::Percentage(60)]).areas(bottom);
     render_recorder(frame, recorder, snap);
     render_events(frame, events, snap);
-    render_footer(frame, footer, snap);
+    render_footer(frame, footer, snap, keys);
 }
 
 /// What the operator needs most when the panes do not fit: state, link, lamps,
 /// the pending command, and the keys on the last row.
-fn render_compact(frame: &mut Frame, area: Rect, snap: &Snapshot) {
-    let [body, keys] = Layout::vertical([Constraint::Fill(1), Constraint::Length(1)]).areas(area);
+fn render_compact(frame: &mut Frame, area: Rect, snap: &Snapshot, keys: &Keys) {
+    let [body, last_row] =
+        Layout::vertical([Constraint::Fill(1), Constraint::Length(1)]).areas(area);
     let mut lines = vec![
         Line::from(state_spans(snap)),
         Line::from(vec![
@@ -273,9 +414,18 @@ fn render_compact(frame: &mut Frame, area: Rect, snap: &Snapshot) {
                 .collect::<Vec<_>>(),
         ),
     ];
+    if let Some(seq) = &snap.sequence {
+        lines.extend(sequence_lines(seq));
+    }
     lines.extend(ack_line(snap));
+    // The prompt takes the keys' row; why it was refused goes above.
+    let mut last = Line::from(key_hints(&COMPACT_HINTS));
+    if let Some(mut prompt) = keys.prompt_lines() {
+        last = prompt.remove(0);
+        lines.extend(prompt);
+    }
     frame.render_widget(Paragraph::new(lines), body);
-    frame.render_widget(Paragraph::new(Line::from(key_hints(&COMPACT_HINTS))), keys);
+    frame.render_widget(Paragraph::new(last), last_row);
 }
 
 fn state_spans(snap: &Snapshot) -> Vec<Span<'static>> {
@@ -321,10 +471,33 @@ fn render_header(frame: &mut Frame, area: Rect, snap: &Snapshot) {
         format!(" robot {} ", snap.robot_id),
         Style::new().add_modifier(Modifier::BOLD),
     ));
-    frame.render_widget(
-        Paragraph::new(vec![Line::from(first), Line::from(second)]).block(block),
-        area,
-    );
+    let mut lines = vec![Line::from(first), Line::from(second)];
+    lines.extend(snap.sequence.as_ref().map_or_else(Vec::new, sequence_lines));
+    frame.render_widget(Paragraph::new(lines).block(block), area);
+}
+
+/// Where the sequence stands, then why it gave up or else what it did last.
+fn sequence_lines(seq: &Sequence) -> Vec<Line<'static>> {
+    let style = if seq.gave_up() {
+        Style::new().fg(Color::Red).add_modifier(Modifier::BOLD)
+    } else if seq.over {
+        Style::new().fg(Color::Green).add_modifier(Modifier::BOLD)
+    } else {
+        Style::new().add_modifier(Modifier::BOLD)
+    };
+    let mut lines = vec![Line::from(vec![
+        Span::raw("sequence "),
+        Span::styled(seq.summary(), style),
+    ])];
+    match (&seq.reason, seq.steps.last()) {
+        (Some(reason), _) if seq.gave_up() => lines.push(Line::styled(
+            format!("gave up: {reason}"),
+            Style::new().fg(Color::Red),
+        )),
+        (_, Some(step)) => lines.push(Line::styled(step.clone(), Style::new().fg(Color::DarkGray))),
+        _ => {}
+    }
+    lines
 }
 
 fn render_lamps(frame: &mut Frame, area: Rect, snap: &Snapshot) {
@@ -465,9 +638,12 @@ fn render_events(frame: &mut Frame, area: Rect, snap: &Snapshot) {
     );
 }
 
-fn render_footer(frame: &mut Frame, area: Rect, snap: &Snapshot) {
-    let mut lines = vec![Line::from(key_hints(&HINTS))];
-    lines.extend(ack_line(snap));
+fn render_footer(frame: &mut Frame, area: Rect, snap: &Snapshot, keys: &Keys) {
+    let lines = keys.prompt_lines().unwrap_or_else(|| {
+        let mut lines = vec![Line::from(key_hints(&HINTS))];
+        lines.extend(ack_line(snap));
+        lines
+    });
     let block = Block::new().borders(Borders::TOP).title(" keys ");
     frame.render_widget(Paragraph::new(lines).block(block), area);
 }
@@ -609,6 +785,19 @@ pub fn status_text(snap: &Snapshot) -> String {
         "last ack",
         snap.last_ack.clone().unwrap_or_else(|| "-".to_string()),
     );
+    match &snap.sequence {
+        Some(seq) => {
+            field("sequence", seq.summary());
+            if let Some(reason) = seq.reason.as_ref().filter(|_| seq.gave_up()) {
+                field("gave up", reason.clone());
+            }
+            out.push_str("steps\n");
+            for step in &seq.steps {
+                out.push_str(&format!("  {step}\n"));
+            }
+        }
+        None => field("sequence", "no station is clearing this scene".to_string()),
+    }
     out.push_str("events\n");
     for e in &snap.last_events {
         out.push_str(&format!("  {:>9.3} s  {}\n", e.t_s, e.text));
@@ -691,18 +880,11 @@ impl Drop for RestoreTerminal {
     }
 }
 
-/// Runs the live view until the operator quits: takes a fresh snapshot from `poll`
-/// and redraws about ten times a second, and hands every other key action to
-/// `on_action`, redrawing at once so that its pending acknowledgement shows.
-pub fn run_tui(
-    mut poll: impl FnMut() -> Snapshot,
-    on_action: impl FnMut(Action),
-) -> io::Result<()> {
-    run_tui_while(move || Some(poll()), on_action)
-}
-
-/// [`run_tui`] that also ends when `poll` returns `None`, e.g. once the task
-/// it watches has ended.
+/// Runs the live view until the operator quits or `poll` returns `None` (once
+/// the task it watches has ended): takes a fresh snapshot from `poll` and
+/// redraws about ten times a second, and hands every other key action to
+/// `on_action`, redrawing at once so that a typed key or a pending
+/// acknowledgement shows.
 pub fn run_tui_while(
     mut poll: impl FnMut() -> Option<Snapshot>,
     mut on_action: impl FnMut(Action),
@@ -710,11 +892,12 @@ pub fn run_tui_while(
     // Before init, so that a half-done init is undone too.
     let _restore = RestoreTerminal;
     let mut terminal = ratatui::try_init()?;
+    let mut keys = Keys::default();
     loop {
         let Some(snap) = poll() else {
             return Ok(());
         };
-        terminal.draw(|frame| render(frame, &snap))?;
+        terminal.draw(|frame| render(frame, &snap, &keys))?;
         let next_frame = Instant::now() + FRAME_PERIOD;
         loop {
             let timeout = next_frame.saturating_duration_since(Instant::now());
@@ -722,14 +905,14 @@ pub fn run_tui_while(
                 break;
             }
             match event::read()? {
-                Event::Key(key) => match key_action(key) {
-                    Some(Action::Quit) => return Ok(()),
-                    Some(action) => {
-                        on_action(action);
-                        break;
+                Event::Key(key) => {
+                    match keys.on_key(key) {
+                        Some(Action::Quit) => return Ok(()),
+                        Some(action) => on_action(action),
+                        None => {}
                     }
-                    None => {}
-                },
+                    break;
+                }
                 Event::Resize(..) => break,
                 _ => {}
             }
@@ -788,14 +971,104 @@ mod tests {
             last_events: Vec::new(),
             pending: None,
             last_ack: None,
+            sequence: None,
         };
         snap.push_event(10.0, "Approach -> Pick");
         snap
     }
 
+    fn gave_up() -> Sequence {
+        Sequence {
+            phase: "gave up".into(),
+            over: true,
+            removed: 1,
+            tasks: 2,
+            outcome: Some("no_contact".into()),
+            reason: Some("the task ended no_contact, after 3 fresh views".into()),
+            steps: vec![
+                "task 2 started at t=40.000s".into(),
+                "task 2 ended at t=71.500s: no_contact".into(),
+            ],
+        }
+    }
+
+    #[test]
+    fn a_give_up_is_shown_in_red_with_its_reason() {
+        let mut snap = picking();
+        snap.sequence = Some(gave_up());
+        for (width, height) in [(100, 30), (80, 24), (60, 8)] {
+            let buffer = draw(&snap, width, height);
+            let screen = text(&buffer);
+            assert!(
+                screen.contains("gave up, 1 removed in 2 task(s), outcome no_contact"),
+                "{width}×{height}:\n{screen}"
+            );
+            assert!(screen.contains("gave up: the task ended"), "{screen}");
+            assert_eq!(color_of(&buffer, "gave up: the task"), Color::Red);
+        }
+        let mut running = gave_up();
+        running.phase = "running".into();
+        running.over = false;
+        running.reason = None;
+        running.outcome = None;
+        snap.sequence = Some(running);
+        let screen = text(&draw(&snap, 100, 30));
+        assert!(
+            screen.contains("sequence running, 1 removed in 2 task(s)"),
+            "{screen}"
+        );
+        assert!(screen.contains("task 2 ended at t=71.500s"), "{screen}");
+        assert!(!screen.contains("gave up"), "{screen}");
+    }
+
+    #[test]
+    fn status_text_says_why_the_sequence_gave_up_and_what_it_did() {
+        let mut snap = picking();
+        assert!(status_text(&snap).contains("sequence   no station is clearing this scene\n"));
+        snap.sequence = Some(gave_up());
+        let text = status_text(&snap);
+        for needle in [
+            "sequence   gave up, 1 removed in 2 task(s), outcome no_contact\n",
+            "gave up    the task ended no_contact, after 3 fresh views\n",
+            "steps\n  task 2 started at t=40.000s\n  task 2 ended at t=71.500s: no_contact\n",
+        ] {
+            assert!(text.contains(needle), "{needle:?} not in\n{text}");
+        }
+    }
+
+    #[test]
+    fn a_report_from_the_wire_reads_as_the_operator_sees_it() {
+        let report = SequenceReport {
+            schema_version: 1,
+            stamp_ns: 5,
+            phase: common::wire::SequencePhase::GaveUp.into(),
+            removed: 1,
+            tasks: 2,
+            outcome: "no_contact".into(),
+            reason: "the task ended no_contact, after 3 fresh views".into(),
+            steps: gave_up().steps,
+        };
+        assert_eq!(Sequence::from(&report), gave_up());
+        let looking = SequenceReport {
+            phase: common::wire::SequencePhase::Looking.into(),
+            outcome: String::new(),
+            reason: String::new(),
+            ..report
+        };
+        let seq = Sequence::from(&looking);
+        assert_eq!(
+            (seq.phase.as_str(), seq.over, seq.outcome, seq.reason),
+            ("looking", false, None, None)
+        );
+    }
+
     fn draw(snap: &Snapshot, width: u16, height: u16) -> Buffer {
+        draw_with(snap, &Keys::default(), width, height)
+    }
+
+    fn draw_with(snap: &Snapshot, keys: &Keys, width: u16, height: u16) -> Buffer {
         let mut terminal = Terminal::new(TestBackend::new(width, height)).unwrap();
-        terminal.draw(|frame| render(frame, snap)).unwrap();
+        terminal.draw(|frame| render(frame, snap, keys)).unwrap();
         terminal.backend().buffer().clone()
     }
 
@@ -1060,5 +1333,69 @@ mod tests {
         assert_eq!(press(KeyCode::Enter, none), None);
         let release = KeyEvent::new_with_kind(KeyCode::Char('a'), none, KeyEventKind::Release);
         assert_eq!(key_action(release), None);
+    }
+
+    fn type_keys(keys: &mut Keys, text: &str) -> Vec<Option<Action>> {
+        text.chars()
+            .map(|c| {
+                let code = match c {
+                    '\n' => KeyCode::Enter,
+                    '\x08' => KeyCode::Backspace,
+                    '\x1b' => KeyCode::Esc,
+                    c => KeyCode::Char(c),
+                };
+                keys.on_key(KeyEvent::new(code, KeyModifiers::NONE))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn d_opens_a_line_for_the_designation_that_enter_sends() {
+        let mut keys = Keys::default();
+        let actions = type_keys(&mut keys, "d0.75,0.05,0.5x5,0.07");
+        assert!(
+            actions.iter().all(Option::is_none),
+            "typing acts on nothing"
+        );
+        let screen = text(&draw_with(&picking(), &keys, 100, 30));
+        assert!(
+            screen.contains(
+                "designate near x,y,z[,radius] m (Enter sends, Esc drops): 0.75,0.05,0.55,0.07_"
+            ),
+            "letters are not typed: {screen}"
+        );
+        assert!(!screen.contains("q quit"), "the prompt replaces the keys");
+        let sent = type_keys(&mut keys, "\n").pop().flatten();
+        assert_eq!(
+            sent,
+            Some(Action::Designate(
+                Designation::new([0.75, 0.05, 0.55], 0.07).unwrap()
+            ))
+        );
+        assert_eq!(keys, Keys::default(), "the prompt closes");
+        assert_eq!(type_keys(&mut keys, "s"), [Some(Action::Start)]);
+    }
+
+    #[test]
+    fn a_designation_that_does_not_parse_stays_open_with_the_reason() {
+        let mut keys = Keys::default();
+        let actions = type_keys(&mut keys, "d0.75,0.05\n");
+        assert_eq!(actions.last(), Some(&None));
+        for (width, height) in [(100, 30), (60, 8)] {
+            let buffer = draw_with(&picking(), &keys, width, height);
+            let needle = "\"0.75,0.05\" is not x,y,z";
+            assert_eq!(color_of(&buffer, needle), Color::Red, "{}", text(&buffer));
+        }
+        type_keys(&mut keys, "\x08\x08\x08\x08\x08,0.5\n");
+        assert_eq!(
+            keys.refused.as_deref(),
+            Some("\"0.75,0.5\" is not x,y,z or x,y,z,radius in metres")
+        );
+        assert_eq!(
+            type_keys(&mut keys, "\x1bq"),
+            [None, Some(Action::Quit)],
+            "Esc drops it"
+        );
+        assert_eq!(keys, Keys::default());
     }
 }

@@ -53,8 +53,10 @@ fn main() {
     );
     // A world with a stick whose top is below the site's grasp height has no
     // ground-truth grasp at that height (perception lowers it): left out, and said.
+    // The camera sees the world as drawn, so the campaign's check that its sticks
+    // stay standing once settled does not matter here.
     let worlds: Vec<_> = (0..WORLDS)
-        .map(|k| world(&ranges, 7, k))
+        .map(|k| world(&ranges, 7, k, &|_| true))
         .filter(|w| {
             Simulation::new(&sim_cfg, &robot, w.scenario.clone(), w.scenario.seed, 2)
                 .and_then(|sim| sim.ground_truth(&robot.tool))

@@ -3,7 +3,7 @@
 
 use super::{
     Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, Heartbeat, ParamsRequest,
-    TargetsRequest, TaskCommandKind, WireError, WireMessage,
+    SequencePhase, SequenceReport, TargetsRequest, TaskCommandKind, WireError, WireMessage,
 };
 
 /// A request id is printable and short, so it can be logged and kept as a key.
@@ -205,6 +205,57 @@ impl WireMessage for Ack {
 
     fn check(&self) -> Result<(), WireError> {
         request_id(Self::NAME, &self.request_id)
+    }
+}
+
+/// Steps a sequence report carries; the station keeps no more.
+pub const MAX_SEQUENCE_STEPS: usize = 16;
+
+impl WireMessage for SequenceReport {
+    const NAME: &'static str = "sequence report";
+    const SCHEMA_VERSION: u32 = 1;
+
+    fn schema_version(&self) -> u32 {
+        self.schema_version
+    }
+
+    fn check(&self) -> Result<(), WireError> {
+        let out_of_range = |field, reason| WireError::OutOfRange {
+            message: Self::NAME,
+            field,
+            reason,
+        };
+        match SequencePhase::try_from(self.phase) {
+            Ok(SequencePhase::Unspecified) | Err(_) => {
+                return Err(out_of_range("phase", "is not a known phase"));
+            }
+            Ok(_) => {}
+        }
+        if self.steps.len() > MAX_SEQUENCE_STEPS {
+            return Err(out_of_range("steps", "holds more than 16 lines"));
+        }
+        Ok(())
+    }
+}
+
+impl SequencePhase {
+    /// The operator's word for it.
+    pub fn word(self) -> &'static str {
+        match self {
+            SequencePhase::Unspecified => "unspecified",
+            SequencePhase::Looking => "looking",
+            SequencePhase::SendingTargets => "sending targets",
+            SequencePhase::AwaitingGo => "awaiting go",
+            SequencePhase::Starting => "starting",
+            SequencePhase::Running => "running",
+            SequencePhase::Clear => "clear",
+            SequencePhase::GaveUp => "gave up",
+        }
+    }
+
+    /// The sequence is over.
+    pub fn is_over(self) -> bool {
+        matches!(self, SequencePhase::Clear | SequencePhase::GaveUp)
     }
 }
 

@@ -39,6 +39,7 @@ mod control;
 pub mod keys;
 mod messages;
 
+pub use control::MAX_SEQUENCE_STEPS;
 pub use messages::*;
 
 /// The encoded `FileDescriptorSet` of `proto/wire.proto` and its imports: the

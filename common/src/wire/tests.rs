@@ -380,6 +380,45 @@ fn ground_truth_a_receiver_cannot_use_is_refused() {
     );
 }
 
+fn report() -> SequenceReport {
+    SequenceReport {
+        schema_version: SequenceReport::SCHEMA_VERSION,
+        stamp_ns: 12_000_000_000,
+        phase: SequencePhase::GaveUp.into(),
+        removed: 1,
+        tasks: 2,
+        outcome: "no_targets".into(),
+        reason: "no targets in the view; none in 10 views".into(),
+        steps: vec!["task 2 ended at t=11.000s: no_contact".into()],
+    }
+}
+
+#[test]
+fn a_sequence_report_round_trips_and_names_its_phase() {
+    let back = decode::<SequenceReport>(&encode(&report())).unwrap();
+    assert_eq!(back, report());
+    assert_eq!(back.phase().word(), "gave up");
+    assert!(back.phase().is_over());
+    assert!(!SequencePhase::Running.is_over());
+}
+
+#[test]
+fn sequence_reports_a_receiver_cannot_use_are_refused() {
+    for (phase, field) in [(0, "phase"), (99, "phase")] {
+        let mut m = report();
+        m.phase = phase;
+        assert!(
+            matches!(decode::<SequenceReport>(&encode(&m)), Err(WireError::OutOfRange { field: f, .. }) if f == field)
+        );
+    }
+    let mut m = report();
+    m.steps = vec!["a step".into(); MAX_SEQUENCE_STEPS + 1];
+    assert!(matches!(
+        decode::<SequenceReport>(&encode(&m)),
+        Err(WireError::OutOfRange { field: "steps", .. })
+    ));
+}
+
 #[test]
 fn ground_truth_without_targets_still_carries_the_objects() {
     let mut msg = truth();
@@ -510,5 +549,6 @@ proptest! {
     fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..256)) {
         let _ = decode::<DepthFrame>(&bytes);
         let _ = decode::<GroundTruth>(&bytes);
+        let _ = decode::<SequenceReport>(&bytes);
     }
 }

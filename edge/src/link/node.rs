@@ -1,5 +1,5 @@
 //! The edge's Zenoh node: publishes state and events, serves commands, targets,
-//! parameters and the event history, judges the station link from its
+//! parameters, the event history and the station's newest sequence report, judges the station link from its
 //! heartbeats, and forwards the camera within a byte budget. Two threads, off the
 //! RT thread: it reaches the controller only through [`Controls`], which never
 //! blocks the RT thread, so the robot's safety never depends on the link.
@@ -134,6 +134,9 @@ struct MainThread {
     targets_q: Queryable<FifoChannelHandler<Query>>,
     params_q: Queryable<FifoChannelHandler<Query>>,
     history_q: Queryable<FifoChannelHandler<Query>>,
+    /// The station's sequence: its reports in, `station status`'s queries answered.
+    sequence_q: Queryable<FifoChannelHandler<Query>>,
+    sequence_reports: Subscriber<FifoChannelHandler<Sample>>,
     heartbeats: Subscriber<FifoChannelHandler<Sample>>,
     station_alive: Subscriber<FifoChannelHandler<Sample>>,
     _token: zenoh::liveliness::LivelinessToken,
@@ -172,6 +175,11 @@ impl MainThread {
         let targets_q = queryable(keys::targets(r))?;
         let params_q = queryable(keys::params(r))?;
         let history_q = queryable(keys::event_history(r))?;
+        let sequence_q = queryable(keys::station_sequence(r))?;
+        let sequence_reports = declare(
+            "the sequence subscriber",
+            session.declare_subscriber(keys::station_sequence(r)).wait(),
+        )?;
         let heartbeats = declare(
             "the heartbeat subscriber",
             session.declare_subscriber(keys::heartbeat(r)).wait(),
@@ -208,6 +216,8 @@ impl MainThread {
             targets_q,
             params_q,
             history_q,
+            sequence_q,
+            sequence_reports,
             heartbeats,
             station_alive,
             _token: token,
@@ -267,6 +277,11 @@ impl MainThread {
         while let Ok(Some(sample)) = self.heartbeats.try_recv() {
             self.service.heartbeat(&sample.payload().to_bytes(), now);
         }
+        while let Ok(Some(sample)) = self.sequence_reports.try_recv() {
+            let t_ns = self.controls.status().t_ns;
+            self.service
+                .sequence_report(&sample.payload().to_bytes(), t_ns);
+        }
         if let Some(state) = self.service.tick(now, &self.controls) {
             self.quality.store(state as u8, Ordering::Relaxed);
         }
@@ -312,6 +327,12 @@ impl MainThread {
             let _ = q
                 .reply(q.key_expr().clone(), self.service.history(after))
                 .wait();
+        }
+        while let Ok(Some(q)) = self.sequence_q.try_recv() {
+            let _ = match self.service.sequence() {
+                Some(report) => q.reply(q.key_expr().clone(), report).wait(),
+                None => q.reply_err("no station has reported a sequence").wait(),
+            };
         }
     }
 }

@@ -12,7 +12,8 @@ use common::geometry::TargetSet;
 use common::monitor::{LinkMonitor, LinkState};
 use common::wire::{
     self, Ack, CommandRequest, EdgeState, Heartbeat, NO_TARGETS_HELD, ParamInfo, ParamProblem,
-    ParamsRequest, TASK_RUNNING, TargetsRequest, TaskCommandKind, WireMessage,
+    ParamsRequest, SequencePhase, SequenceReport, TASK_RUNNING, TargetsRequest, TaskCommandKind,
+    WireMessage,
 };
 
 use super::config::LinkConfig;
@@ -24,6 +25,12 @@ use crate::runtime::channels::Status;
 
 /// Answers kept for repeated request ids.
 const ANSWERS_KEPT: usize = 256;
+
+/// Far above a report's 16 steps of operator text; a larger one is dropped.
+const MAX_SEQUENCE_REPORT_BYTES: usize = 64 * 1024;
+
+/// The event kind of a station's sequence that ended (clear or gave up).
+pub const SEQUENCE_ENDED_KIND: &str = "sequence_ended";
 
 /// The queryables a station sends requests to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -53,6 +60,8 @@ pub struct LinkService {
     /// Encoded events to publish, oldest first.
     outbox: Vec<Vec<u8>>,
     malformed: u64,
+    /// The supervising station's newest sequence report.
+    sequence: Option<SequenceReport>,
 }
 
 impl LinkService {
@@ -71,6 +80,7 @@ impl LinkService {
             targets_sent: false,
             outbox: Vec::new(),
             malformed: 0,
+            sequence: None,
         }
     }
 
@@ -96,6 +106,46 @@ impl LinkService {
             }
             Err(_) => self.malformed += 1,
         }
+    }
+
+    /// A station's sequence report arrived at robot time `t_ns`: kept for
+    /// [`LinkService::sequence`], and a sequence that has just ended becomes an
+    /// event, so the flight of events says why the station stopped.
+    pub fn sequence_report(&mut self, payload: &[u8], t_ns: u64) {
+        if payload.len() > MAX_SEQUENCE_REPORT_BYTES {
+            self.malformed += 1;
+            return;
+        }
+        let Ok(report) = wire::decode::<SequenceReport>(payload) else {
+            self.malformed += 1;
+            return;
+        };
+        let ending = |r: &SequenceReport| {
+            r.phase()
+                .is_over()
+                .then(|| (r.phase, r.removed, r.tasks, r.reason.clone()))
+        };
+        let ended = ending(&report);
+        if ended.is_some() && ended != self.sequence.as_ref().and_then(ending) {
+            let text = match report.phase() {
+                SequencePhase::GaveUp => format!(
+                    "the station gave up ({}) with {} removed in {} task(s): {}",
+                    report.outcome, report.removed, report.tasks, report.reason
+                ),
+                _ => format!(
+                    "the station found the scene clear: {} removed in {} task(s)",
+                    report.removed, report.tasks
+                ),
+            };
+            let msg = wire::encode(self.log.push(t_ns, SEQUENCE_ENDED_KIND, text, "", ""));
+            self.outbox.push(msg);
+        }
+        self.sequence = Some(report);
+    }
+
+    /// The newest sequence report, encoded, for a query; None before any.
+    pub fn sequence(&self) -> Option<Vec<u8>> {
+        self.sequence.as_ref().map(wire::encode)
     }
 
     /// The station's liveliness token appeared (`true`) or went away.
@@ -451,5 +501,84 @@ impl RequestId for TargetsRequest {
 impl RequestId for ParamsRequest {
     fn request_id(&self) -> &str {
         &self.request_id
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use common::wire::{EdgeEvent, SequencePhase};
+
+    use super::*;
+    use crate::config::EdgeConfig;
+
+    fn service() -> LinkService {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/edge.toml");
+        let cfg = EdgeConfig::load(&path).expect("config/edge.toml");
+        LinkService::new(&cfg.link.clone(), Params::new(cfg), None, 0)
+    }
+
+    fn report(phase: SequencePhase, reason: &str) -> SequenceReport {
+        SequenceReport {
+            schema_version: SequenceReport::SCHEMA_VERSION,
+            stamp_ns: 1,
+            phase: phase.into(),
+            removed: 1,
+            tasks: 2,
+            outcome: if phase.is_over() { "no_contact" } else { "" }.into(),
+            reason: reason.into(),
+            steps: vec!["task 2 ended at t=71.500s: no_contact".into()],
+        }
+    }
+
+    fn events(s: &mut LinkService) -> Vec<EdgeEvent> {
+        s.take_events()
+            .iter()
+            .map(|b| wire::decode::<EdgeEvent>(b).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn the_newest_report_is_kept_and_its_end_is_one_event() {
+        let mut s = service();
+        assert_eq!(s.sequence(), None);
+        s.sequence_report(&wire::encode(&report(SequencePhase::Running, "")), 10);
+        assert!(events(&mut s).is_empty(), "a running sequence is no event");
+        let gave_up = report(SequencePhase::GaveUp, "the task ended no_contact");
+        for t in [20, 30] {
+            s.sequence_report(&wire::encode(&gave_up), t);
+        }
+        let ended = events(&mut s);
+        assert_eq!(ended.len(), 1, "the same end again is no new event");
+        assert_eq!(ended[0].kind, SEQUENCE_ENDED_KIND);
+        assert_eq!(ended[0].stamp_ns, 20);
+        assert_eq!(
+            ended[0].text,
+            "the station gave up (no_contact) with 1 removed in 2 task(s): the task ended no_contact"
+        );
+        assert_eq!(s.sequence(), Some(wire::encode(&gave_up)));
+    }
+
+    #[test]
+    fn a_report_that_does_not_decode_or_is_too_large_is_counted_and_dropped() {
+        let mut s = service();
+        let good = report(SequencePhase::Looking, "");
+        s.sequence_report(&wire::encode(&good), 1);
+        let mut huge = report(
+            SequencePhase::GaveUp,
+            &"x".repeat(MAX_SEQUENCE_REPORT_BYTES),
+        );
+        huge.steps.clear();
+        for bad in [vec![0xff; 7], wire::encode(&huge)] {
+            s.sequence_report(&bad, 2);
+        }
+        assert_eq!(s.malformed(), 2);
+        assert_eq!(
+            s.sequence(),
+            Some(wire::encode(&good)),
+            "the last good one stays"
+        );
+        assert!(events(&mut s).is_empty());
     }
 }

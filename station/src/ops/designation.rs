@@ -13,6 +13,9 @@ use crate::perception::WallPlane;
 /// travel is at most 15 cm along the palm normal) cannot cover the region.
 pub const RADIUS_RANGE_M: (f64, f64) = (0.01, 0.09);
 
+/// The radius of a pointing that gives none, m.
+pub const DEFAULT_RADIUS_M: f64 = 0.05;
+
 /// Confidence of a target that only the operator's pointing supports.
 const POINTED_CONFIDENCE: f64 = 0.1;
 
@@ -40,6 +43,8 @@ pub enum DesignationError {
     Radius { radius: f64 },
     #[error("the designated point {0:?} is at the robot's base axis: no direction to face it")]
     AtBase([f64; 3]),
+    #[error("{0:?} is not x,y,z or x,y,z,radius in metres")]
+    Syntax(String),
 }
 
 impl Designation {
@@ -54,6 +59,22 @@ impl Designation {
             return Err(DesignationError::AtBase(point));
         }
         Ok(Designation { point, radius_m })
+    }
+
+    /// `x,y,z` or `x,y,z,radius` in metres, as an operator types it; the
+    /// radius defaults to [`DEFAULT_RADIUS_M`].
+    pub fn parse(text: &str) -> Result<Self, DesignationError> {
+        let syntax = || DesignationError::Syntax(text.to_owned());
+        let values = text
+            .split(',')
+            .map(|v| v.trim().parse::<f64>())
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|_| syntax())?;
+        match values[..] {
+            [x, y, z] => Designation::new([x, y, z], DEFAULT_RADIUS_M),
+            [x, y, z, r] => Designation::new([x, y, z], r),
+            _ => Err(syntax()),
+        }
     }
 
     fn point(&self) -> Vector3<f64> {
@@ -143,6 +164,31 @@ impl Designation {
 mod tests {
     use super::*;
     use crate::perception::{Perception, Timing};
+
+    #[test]
+    fn an_operator_types_a_point_and_maybe_a_radius() {
+        let d = Designation::parse("0.75, 0.05,0.55").unwrap();
+        assert_eq!(
+            (d.point, d.radius_m),
+            ([0.75, 0.05, 0.55], DEFAULT_RADIUS_M)
+        );
+        let d = Designation::parse("0.75,-0.1,0.5,0.08").unwrap();
+        assert_eq!((d.point, d.radius_m), ([0.75, -0.1, 0.5], 0.08));
+        for text in ["", "0.75,0.05", "a,b,c", "1,2,3,4,5", "0.75;0.05;0.55"] {
+            assert!(
+                matches!(Designation::parse(text), Err(DesignationError::Syntax(_))),
+                "{text:?}"
+            );
+        }
+        assert!(matches!(
+            Designation::parse("0.75,0.05,0.55,0.5"),
+            Err(DesignationError::Radius { .. })
+        ));
+        assert!(matches!(
+            Designation::parse("0,0,0.5"),
+            Err(DesignationError::AtBase(_))
+        ));
+    }
 
     fn view_with(targets: Vec<Target>) -> View {
         View {

@@ -5,5 +5,5 @@
 pub mod designation;
 pub mod sequencer;
 
-pub use designation::{Designation, DesignationError};
+pub use designation::{DEFAULT_RADIUS_M, Designation, DesignationError};
 pub use sequencer::{Perceiver, Request, SequenceConfig, Sequencer, Verdict, View};

@@ -13,7 +13,12 @@
 use common::cloud::{ExpandError, expand};
 use common::config::{Validate, Validator};
 use common::geometry::TargetSet;
-use common::wire::{Ack, ReducedCloud, TASK_RUNNING, TaskCommandKind};
+use std::collections::VecDeque;
+
+use common::wire::{
+    Ack, MAX_SEQUENCE_STEPS, ReducedCloud, SequencePhase, SequenceReport, TASK_RUNNING,
+    TaskCommandKind, WireMessage as _,
+};
 use nalgebra::{Isometry3, Point3};
 use serde::Deserialize;
 
@@ -346,6 +351,8 @@ pub struct Sequencer {
     /// the stick test: the scene is not clear.
     standing: bool,
     lines: Vec<String>,
+    /// The newest lines, kept for the report.
+    steps: VecDeque<String>,
 }
 
 fn seconds(ns: u64) -> f64 {
@@ -384,13 +391,32 @@ impl Sequencer {
             lying: Vec::new(),
             standing: false,
             lines: Vec::new(),
+            steps: VecDeque::with_capacity(MAX_SEQUENCE_STEPS),
         }
     }
 
     /// The next target set comes from `designation` (perception's stick near
     /// it, or a hypothesis the touch search verifies) instead of the view alone.
+    /// A sequence that is over starts again on it: the operator has seen
+    /// what the station could not.
     pub fn designate(&mut self, designation: Designation) {
+        let [x, y, z] = designation.point;
         self.designation = Some(designation);
+        let again = matches!(self.phase, Phase::Over(_));
+        self.say(format!(
+            "the operator designated a stick near x={x:.3}, y={y:.3}, z={z:.3} m \
+             (±{:.3} m){}",
+            designation.radius_m,
+            if again { "; looking again" } else { "" }
+        ));
+        if again {
+            self.reperceives = 0;
+            self.refusals = 0;
+            self.phase = Phase::Perceive {
+                empty: 0,
+                not_before: 0,
+            };
+        }
     }
 
     /// This station found a task under way and supervised it.
@@ -423,6 +449,42 @@ impl Sequencer {
     /// Lines for the operator since the last call, oldest first.
     pub fn take_lines(&mut self) -> Vec<String> {
         std::mem::take(&mut self.lines)
+    }
+
+    fn say(&mut self, line: String) {
+        if self.steps.len() == MAX_SEQUENCE_STEPS {
+            self.steps.pop_front();
+        }
+        self.steps.push_back(line.clone());
+        self.lines.push(line);
+    }
+
+    /// Where the sequence stands, stamped with the edge's robot time `stamp_ns`.
+    pub fn report(&self, stamp_ns: u64) -> SequenceReport {
+        let phase = match &self.phase {
+            Phase::Perceive { .. } => SequencePhase::Looking,
+            Phase::Publish { .. } => SequencePhase::SendingTargets,
+            Phase::AwaitGo => SequencePhase::AwaitingGo,
+            Phase::Start { .. } => SequencePhase::Starting,
+            Phase::Watch { .. } => SequencePhase::Running,
+            Phase::Over(Verdict::Clear { .. }) => SequencePhase::Clear,
+            Phase::Over(Verdict::GaveUp { .. }) => SequencePhase::GaveUp,
+        };
+        let (outcome, reason) = match self.verdict() {
+            Some(v @ Verdict::GaveUp { reason, .. }) => (v.outcome().to_owned(), reason.clone()),
+            Some(v) => (v.outcome().to_owned(), String::new()),
+            None => (String::new(), String::new()),
+        };
+        SequenceReport {
+            schema_version: SequenceReport::SCHEMA_VERSION,
+            stamp_ns,
+            phase: phase.into(),
+            removed: self.removed,
+            tasks: self.tasks,
+            outcome,
+            reason,
+            steps: self.steps.iter().cloned().collect(),
+        }
     }
 
     /// Ends the sequence now (the operator quit, the run's time is up).
@@ -487,7 +549,7 @@ impl Sequencer {
         }
         self.tasks = 1;
         self.attached = true;
-        self.lines.push(format!(
+        self.say(format!(
             "attached to the task running on the edge ({} at t={:.3}s); supervising it to its end",
             state.fsm_state,
             seconds(state.stamp_ns)
@@ -550,7 +612,7 @@ impl Sequencer {
             Ok(view) if !view.perception.targets.is_empty() => {
                 self.lying.clear();
                 self.perceptions += 1;
-                self.lines.push(format!(
+                self.say(format!(
                     "perception: {} target(s) in the view at t={:.3}s ({fused}): {}",
                     view.perception.targets.len(),
                     seconds(view.stamp_ns),
@@ -574,7 +636,7 @@ impl Sequencer {
         };
         let empty = empty + 1;
         if empty < self.cfg.perceive_attempts {
-            self.lines.push(format!(
+            self.say(format!(
                 "{problem}; next view fused from {} frame(s) ({empty} of {})",
                 self.frames_for(empty),
                 self.cfg.perceive_attempts
@@ -608,7 +670,7 @@ impl Sequencer {
                  no stick the hand can take, clear it by hand"
             ));
         } else if self.removed > 0 && self.last_outcome.as_deref() == Some("done") {
-            self.lines.push(format!(
+            self.say(format!(
                 "{problem}; none in {empty} views after {} removal(s): the scene is clear",
                 self.removed
             ));
@@ -625,7 +687,7 @@ impl Sequencer {
     fn designated(&mut self, d: Designation, stamp_ns: u64, view: Option<&View>, note: &str) {
         let (set, line) = d.target_set(stamp_ns, view);
         self.perceptions += 1;
-        self.lines.push(format!("{line}{note}"));
+        self.say(format!("{line}{note}"));
         self.phase = Phase::Publish { set };
     }
 
@@ -642,11 +704,10 @@ impl Sequencer {
         match answer {
             Ok(ack) if ack.accepted => {
                 self.refusals = 0;
-                self.lines.push("targets on the edge".to_owned());
+                self.say("targets on the edge".to_owned());
                 self.phase = Phase::AwaitGo;
                 if self.confirm {
-                    self.lines
-                        .push("waiting for the operator to start".to_owned());
+                    self.say("waiting for the operator to start".to_owned());
                 }
             }
             other => {
@@ -664,8 +725,7 @@ impl Sequencer {
                     ));
                     return;
                 }
-                self.lines
-                    .push(format!("targets {why}; perceiving a new frame"));
+                self.say(format!("targets {why}; perceiving a new frame"));
                 self.phase = Phase::Perceive {
                     empty: 0,
                     not_before: after(now_ns, self.cfg.perceive_retry_s),
@@ -686,7 +746,7 @@ impl Sequencer {
         let failed = match &answer {
             Ok(ack) if ack.accepted || (unanswered && ack.reason == TASK_RUNNING) => {
                 self.tasks += 1;
-                self.lines.push(format!(
+                self.say(format!(
                     "task {} started at t={:.3}s",
                     self.tasks,
                     seconds(ack.stamp_ns)
@@ -701,7 +761,7 @@ impl Sequencer {
         };
         let unanswered = unanswered || answer.is_err();
         if attempt < self.cfg.start_attempts {
-            self.lines.push(format!(
+            self.say(format!(
                 "{failed} (attempt {attempt} of {})",
                 self.cfg.start_attempts
             ));
@@ -726,7 +786,7 @@ impl Sequencer {
         let outcome = end.outcome.clone();
         let asked = client.reperceive_requests() > self.handled_requests;
         self.handled_requests = client.reperceive_requests();
-        self.lines.push(format!(
+        self.say(format!(
             "task {} ended at t={:.3}s: {outcome}",
             self.tasks,
             seconds(end.stamp_ns)
@@ -746,7 +806,7 @@ impl Sequencer {
         } else if asked && self.reperceives < self.cfg.max_reperceives {
             self.reperceives += 1;
             self.reperceives_total += 1;
-            self.lines.push(format!(
+            self.say(format!(
                 "the edge asked for new targets ({} of {})",
                 self.reperceives, self.cfg.max_reperceives
             ));
@@ -762,7 +822,7 @@ impl Sequencer {
     }
 
     fn give_up(&mut self, reason: String) {
-        self.lines.push(format!("giving up: {reason}"));
+        self.say(format!("giving up: {reason}"));
         self.phase = Phase::Over(Verdict::GaveUp {
             removed: self.removed,
             reason,
@@ -1031,6 +1091,86 @@ mod tests {
     }
 
     #[test]
+    fn the_report_follows_the_sequence_and_says_why_it_gave_up() {
+        let mut c = client();
+        let mut s = sequencer(false, &c);
+        let phase = |s: &Sequencer| s.report(0).phase();
+        assert_eq!(phase(&s), SequencePhase::Looking);
+        let started = start_one(&mut s, &c, S, 1);
+        let report = s.report(started);
+        assert_eq!(
+            (report.phase(), report.tasks, report.stamp_ns),
+            (SequencePhase::Running, 1, started)
+        );
+        assert_eq!(report.steps.last().unwrap(), "task 1 started at t=1.000s");
+        c.on_event(event(1, started + 50 * S, TASK_ENDED_KIND, "no_contact"));
+        assert_eq!(s.poll(started + 51 * S, &c), None);
+        let report = s.report(started + 51 * S);
+        assert_eq!(report.phase(), SequencePhase::GaveUp);
+        assert_eq!((report.removed, report.outcome.as_str()), (0, "no_contact"));
+        assert_eq!(report.reason, "the task ended no_contact");
+        assert_eq!(
+            report.steps.last().unwrap(),
+            "giving up: the task ended no_contact"
+        );
+        assert!(common::wire::decode::<SequenceReport>(&common::wire::encode(&report)).is_ok());
+    }
+
+    #[test]
+    fn the_report_keeps_only_the_newest_steps() {
+        let c = client();
+        let mut s = sequencer_with(
+            SequenceConfig {
+                perceive_attempts: 40,
+                ..SequenceConfig::default()
+            },
+            false,
+            &c,
+        );
+        let mut t = S;
+        for _ in 0..30 {
+            assert!(matches!(s.poll(t, &c), Some(Request::Snapshot { .. })));
+            s.on_view(t, Ok(view(0, t)));
+            t += 2 * S;
+        }
+        let report = s.report(t);
+        assert_eq!(report.steps.len(), MAX_SEQUENCE_STEPS);
+        assert!(
+            report.steps.last().unwrap().contains("(30 of 40)"),
+            "{report:?}"
+        );
+    }
+
+    #[test]
+    fn a_designation_after_a_give_up_looks_again_at_the_point() {
+        let c = client();
+        let mut s = sequencer(false, &c);
+        let mut t = S;
+        while s.verdict().is_none() {
+            assert!(matches!(s.poll(t, &c), Some(Request::Snapshot { .. })));
+            s.on_view(t, Ok(view(0, t)));
+            t += 2 * S;
+        }
+        assert_eq!(s.report(t).phase(), SequencePhase::GaveUp);
+        s.designate(Designation::new([0.75, 0.0, 0.5], 0.06).unwrap());
+        assert_eq!(s.report(t).phase(), SequencePhase::Looking);
+        assert!(
+            s.take_lines()
+                .last()
+                .unwrap()
+                .ends_with("(±0.060 m); looking again"),
+            "the operator is told"
+        );
+        assert_eq!(s.poll(t, &c), Some(Request::Snapshot { frames: 1 }));
+        s.on_view(t, Ok(view(0, t)));
+        let Some(Request::Targets(set)) = s.poll(t, &c) else {
+            panic!("the designation gives a target on an empty view");
+        };
+        assert_eq!(set.source, "operator");
+        assert_eq!(set.targets[0].uncertainty_m, 0.06 / 3.0);
+    }
+
+    #[test]
     fn a_station_that_finds_a_task_running_supervises_it_to_its_end() {
         let mut c = client();
         let mut s = sequencer(false, &c);
@@ -1070,7 +1210,12 @@ mod tests {
         };
         assert_eq!((set.source.as_str(), set.targets.len()), ("operator", 1));
         assert!((set.targets[0].uncertainty_m - 0.02).abs() < 1e-12);
-        assert!(s.take_lines()[0].contains("no stick seen within 0.060 m"));
+        let lines = s.take_lines();
+        assert!(lines[0].starts_with("the operator designated a stick near x=0.750"));
+        assert!(
+            lines[1].contains("no stick seen within 0.060 m"),
+            "{lines:?}"
+        );
         s.on_ack(S, ack(true, "", S));
         assert_eq!(
             s.poll(S, &c),
