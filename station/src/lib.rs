@@ -8,6 +8,7 @@ pub mod ops;
 pub mod perceive;
 pub mod perception;
 pub mod plot;
+pub mod pointing;
 pub mod record;
 pub mod run;
 pub mod session;

@@ -7,9 +7,9 @@ use clap::{Parser, Subcommand, ValueEnum};
 use common::cli::CommonArgs;
 use common::robot::Handedness;
 use nalgebra::Isometry3;
-use station::ops::{DEFAULT_RADIUS_M, Designation};
 use station::perceive::{self, PerceiveOptions};
 use station::plot;
+use station::pointing::{DEFAULT_RADIUS_M, Designation};
 use station::run::{self as live, RunOptions, StartMode};
 use station::view;
 

@@ -17,8 +17,9 @@ use serde::Serialize;
 
 use crate::client::{CameraFigures, LinkFigures};
 use crate::config::StationConfig;
-use crate::ops::{Designation, Perceiver, Request, Sequencer};
+use crate::ops::{Perceiver, Request, Sequencer};
 use crate::perception::Hand;
+use crate::pointing::Designation;
 use crate::session::{Edge, Options, RequestError, SessionError, lock};
 use crate::view::{self, Action, Snapshot};
 
@@ -571,17 +572,16 @@ fn interrupt_flag() -> Arc<AtomicBool> {
 fn sequence(shared: &Shared) {
     while !shared.stopped() {
         let now = shared.edge.clock().now_ns();
-        let request = {
+        let (request, report) = {
             let client = shared.edge.client();
             let mut sequencer = lock(&shared.sequencer);
             let request = sequencer.poll(now, &client);
             lock(&shared.lines).extend(sequencer.take_lines());
             let robot_ns = client.state().map_or(0, |s| s.stamp_ns);
-            drop(client);
-            // Over is not the end: an operator's designation starts it again.
-            shared.edge.report_sequence(sequencer.report(robot_ns));
-            request
+            (request, sequencer.report(robot_ns))
         };
+        // Over is not the end: an operator's designation starts it again.
+        shared.edge.report_sequence(report);
         match request {
             Some(Request::Snapshot { frames }) => {
                 let answer = shared

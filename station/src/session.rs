@@ -507,7 +507,7 @@ impl Edge {
             .session
             .declare_publisher(keys::station_sequence(&self.robot))
             .priority(Priority::DataHigh)
-            .congestion_control(CongestionControl::Block)
+            .congestion_control(CongestionControl::Drop)
             .wait()
             .map_err(zenoh_error("declaring the sequence publisher"))?;
         self.sequence_pub = Some(sequence);
@@ -697,7 +697,7 @@ impl Edge {
                 self.record_raw(SEQUENCE_TOPIC, "SequenceReport", report.stamp_ns, &bytes);
             }
             if let Some(publisher) = &self.sequence_pub {
-                // Reliable, and small: a congested link delays it, nothing more.
+                // Never waits on a congested link: the next repeat carries it.
                 let _ = publisher.put(bytes).wait();
             }
             *last = Some((report, Instant::now()));

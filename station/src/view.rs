@@ -17,7 +17,7 @@ use ratatui::text::{Line, Span};
 use ratatui::widgets::{Block, Borders, Paragraph, Row, Table};
 use serde::{Deserialize, Serialize};
 
-use crate::ops::Designation;
+use crate::pointing::Designation;
 
 /// How many recent events a snapshot keeps.
 pub const MAX_EVENTS: usize = 8;

@@ -130,7 +130,16 @@ fn a_give_up_is_in_station_status_the_recording_and_the_summary() -> Result<()> 
     let started = Instant::now();
     let deadline = started + Duration::from_secs(180);
     let (sequence, events) = loop {
-        let status = status_json(&robot_id, &endpoint)?;
+        // Until the simulator's first FRI cycle the edge publishes no state,
+        // and `station status` says so.
+        let status = match status_json(&robot_id, &endpoint) {
+            Ok(status) => status,
+            Err(e) if Instant::now() < deadline => {
+                eprintln!("{e:#}");
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
         let sequence = &status["sequence"];
         let events: Vec<String> = status["last_events"]
             .as_array()

@@ -14,7 +14,7 @@
 //! | `command` | station → edge | query (start, pause, resume, abort); acknowledged, idempotent by request id, timeout | `RealTime`, block |
 //! | `params` | station ↔ edge | query: get all, or set with compare-and-set on the version | `InteractiveLow`, block |
 //! | `ground_truth` | sim → tests, evaluation | put at every camera instant, one [`GroundTruth`](super::GroundTruth) | `Data`, drop on congestion: the next one follows a frame later |
-//! | `station/sequence` | station → edge | put at every change and each second, one [`SequenceReport`](super::SequenceReport): where the clearing of the scene stands and, once it gave up, why; the edge keeps the newest, answers queries on the key with it (`station status`) and makes the sequence's end an event | `DataHigh`, block |
+//! | `station/sequence` | station → edge | put at every change and each second, one [`SequenceReport`](super::SequenceReport): where the clearing of the scene stands and, once it gave up, why; the edge keeps the newest, answers queries on the key with it (`station status`) and makes the sequence's end an event | `DataHigh`, drop on congestion: the next repeat carries it |
 //! | `alive/edge` | edge | liveliness token | — |
 //! | `alive/station` | station | liveliness token | — |
 //!

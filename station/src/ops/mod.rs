@@ -5,5 +5,4 @@
 pub mod designation;
 pub mod sequencer;
 
-pub use designation::{DEFAULT_RADIUS_M, Designation, DesignationError};
 pub use sequencer::{Perceiver, Request, SequenceConfig, Sequencer, Verdict, View};

@@ -22,12 +22,12 @@ use common::wire::{
 use nalgebra::{Isometry3, Point3};
 use serde::Deserialize;
 
-use super::Designation;
 use crate::client::Client;
 use crate::perception::{
     self, Cloud, FrozenClock, GraspHeight, Hand, Lying, Perception, PerceptionConfig,
     PerceptionError, Request as Perceive,
 };
+use crate::pointing::Designation;
 
 /// `[sequence]` of the station's configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]

@@ -31,8 +31,9 @@ use sim::scenario::{PushClock, PushEvent, PushProfile};
 use sim::simulation::Simulation;
 use station::client::Client;
 use station::config::StationConfig;
-use station::ops::{Designation, Perceiver, Request, Sequencer, Verdict};
+use station::ops::{Perceiver, Request, Sequencer, Verdict};
 use station::perception::Hand;
+use station::pointing::Designation;
 
 use super::net::{Due, Net, Requests};
 use super::world::World;
