@@ -276,31 +276,45 @@ pub fn figure(summary: &Value, key: &str) -> Option<f64> {
 /// several milliseconds happen and end commanding as a real controller would
 /// (that behaviour has its own tests). Written to `dir/sim.toml`; returns its path.
 pub fn period_tolerant_sim_config_in(dir: &Path) -> Result<PathBuf> {
-    let text = std::fs::read_to_string(config_dir().join("sim.toml"))?;
-    let mut doc: toml::Table = text.parse().context("parsing config/sim.toml")?;
-    // The copy lives elsewhere: its robot file by absolute path.
+    config_copy_in(dir, "sim.toml", |doc| {
+        let fri = doc
+            .get_mut("fri")
+            .and_then(toml::Value::as_table_mut)
+            .context("config/sim.toml has no [fri]")?;
+        let period_ms = fri
+            .get("send_period_ms")
+            .and_then(toml::Value::as_integer)
+            .context("config/sim.toml has no fri.send_period_ms")?;
+        fri.insert(
+            "late_after_ms".into(),
+            toml::Value::Float(period_ms as f64 * 0.95),
+        );
+        fri.insert("good_max_late".into(), toml::Value::Integer(30));
+        fri.insert("good_max_missed".into(), toml::Value::Integer(15));
+        fri.insert("timeout_ms".into(), toml::Value::Float(100.0));
+        Ok(())
+    })
+}
+
+/// A copy of `config/NAME` in `dir`, changed by `edit`; its robot file stays the
+/// one in `config/`, by absolute path.
+pub fn config_copy_in(
+    dir: &Path,
+    name: &str,
+    edit: impl FnOnce(&mut toml::Table) -> Result<()>,
+) -> Result<PathBuf> {
+    let text = std::fs::read_to_string(config_dir().join(name))?;
+    let mut doc: toml::Table = text
+        .parse()
+        .with_context(|| format!("parsing config/{name}"))?;
     let robot = doc
         .get("robot")
         .and_then(toml::Value::as_str)
-        .context("config/sim.toml has no robot")?;
+        .with_context(|| format!("config/{name} has no robot"))?;
     let robot = config_dir().join(robot).to_string_lossy().into_owned();
     doc.insert("robot".into(), toml::Value::String(robot));
-    let fri = doc
-        .get_mut("fri")
-        .and_then(toml::Value::as_table_mut)
-        .context("config/sim.toml has no [fri]")?;
-    let period_ms = fri
-        .get("send_period_ms")
-        .and_then(toml::Value::as_integer)
-        .context("config/sim.toml has no fri.send_period_ms")?;
-    fri.insert(
-        "late_after_ms".into(),
-        toml::Value::Float(period_ms as f64 * 0.95),
-    );
-    fri.insert("good_max_late".into(), toml::Value::Integer(30));
-    fri.insert("good_max_missed".into(), toml::Value::Integer(15));
-    fri.insert("timeout_ms".into(), toml::Value::Float(100.0));
-    let path = dir.join("sim.toml");
+    edit(&mut doc)?;
+    let path = dir.join(name);
     std::fs::write(&path, toml::to_string(&doc)?)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(path)

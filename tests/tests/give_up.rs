@@ -11,8 +11,8 @@ use anyhow::{Context, Result, bail, ensure};
 use common::wire::{self, SequencePhase, SequenceReport};
 use serde_json::Value;
 use system_tests::{
-    Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
-    scratch,
+    Process, binary, config_copy_in, config_dir, free_tcp_port, free_udp_port,
+    period_tolerant_sim_config_in, scratch,
 };
 
 const EMPTY_SCENE: &str = r#"
@@ -29,24 +29,15 @@ grasp_height = 0.55
 
 /// The station's own file with two quick views before it gives up.
 fn quick_station_config(dir: &std::path::Path) -> Result<std::path::PathBuf> {
-    let text = std::fs::read_to_string(config_dir().join("station.toml"))?;
-    let mut doc: toml::Table = text.parse().context("parsing config/station.toml")?;
-    // The copy lives elsewhere: its robot file by absolute path.
-    let robot = doc
-        .get("robot")
-        .and_then(toml::Value::as_str)
-        .context("config/station.toml has no robot")?;
-    let robot = config_dir().join(robot).to_string_lossy().into_owned();
-    doc.insert("robot".into(), toml::Value::String(robot));
-    let sequence = doc
-        .get_mut("sequence")
-        .and_then(toml::Value::as_table_mut)
-        .context("config/station.toml has no [sequence]")?;
-    sequence.insert("perceive_attempts".into(), toml::Value::Integer(2));
-    sequence.insert("perceive_retry_s".into(), toml::Value::Float(0.2));
-    let path = dir.join("station.toml");
-    std::fs::write(&path, toml::to_string(&doc)?)?;
-    Ok(path)
+    config_copy_in(dir, "station.toml", |doc| {
+        let sequence = doc
+            .get_mut("sequence")
+            .and_then(toml::Value::as_table_mut)
+            .context("config/station.toml has no [sequence]")?;
+        sequence.insert("perceive_attempts".into(), toml::Value::Integer(2));
+        sequence.insert("perceive_retry_s".into(), toml::Value::Float(0.2));
+        Ok(())
+    })
 }
 
 fn status_json(robot_id: &str, endpoint: &str) -> Result<Value> {
