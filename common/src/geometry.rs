@@ -5,6 +5,69 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+/// A plane n·p + offset = 0, |n| = 1, base frame: the wall and the floor as the
+/// simulator draws them and as perception finds them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plane {
+    pub normal: Vector3<f64>,
+    pub offset: f64,
+}
+
+impl Plane {
+    pub fn through(point: Vector3<f64>, normal: Vector3<f64>) -> Self {
+        Plane {
+            normal,
+            offset: -normal.dot(&point),
+        }
+    }
+
+    /// The wall x = `x`, its normal toward the robot (−x).
+    pub fn wall(x: f64) -> Self {
+        Plane {
+            normal: -Vector3::x(),
+            offset: x,
+        }
+    }
+
+    /// The floor z = 0, normal up.
+    pub fn floor() -> Self {
+        Plane {
+            normal: Vector3::z(),
+            offset: 0.0,
+        }
+    }
+
+    pub fn signed_distance(&self, p: &Vector3<f64>) -> f64 {
+        self.normal.dot(p) + self.offset
+    }
+
+    pub fn flipped(&self) -> Self {
+        Plane {
+            normal: -self.normal,
+            offset: -self.offset,
+        }
+    }
+
+    /// The same plane with its normal on the side of `viewpoint`.
+    pub fn facing(&self, viewpoint: &Vector3<f64>) -> Self {
+        if self.signed_distance(viewpoint) < 0.0 {
+            self.flipped()
+        } else {
+            *self
+        }
+    }
+
+    /// f32 coefficients for the per-point loops.
+    pub fn coefficients(&self) -> [f32; 4] {
+        [
+            self.normal.x as f32,
+            self.normal.y as f32,
+            self.normal.z as f32,
+            self.offset as f32,
+        ]
+    }
+}
+
 /// A grasp frame in the robot base frame: x along the stick pointing up,
 /// y = n_wall × x, z = x × y (the palm's approach direction is +z).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

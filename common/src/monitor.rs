@@ -7,11 +7,13 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Validate, Validator};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "UPPERCASE")]
 pub enum LinkState {
     Up,
     Degraded,
+    /// Also the state before the peer was ever heard.
+    #[default]
     Lost,
 }
 

@@ -1,4 +1,4 @@
-//! Step benchmark: times `Edge::step` on a running task and prints p50/p99/p99.9
+//! Step benchmark: times `Cycle::step` on a running task and prints p50/p99/p99.9
 //! (goal: p99.9 ≤ 50 µs). Run with `cargo bench -p edge --bench step`.
 
 #[path = "../tests/support/mod.rs"]
@@ -6,7 +6,7 @@ mod support;
 
 use std::time::Instant;
 
-use edge::cycle::CycleOutput;
+use edge::core::cycle::CycleOutput;
 use edge::runtime::histogram::Histogram;
 
 const WARM_UP: usize = 1_000;
@@ -34,7 +34,7 @@ fn main() {
     }
     let us = |p| times.percentile(p) as f64 / 1000.0;
     println!(
-        "Edge::step over {CYCLES} cycles: p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  max {:.1} us  (final state {})",
+        "Cycle::step over {CYCLES} cycles: p50 {:.1} us  p99 {:.1} us  p99.9 {:.1} us  max {:.1} us  (final state {})",
         us(0.5),
         us(0.99),
         us(0.999),

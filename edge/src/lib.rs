@@ -1,16 +1,9 @@
-pub mod approach;
-pub mod config;
-pub mod controller;
-pub mod cycle;
-pub mod event_text;
-pub mod expectancy;
-pub mod fri_loop;
-pub mod fsm;
-pub mod inspect;
+//! The edge beside the robot, in three layers whose imports point down only:
+//! `core` (the sans-IO controller, task and safety), `runtime` (the RT FRI loop and
+//! what it feeds: recorder, summary, overlay file), `link` (the Zenoh service) and
+//! `app`, the composition root the binary calls. `docs/architecture.md` draws it.
+
+pub mod app;
+pub mod core;
 pub mod link;
-pub mod params;
-pub mod recorder;
-pub mod replay;
 pub mod runtime;
-pub mod safety;
-pub mod summary;

@@ -6,7 +6,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use common::alloc_count::CountingAllocator;
 use common::cli::CommonArgs;
-use edge::runtime::cli::RunArgs;
+use edge::app::run::RunArgs;
 
 // Counts allocations inside the control step for the run summary.
 #[global_allocator]
@@ -47,11 +47,11 @@ enum Command {
         json: bool,
     },
     /// Evaluate the robot model at one configuration (check a URDF, script tests).
-    Model(edge::inspect::ModelArgs),
+    Model(edge::app::inspect::ModelArgs),
 }
 
 fn run(common: &CommonArgs, args: &RunArgs) -> anyhow::Result<ExitCode> {
-    let report = edge::runtime::cli::run(
+    let report = edge::app::run::run(
         common,
         args,
         |stop| {
@@ -97,8 +97,8 @@ fn run(common: &CommonArgs, args: &RunArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn replay(log: &std::path::Path, json: bool) -> anyhow::Result<ExitCode> {
-    let report =
-        edge::replay::replay_file(log).with_context(|| format!("replaying {}", log.display()))?;
+    let report = edge::runtime::replay::replay_file(log)
+        .with_context(|| format!("replaying {}", log.display()))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -134,7 +134,7 @@ fn main() -> anyhow::Result<ExitCode> {
         Some(Command::Run(args)) => run(&cli.common, args),
         Some(Command::Replay { log, json }) => replay(log, *json),
         Some(Command::Model(args)) => {
-            edge::inspect::run(&cli.common, args)?;
+            edge::app::inspect::run(&cli.common, args)?;
             Ok(ExitCode::SUCCESS)
         }
     }

@@ -1,11 +1,12 @@
-//! `Edge::step` allocates nothing once warmed up: counted with the same global
+//! `Cycle::step` allocates nothing once warmed up: counted with the same global
 //! allocator the edge binary installs.
 
 mod support;
 
 use common::alloc_count::{CountingAllocator, allocations, count_allocations, counter_installed};
-use edge::cycle::{CycleOutput, FsmState};
-use edge::params::Params;
+use edge::core::cycle::CycleOutput;
+use edge::core::events::FsmState;
+use edge::core::params::Params;
 
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;
@@ -22,7 +23,7 @@ fn step_allocates_nothing_after_warm_up() {
     let mut q = support::HOME_Q;
     let mut t_ns = 1_000_000_000u64;
     let mut task_cycles = 0u64;
-    let mut cycle = |edge: &mut edge::cycle::Edge, q: &mut [f64; 7], t_ns: &mut u64| {
+    let mut cycle = |edge: &mut edge::core::cycle::Cycle, q: &mut [f64; 7], t_ns: &mut u64| {
         *t_ns += 1_000_000;
         edge.step(&support::input(*t_ns, q), &mut out, &mut events);
         if out.record.state != FsmState::Idle {
@@ -57,7 +58,7 @@ fn a_config_applied_between_steps_takes_effect_without_allocating() {
         .set(
             &[(
                 "controller.nullspace.stiffness".into(),
-                edge::params::Value::Number(40.0),
+                edge::core::config::registry::Value::Number(40.0),
             )],
             Some(0),
         )

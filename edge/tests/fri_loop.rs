@@ -11,10 +11,10 @@ use std::time::{Duration, Instant};
 
 use common::cli::CommonArgs;
 use common::fri::{MAX_DATAGRAM_LEN, SessionState};
-use edge::params::Value;
-use edge::recorder::{Topic, proto};
+use edge::app::run::{RunArgs, settings};
+use edge::core::config::registry::Value;
 use edge::runtime::Running;
-use edge::runtime::cli::{RunArgs, settings};
+use edge::runtime::recorder::{Topic, proto};
 use prost::Message;
 use support::FakeController;
 
@@ -184,7 +184,7 @@ fn a_killed_edge_loses_at_most_the_last_second_of_its_log() {
     let last_answered = last_answered.expect("the edge answered");
 
     let bytes = std::fs::read(&log).expect("the flight log exists");
-    let back = edge::recorder::read_messages(&bytes).expect("the log opens");
+    let back = edge::runtime::recorder::read_messages(&bytes).expect("the log opens");
     let last_logged = back
         .messages
         .iter()
@@ -200,7 +200,7 @@ fn a_killed_edge_loses_at_most_the_last_second_of_its_log() {
     assert!(lost_s <= 1.0, "the kill lost {lost_s:.3} s of log");
 
     // What survived still replays exactly.
-    let replay = edge::replay::replay(&bytes).expect("the truncated log replays");
+    let replay = edge::runtime::replay::replay(&bytes).expect("the truncated log replays");
     let inputs = back
         .messages
         .iter()
@@ -243,7 +243,7 @@ fn a_parameter_change_persists_is_recorded_and_replays_exactly() {
                     Some(3),
                 )
                 .expect("in range");
-            params.save_overlay(&overlay).expect("persisted");
+            edge::runtime::overlay::save(&params, &overlay).expect("persisted");
             running.send_config(config, version).expect("queued");
         }
         controller.send(t0 + i * 1_000_000, SessionState::CommandingActive);
@@ -252,7 +252,7 @@ fn a_parameter_change_persists_is_recorded_and_replays_exactly() {
     running.finish().expect("the edge stops");
 
     let bytes = std::fs::read(&log).expect("the flight log exists");
-    let back = edge::recorder::read_messages(&bytes).expect("the log opens");
+    let back = edge::runtime::recorder::read_messages(&bytes).expect("the log opens");
     let changes: Vec<proto::ParamChange> = back
         .messages
         .iter()
@@ -269,13 +269,13 @@ fn a_parameter_change_persists_is_recorded_and_replays_exactly() {
             new: 40.0,
         }]
     );
-    let replay = edge::replay::replay(&bytes).expect("the log replays");
+    let replay = edge::runtime::replay::replay(&bytes).expect("the log replays");
     assert_eq!(replay.param_changes, 1);
     assert_eq!(replay.max_torque_difference, 0.0);
     assert_eq!(replay.state_mismatches, 0);
 
-    let mut restarted = edge::params::Params::new(support::edge_config());
-    restarted.load_overlay(&overlay).expect("the overlay loads");
+    let mut restarted = edge::core::params::Params::new(support::edge_config());
+    edge::runtime::overlay::load(&mut restarted, &overlay).expect("the overlay loads");
     assert_eq!(restarted.version(), 4);
     assert_eq!(restarted.config().controller.nullspace.stiffness, 40.0);
 }

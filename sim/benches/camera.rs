@@ -3,8 +3,8 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Isometry3, Point3, Vector3};
-use sim::camera::{CameraConfig, Scene, Shape, Smoke, render};
-use sim::truth::Stick;
+use sim::scene::camera::{CameraConfig, Scene, Shape, Smoke, render};
+use sim::scene::truth::Stick;
 
 fn paper_scene() -> Scene {
     let mut scene = Scene::debris_on_wall(0.8, &[Stick::leaning(0.8, 0.55, 0.0, 1.0, 0.02)]);

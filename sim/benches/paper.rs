@@ -8,10 +8,10 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use sim::config::SimConfig;
-use sim::probe::Probe;
-use sim::scenario::Scenario;
-use sim::server::{Observer, Server, Speed};
-use sim::simulation::Simulation;
+use sim::fri::probe::Probe;
+use sim::fri::server::{Observer, Server, Speed};
+use sim::fri::simulation::Simulation;
+use sim::scene::scenario::Scenario;
 
 struct Quiet;
 

@@ -13,14 +13,14 @@ use clap::{Parser, Subcommand};
 use common::cli::CommonArgs;
 
 use crate::config::SimConfig;
-use crate::output::{
+use crate::fri::server::{Server, Speed, Stop};
+use crate::fri::simulation::Simulation;
+use crate::outputs::output::{
     CameraDriver, FrameFiles, FrameSink, FrameSinks, Outputs, RunLog, Status, final_json,
 };
-use crate::publish;
-use crate::relay::{self, LinkRelay, RobotClock};
-use crate::scenario::{self, Scenario};
-use crate::server::{Server, Speed, Stop};
-use crate::simulation::Simulation;
+use crate::outputs::publish;
+use crate::outputs::relay::{self, LinkRelay, RobotClock};
+use crate::scene::scenario::{self, Scenario};
 
 const EXAMPLES: &str = "\
 Examples:
@@ -239,7 +239,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         Box::new(FrameSinks(frame_sinks)),
         args.speed == Speed::Max,
     )?);
-    outputs.truth = Some(truth);
+    outputs.truth = Some(Box::new(truth));
     if std::io::stderr().is_terminal() {
         outputs.status = Some(Status::new());
     }

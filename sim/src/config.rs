@@ -8,7 +8,7 @@ use common::config::{self, ConfigError, Validate, Validator};
 use common::robot::RobotConfig;
 use serde::Deserialize;
 
-use crate::camera::CameraConfig;
+use crate::scene::camera::CameraConfig;
 
 /// Per-joint values, joint order A1..A7.
 pub type PerJoint = [f64; 7];

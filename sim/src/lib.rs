@@ -2,25 +2,16 @@
 //! Pisa/IIT SoftHand, stick-like debris against a wall, and an RGB-D camera.
 //!
 //! Pure parts (physics, session state machine, scenario events) take inputs and a
-//! time and return outputs; [`server`] is the thin UDP shell around them.
+//! time and return outputs; [`fri::server`] is the thin UDP shell around them.
+//!
+//! Layers, imports pointing down only (`docs/architecture.md`): `scene` ← `config`
+//! ← `physics` ← `fri` ← `outputs` ← `cli`.
 
-pub mod arm;
-pub mod camera;
 pub mod cli;
 pub mod config;
-pub mod contact;
-pub mod controller;
-pub mod hand;
-pub mod output;
-pub mod probe;
-pub mod publish;
-pub mod relay;
-pub mod scenario;
-pub mod server;
-pub mod session;
-pub mod simulation;
-pub mod stick;
+pub mod fri;
+pub mod outputs;
+pub mod physics;
+pub mod scene;
 #[cfg(test)]
 mod testing;
-pub mod truth;
-pub mod world;

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use common::fri::SessionState;
 use common::geometry::TargetSet;
-use sim::probe::Probe;
+use sim::fri::probe::Probe;
 
 fn config_dir() -> std::path::PathBuf {
     std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config")
@@ -90,8 +90,8 @@ fn generate_writes_a_scenario_that_loads() {
         .status()
         .unwrap();
     assert!(status.success());
-    let s = sim::scenario::Scenario::load(&file).unwrap();
-    assert_eq!(s, sim::scenario::generate(11));
+    let s = sim::scene::scenario::Scenario::load(&file).unwrap();
+    assert_eq!(s, sim::scene::scenario::generate(11));
     std::fs::remove_file(&file).ok();
 }
 

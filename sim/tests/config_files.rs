@@ -3,7 +3,7 @@
 mod support;
 
 use sim::config::SimConfig;
-use sim::scenario::Scenario;
+use sim::scene::scenario::Scenario;
 
 #[test]
 fn sim_toml_and_every_scenario_parse() {

@@ -7,9 +7,9 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use common::fri::SessionState;
-use sim::probe::Probe;
-use sim::server::{Observer, Server, Speed, Stop};
-use sim::simulation::Simulation;
+use sim::fri::probe::Probe;
+use sim::fri::server::{Observer, Server, Speed, Stop};
+use sim::fri::simulation::Simulation;
 
 struct Quiet;
 

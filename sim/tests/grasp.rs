@@ -6,8 +6,8 @@ mod support;
 use common::fri::{ClientCommand, IoDirection, IoValue, SessionState};
 use common::model::DOF;
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
-use sim::session::Answer;
-use sim::simulation::{SimEvent, Simulation};
+use sim::fri::session::Answer;
+use sim::fri::simulation::{SimEvent, Simulation};
 
 /// One cycle with a zero overlay and the hand output at `hand`.
 fn cycle(sim: &mut Simulation, hand: f64) -> common::fri::MonitoringMessage {

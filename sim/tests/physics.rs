@@ -6,13 +6,13 @@ mod support;
 use common::fri::SessionState;
 use common::model::RobotModel;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use sim::arm::{Actuation, Arm};
-use sim::hand::SoftHand;
-use sim::scenario::StickShape;
-use sim::session::Answer;
-use sim::simulation::Simulation;
-use sim::stick::Stick;
-use sim::world::World;
+use sim::fri::session::Answer;
+use sim::fri::simulation::Simulation;
+use sim::physics::arm::{Actuation, Arm};
+use sim::physics::hand::SoftHand;
+use sim::physics::stick::Stick;
+use sim::physics::world::World;
+use sim::scene::scenario::StickShape;
 
 /// Answers every cycle with a zero overlay until the session is active.
 fn activate(sim: &mut Simulation) {

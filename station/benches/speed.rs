@@ -14,8 +14,8 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use common::cloud::read_ply;
 use common::cloud::write_ply;
-use sim::camera::Smoke;
-use station::perceive::cloud_of;
+use sim::scene::camera::Smoke;
+use station::app::perceive::cloud_of;
 use station::perception::{MonotonicClock, PerceptionConfig, Request, Timing, perceive};
 use support::*;
 

@@ -4,7 +4,7 @@
 #[path = "../tests/support/mod.rs"]
 mod support;
 
-use sim::camera::Smoke;
+use sim::scene::camera::Smoke;
 use support::*;
 
 fn main() {

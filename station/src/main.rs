@@ -7,11 +7,11 @@ use clap::{Parser, Subcommand, ValueEnum};
 use common::cli::CommonArgs;
 use common::robot::Handedness;
 use nalgebra::Isometry3;
-use station::perceive::{self, PerceiveOptions};
-use station::plot;
-use station::pointing::{DEFAULT_RADIUS_M, Designation};
-use station::run::{self as live, RunOptions, StartMode};
-use station::view;
+use station::app::perceive::{self, PerceiveOptions};
+use station::app::run::{self as live, RunOptions, StartMode};
+use station::model::pointing::{DEFAULT_RADIUS_M, Designation};
+use station::ui::plot;
+use station::ui::view;
 
 /// The operator station of the debris-removal stack.
 #[derive(Debug, Parser)]
@@ -366,7 +366,10 @@ fn target(args: &TargetArgs) -> anyhow::Result<ExitCode> {
         std::iter::once(("targets", &sent.targets)).chain(sent.start.iter().map(|a| ("start", a)));
     let mut refused = false;
     for (word, ack) in answers {
-        println!("{}", station::client::ack_text(word, &Ok(ack.clone())));
+        println!(
+            "{}",
+            station::model::mirror::ack_text(word, &Ok(ack.clone()))
+        );
         refused |= !ack.accepted;
     }
     Ok(if refused {
@@ -389,7 +392,7 @@ fn perceive(args: &PerceiveArgs) -> anyhow::Result<()> {
     };
     let result = perceive::run(&opts).context("station perceive failed")?;
     if let Some(path) = &args.targets_out {
-        let set = perceive::target_set(&result, args.frame_stamp_ns);
+        let set = result.target_set(args.frame_stamp_ns);
         std::fs::write(path, serde_json::to_string_pretty(&set)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
     }

@@ -7,7 +7,7 @@ mod support;
 use std::process::Command;
 
 use common::cloud::write_ply;
-use sim::camera::Smoke;
+use sim::scene::camera::Smoke;
 use support::*;
 
 fn station(args: &[&str]) -> std::process::Output {

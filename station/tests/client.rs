@@ -15,8 +15,9 @@ use common::wire::{
     self, Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, Heartbeat, ParamInfo,
     ParamProblem, ParamsRequest, Pose, Quaternion, TaskCommandKind, Vector3, WireMessage, keys,
 };
-use station::config::{LinkConfig, StationConfig};
-use station::session::{Edge, Options};
+use station::app::config::StationConfig;
+use station::link::config::LinkConfig;
+use station::link::session::{EdgeLink, Options};
 use zenoh::pubsub::Subscriber;
 use zenoh::query::{Query, Queryable};
 use zenoh::{Session, Wait};
@@ -523,7 +524,7 @@ fn a_gap_in_the_events_is_recovered_from_the_history_in_order() {
         supervise: true,
         record: None,
     };
-    let station = Edge::connect(&edge.station_args(), link_config(2.0), &options).unwrap();
+    let station = EdgeLink::connect(&edge.station_args(), link_config(2.0), &options).unwrap();
     // Connected: the station has asked for what it missed, and hears events.
     wait_until("the history query on connecting", || {
         !edge.log.lock().unwrap().history_queries.is_empty()
@@ -568,7 +569,7 @@ fn a_gap_in_the_events_is_recovered_from_the_history_in_order() {
 fn a_request_without_an_answer_is_retried_with_the_same_id() {
     let edge = FakeEdge::start(&robot_id("retry"), true);
     let station =
-        Edge::connect(&edge.station_args(), link_config(0.5), &Options::default()).unwrap();
+        EdgeLink::connect(&edge.station_args(), link_config(0.5), &Options::default()).unwrap();
     wait_until("the edge", || station.snapshot().edge_alive);
     let ack = station.command(TaskCommandKind::Pause).unwrap();
     assert!(ack.accepted);

@@ -3,7 +3,7 @@
 mod support;
 
 use nalgebra::{Isometry3, Vector3};
-use sim::camera::{Scene, Shape, Smoke};
+use sim::scene::camera::{Scene, Shape, Smoke};
 use station::perception::PerceptionError;
 use support::*;
 

@@ -8,9 +8,9 @@ use std::process::Command;
 
 use mcap::records::MessageHeader;
 use mcap::{Compression, WriteOptions};
-use station::plot::log::{CYCLE_TOPIC, EVENT_TOPIC, proto};
-use station::plot::render::{Quantity, WIDTH, figure_height};
-use station::plot::{self, FIG5_FILE, FIG6_FILE};
+use station::ui::plot::log::{CYCLE_TOPIC, EVENT_TOPIC, proto};
+use station::ui::plot::render::{Quantity, WIDTH, figure_height};
+use station::ui::plot::{self, FIG5_FILE, FIG6_FILE};
 
 /// The run: (state, seconds) at 1 kHz.
 const RUN: [(&str, f64); 7] = [
@@ -204,9 +204,9 @@ fn a_run_plots_both_figures_at_their_size() {
 #[test]
 fn the_pick_window_holds_the_stiffness_ramp() {
     let cycles = cycles();
-    let traces = station::plot::series::Traces::from_cycles(&cycles).unwrap();
-    let phases = station::plot::series::phases(&cycles);
-    let pick = station::plot::series::first_phase(&phases, "Pick").unwrap();
+    let traces = station::ui::plot::series::Traces::from_cycles(&cycles).unwrap();
+    let phases = station::ui::plot::series::phases(&cycles);
+    let pick = station::ui::plot::series::first_phase(&phases, "Pick").unwrap();
     let window = traces.window(pick.start, pick.end);
     let k_z = &window.k[2];
     assert_eq!(k_z.first(), Some(&K_MIN));

@@ -12,9 +12,9 @@ use common::wire;
 use mcap::read::Options;
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use prost::Message;
-use station::record::proto::foxglove;
-use station::record::proto::google::protobuf::FileDescriptorSet;
-use station::record::{
+use station::link::record::proto::foxglove;
+use station::link::record::proto::google::protobuf::FileDescriptorSet;
+use station::link::record::{
     CLOUD_TOPIC, FLUSH_INTERVAL, RecordError, StationRecorder, TARGETS_TOPIC, TF_TOPIC,
 };
 
@@ -149,7 +149,7 @@ fn fv(v: &foxglove::Vector3) -> Vector3<f64> {
 }
 
 /// Foxglove's Timestamp in ns.
-fn ns(t: &station::record::proto::google::protobuf::Timestamp) -> u64 {
+fn ns(t: &station::link::record::proto::google::protobuf::Timestamp) -> u64 {
     t.seconds as u64 * 1_000_000_000 + t.nanos as u64
 }
 

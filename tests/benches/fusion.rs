@@ -8,13 +8,13 @@
 //! still scene are. A grasp counts as found when it lies within 5 cm of a true
 //! one; errors are to the nearest true grasp.
 
-use edge::config::EdgeConfig;
+use edge::core::config::EdgeConfig;
 use edge::link::camera::CameraLink;
 use nalgebra::Vector3;
 use sim::config::SimConfig;
-use sim::scenario::{CameraError, SmokeKey};
-use sim::simulation::Simulation;
-use station::config::StationConfig;
+use sim::fri::simulation::Simulation;
+use sim::scene::scenario::{CameraError, SmokeKey};
+use station::app::config::StationConfig;
 use station::ops::Perceiver;
 use station::perception::Hand;
 use system_tests::config_dir;
@@ -38,7 +38,7 @@ fn main() {
     let config = config_dir();
     let sim_cfg = SimConfig::load(&config.join("sim.toml")).expect("sim.toml");
     let station = StationConfig::load(&config.join("station.toml")).expect("station.toml");
-    let edge = EdgeConfig::load(&config.join("edge.toml")).expect("edge.toml");
+    let edge = common::config::load::<EdgeConfig>(&config.join("edge.toml")).expect("edge.toml");
     let camera = CameraLink::new(&edge.link.camera).expect("camera settings");
     let ranges = Ranges::load(&config.join("eval.toml")).expect("eval.toml");
     let robot = sim_cfg.load_robot().expect("robot");

@@ -24,20 +24,20 @@ fn files_under(dir: &Path, out: &mut Vec<PathBuf>) {
 fn check(path: &Path, relative: &str) -> Result<&'static str, String> {
     let fail = |e: &dyn std::fmt::Display| e.to_string();
     match relative {
-        "edge.toml" => edge::config::EdgeConfig::load(path)
+        "edge.toml" => common::config::load::<edge::core::config::EdgeConfig>(path)
             .map(|_| "edge")
             .map_err(|e| fail(&e)),
         "sim.toml" => sim::config::SimConfig::load(path)
             .map(|_| "sim")
             .map_err(|e| fail(&e)),
-        "station.toml" => station::config::StationConfig::load(path)
+        "station.toml" => station::app::config::StationConfig::load(path)
             .map(|_| "station")
             .map_err(|e| fail(&e)),
         "eval.toml" => system_tests::eval::world::Ranges::load(path)
             .map(|_| "eval")
             .map_err(|e| fail(&e)),
         r if r.starts_with("scenarios/") && r.ends_with(".toml") => {
-            sim::scenario::Scenario::load(path)
+            sim::scene::scenario::Scenario::load(path)
                 .map(|_| "scenario")
                 .map_err(|e| fail(&e))
         }

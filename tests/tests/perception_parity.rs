@@ -3,13 +3,13 @@
 //! frame for the link give the same targets.
 
 use common::geometry::TargetSet;
-use edge::config::EdgeConfig;
+use edge::core::config::EdgeConfig;
 use edge::link::camera::CameraLink;
 use nalgebra::Vector3;
 use sim::config::SimConfig;
-use sim::scenario::{Scenario, SmokeKey};
-use sim::simulation::Simulation;
-use station::config::StationConfig;
+use sim::fri::simulation::Simulation;
+use sim::scene::scenario::{Scenario, SmokeKey};
+use station::app::config::StationConfig;
 use station::ops::Perceiver;
 use station::perception::{self, Cloud, FrozenClock, Grid, Hand, Request};
 use system_tests::config_dir;
@@ -23,7 +23,7 @@ struct Fixture {
 
 fn fixture() -> Fixture {
     let config = config_dir();
-    let edge = EdgeConfig::load(&config.join("edge.toml")).expect("edge.toml");
+    let edge = common::config::load::<EdgeConfig>(&config.join("edge.toml")).expect("edge.toml");
     Fixture {
         sim: SimConfig::load(&config.join("sim.toml")).expect("sim.toml"),
         station: StationConfig::load(&config.join("station.toml")).expect("station.toml"),
@@ -56,7 +56,7 @@ fn both(f: &Fixture, scenario: Scenario, grasp_height: f64) -> (TargetSet, Targe
         &request,
         &mut FrozenClock,
     )
-    .map(|p| station::perceive::target_set(&p, frame.stamp_ns))
+    .map(|p| p.target_set(frame.stamp_ns))
     .unwrap_or_else(|e| panic!("full frame: {e}"));
     let perceiver = Perceiver {
         config: f.station.perception.clone(),

@@ -9,7 +9,7 @@
 
 use std::sync::OnceLock;
 
-use sim::scenario::{CameraError, Scenario, SmokeKey};
+use sim::scene::scenario::{CameraError, Scenario, SmokeKey};
 use system_tests::config_dir;
 use system_tests::eval::trial::{self, Controller, Setup};
 use system_tests::eval::world::{Pointed, World};
@@ -166,7 +166,7 @@ fn smoke_up_to_one_and_a_half_per_metre_ends_in_a_grasp() {
 #[test]
 fn where_no_view_sees_the_stick_the_operator_points_and_touch_finds_it() {
     let mut w = smoky(50, 4.0);
-    let truth = sim::simulation::Simulation::new(
+    let truth = sim::fri::simulation::Simulation::new(
         &setup().sim,
         &setup().robot,
         w.scenario.clone(),

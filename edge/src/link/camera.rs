@@ -7,7 +7,7 @@ use common::cloud::{self, DepthFrame, FrameRing, FusionParams, Governor, ReduceP
 use common::monitor::LinkState;
 use common::wire::{self, ReducedCloud};
 
-use super::config::CameraForward;
+use crate::core::config::link::CameraForward;
 
 #[derive(Debug, thiserror::Error)]
 #[error("the link's camera settings: {0}")]
@@ -98,11 +98,14 @@ mod tests {
     use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
     use super::*;
-    use crate::config::EdgeConfig;
+    use crate::core::config::EdgeConfig;
 
     fn shipped() -> CameraForward {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/edge.toml");
-        EdgeConfig::load(&path).expect("edge.toml").link.camera
+        common::config::load::<EdgeConfig>(&path)
+            .expect("edge.toml")
+            .link
+            .camera
     }
 
     /// The wall x = 0.8 m seen from 0.3 m up, looking along +x; every other

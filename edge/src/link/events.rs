@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 
 use common::wire::{EdgeEvent, EventHistory, WireMessage};
 
-use crate::cycle::Event;
+use crate::core::events::Event;
 
 /// Numbers events and keeps the newest `capacity` of them.
 #[derive(Debug)]
@@ -89,7 +89,7 @@ impl EventLog {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fsm::FsmState;
+    use crate::core::events::FsmState;
 
     #[test]
     fn sequence_is_gap_free_and_history_returns_what_followed() {

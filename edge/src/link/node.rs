@@ -22,9 +22,9 @@ use zenoh::query::{Query, Queryable};
 use zenoh::sample::{Sample, SampleKind};
 
 use super::camera::CameraLink;
-use super::config::LinkConfig;
 use super::service::{LinkService, Persist, Service};
-use crate::params::Params;
+use crate::core::config::link::LinkConfig;
+use crate::core::params::Params;
 use crate::runtime::{Controls, ForwardedEvent};
 
 /// How often the node looks at its queues: bounds the answer time of a request
@@ -200,7 +200,9 @@ impl MainThread {
                 .wait(),
         )?;
         let persist: Option<Persist> = settings.params_file.map(|path| -> Persist {
-            Box::new(move |params: &Params| params.save_overlay(&path).map_err(|e| e.to_string()))
+            Box::new(move |params: &Params| {
+                crate::runtime::overlay::save(params, &path).map_err(|e| e.to_string())
+            })
         });
         Ok(MainThread {
             service: LinkService::new(&settings.link, settings.params, persist, 0),

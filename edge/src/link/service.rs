@@ -16,10 +16,12 @@ use common::wire::{
     WireMessage,
 };
 
-use super::config::LinkConfig;
 use super::events::EventLog;
-use crate::cycle::{Event, TaskCommand, validate_targets};
-use crate::params::{Params, SetError, Value};
+use crate::core::config::link::LinkConfig;
+use crate::core::config::registry::Value;
+use crate::core::cycle::validate_targets;
+use crate::core::events::{Event, TaskCommand};
+use crate::core::params::{Params, SetError};
 use crate::runtime::Controls;
 use crate::runtime::channels::Status;
 
@@ -423,10 +425,11 @@ impl LinkService {
                         format!("parameters applied but not persisted: {e}"),
                     );
                 }
-                let text = crate::params::diff(&before, &config)
+                let text = crate::core::config::registry::diff(&before, &config)
                     .iter()
                     .map(|(k, old, new)| {
-                        let p = crate::params::find(k).expect("diff names registered keys");
+                        let p = crate::core::config::registry::find(k)
+                            .expect("diff names registered keys");
                         format!("{k} {} -> {}", p.display(*old), p.display(*new))
                     })
                     .collect::<Vec<_>>()
@@ -511,11 +514,11 @@ mod tests {
     use common::wire::{EdgeEvent, SequencePhase};
 
     use super::*;
-    use crate::config::EdgeConfig;
+    use crate::core::config::EdgeConfig;
 
     fn service() -> LinkService {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/edge.toml");
-        let cfg = EdgeConfig::load(&path).expect("config/edge.toml");
+        let cfg = common::config::load::<EdgeConfig>(&path).expect("config/edge.toml");
         LinkService::new(&cfg.link.clone(), Params::new(cfg), None, 0)
     }
 

@@ -8,9 +8,11 @@ use std::sync::Arc;
 use common::geometry::TargetSet;
 use crossbeam_utils::atomic::AtomicCell;
 
-use crate::config::EdgeConfig;
-use crate::cycle::{CycleInput, CycleRecord, Event, LinkState, TargetRejected, TaskCommand};
-use crate::summary::LoopCounters;
+use crate::core::config::EdgeConfig;
+use crate::core::cycle::{CycleInput, CycleRecord, TargetRejected};
+use crate::core::events::{Event, TaskCommand};
+use crate::runtime::summary::LoopCounters;
+use common::monitor::LinkState;
 
 /// Records the ring holds: seconds of 1 kHz cycles, so a recorder stalled by a
 /// slow disk catches up without the RT thread ever waiting.

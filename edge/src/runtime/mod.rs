@@ -3,9 +3,13 @@
 //! and the queues between them and the caller.
 
 pub mod channels;
-pub mod cli;
+pub mod fri_loop;
 pub mod histogram;
+pub mod overlay;
+pub mod recorder;
+pub mod replay;
 pub mod sink;
+pub mod summary;
 
 use std::net::{Ipv4Addr, UdpSocket};
 use std::path::PathBuf;
@@ -18,13 +22,15 @@ use common::geometry::TargetSet;
 use common::model::RobotModel;
 use crossbeam_utils::atomic::AtomicCell;
 
-use crate::config::EdgeConfig;
-use crate::cycle::{Edge, EdgeError, Event, LinkState, TaskCommand};
-use crate::fri_loop::{FriClient, FriLoop, LoopChannels, LoopReport};
-use crate::params::Params;
-use crate::recorder::{FlightRecorder, RecorderError, Topic, proto};
-use crate::summary::{Summary, SummaryBuilder};
+use crate::core::config::EdgeConfig;
+use crate::core::cycle::{Cycle, EdgeError};
+use crate::core::events::{Event, TaskCommand};
+use crate::core::params::Params;
+use crate::runtime::fri_loop::{FriClient, FriLoop, LoopChannels, LoopReport};
+use crate::runtime::recorder::{FlightRecorder, RecorderError, Topic, proto};
+use crate::runtime::summary::{Summary, SummaryBuilder};
 use channels::{INBOUND_RING_CAPACITY, Inbound, LOG_RING_CAPACITY, Status, StatusCell};
+use common::monitor::LinkState;
 use sink::{Sink, SinkReport};
 
 #[derive(Debug, thiserror::Error)]
@@ -42,7 +48,7 @@ pub enum RuntimeError {
     #[error(transparent)]
     Recorder(#[from] RecorderError),
     #[error(transparent)]
-    Edge(#[from] EdgeError),
+    Cycle(#[from] EdgeError),
 }
 
 /// The configuration texts a run started from; recorded so a log replays alone.
@@ -136,7 +142,7 @@ pub struct RunReport {
 
 /// The queues and the sink of one run, before any thread takes them.
 struct Wiring {
-    edge: Edge,
+    edge: Cycle,
     channels: LoopChannels,
     controls: Controls,
     status: StatusCell,
@@ -167,7 +173,7 @@ impl Wiring {
         };
         // Probe before the RT side counts, so the probe's own count is not mixed in.
         let counter_installed = common::alloc_count::counter_installed();
-        let edge = Edge::new(settings.params.config(), settings.model)?;
+        let edge = Cycle::new(settings.params.config(), settings.model)?;
         let (log_tx, log_rx) = rtrb::RingBuffer::new(LOG_RING_CAPACITY);
         let (inbound_tx, inbound_rx) = rtrb::RingBuffer::new(INBOUND_RING_CAPACITY);
         let status: StatusCell = Arc::new(AtomicCell::new(Status::default()));

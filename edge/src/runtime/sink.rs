@@ -6,10 +6,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use crate::config::EdgeConfig;
-use crate::recorder::{FlightRecorder, RecorderError, Topic, proto};
+use crate::core::config::EdgeConfig;
 use crate::runtime::channels::LogItem;
-use crate::summary::{Observation, SummaryBuilder};
+use crate::runtime::recorder::{FlightRecorder, RecorderError, Topic, proto};
+use crate::runtime::summary::{Observation, SummaryBuilder};
 
 /// Sleep when the ring is empty: short against the recorder's flush interval and
 /// the ring's capacity at 1 kHz.
@@ -120,7 +120,7 @@ impl Sink {
                 self.summary.observe_event(t_ns, &event);
                 // Full or unread: the link gets what it can, the log gets all.
                 let _ = self.events.try_send((cycle, t_ns, event));
-                let message = crate::recorder::event_message(cycle, t_ns, &event);
+                let message = crate::runtime::recorder::event_message(cycle, t_ns, &event);
                 self.with_recorder(|r| r.write(Topic::Event, t_ns, &message));
             }
             LogItem::Targets {
@@ -145,7 +145,7 @@ impl Sink {
                 let message = proto::Command {
                     cycle,
                     t_ns,
-                    command: crate::recorder::command_name(command).to_string(),
+                    command: crate::runtime::recorder::command_name(command).to_string(),
                 };
                 self.with_recorder(|r| r.write(Topic::Command, t_ns, &message));
             }
@@ -153,7 +153,7 @@ impl Sink {
                 let message = proto::Command {
                     cycle,
                     t_ns,
-                    command: crate::recorder::link_command_name(state),
+                    command: crate::runtime::recorder::link_command_name(state),
                 };
                 self.with_recorder(|r| r.write(Topic::Command, t_ns, &message));
             }
@@ -163,7 +163,7 @@ impl Sink {
                 version,
                 config,
             } => {
-                let changes = crate::params::diff(&self.config, &config)
+                let changes = crate::core::config::registry::diff(&self.config, &config)
                     .into_iter()
                     .map(|(key, old, new)| proto::ParamValue {
                         key: key.to_string(),

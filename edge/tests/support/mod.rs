@@ -15,8 +15,9 @@ use common::fri::{
 use common::geometry::{GraspFrame, InteractionField, Target, TargetSet};
 use common::model::{JointVector, RobotModel};
 use common::robot::RobotConfig;
-use edge::config::EdgeConfig;
-use edge::cycle::{CycleInput, Edge, Event, EventSink};
+use edge::core::config::EdgeConfig;
+use edge::core::cycle::{Cycle, CycleInput};
+use edge::core::events::{Event, EventSink};
 use nalgebra::{Isometry3, Translation3, Vector3};
 
 /// Near the configured homing posture, so the arm has somewhere to go.
@@ -27,7 +28,8 @@ pub fn config_dir() -> PathBuf {
 }
 
 pub fn edge_config() -> EdgeConfig {
-    EdgeConfig::load(&config_dir().join("edge.toml")).expect("config/edge.toml loads")
+    common::config::load::<EdgeConfig>(&config_dir().join("edge.toml"))
+        .expect("config/edge.toml loads")
 }
 
 pub fn robot_model() -> RobotModel {
@@ -78,13 +80,13 @@ pub fn input(t_ns: u64, q: &[f64; 7]) -> CycleInput {
 }
 
 /// An edge with targets and a started task.
-pub fn started_edge() -> Edge {
+pub fn started_edge() -> Cycle {
     let model = robot_model();
     let targets = targets_near(&model, &HOME_Q, 1_000_000_000);
-    let mut edge = Edge::new(&edge_config(), model).expect("the edge builds");
+    let mut edge = Cycle::new(&edge_config(), model).expect("the edge builds");
     edge.set_targets(&targets, 1_000_000_000)
         .expect("targets accepted");
-    edge.command(edge::cycle::TaskCommand::Start, 1_000_000_000);
+    edge.command(edge::core::events::TaskCommand::Start, 1_000_000_000);
     edge
 }
 

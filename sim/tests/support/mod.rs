@@ -6,8 +6,8 @@ use std::path::PathBuf;
 
 use common::robot::RobotConfig;
 use sim::config::SimConfig;
-use sim::scenario::Scenario;
-use sim::simulation::Simulation;
+use sim::fri::simulation::Simulation;
+use sim::scene::scenario::Scenario;
 
 pub fn config_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config")

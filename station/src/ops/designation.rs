@@ -6,8 +6,8 @@ use common::geometry::{GraspFrame, InteractionField, Target, TargetSet};
 use nalgebra::Vector3;
 
 use super::View;
+use crate::model::pointing::Designation;
 use crate::perception::WallPlane;
-use crate::pointing::Designation;
 
 /// Confidence of a target that only the operator's pointing supports.
 const POINTED_CONFIDENCE: f64 = 0.1;
@@ -98,8 +98,8 @@ impl Designation {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::pointing::DesignationError;
     use crate::perception::{Perception, Timing};
-    use crate::pointing::DesignationError;
 
     fn view_with(targets: Vec<Target>) -> View {
         View {

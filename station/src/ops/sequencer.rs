@@ -22,12 +22,12 @@ use common::wire::{
 use nalgebra::{Isometry3, Point3};
 use serde::Deserialize;
 
-use crate::client::Client;
+use crate::model::mirror::EdgeMirror;
+use crate::model::pointing::Designation;
 use crate::perception::{
     self, Cloud, FrozenClock, GraspHeight, Hand, Lying, Perception, PerceptionConfig,
     PerceptionError, Request as Perceive,
 };
-use crate::pointing::Designation;
 
 /// `[sequence]` of the station's configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -175,7 +175,7 @@ pub struct View {
 impl View {
     /// The targets as the edge takes them.
     pub fn target_set(&self) -> TargetSet {
-        crate::perceive::target_set(&self.perception, self.stamp_ns)
+        self.perception.target_set(self.stamp_ns)
     }
 
     /// One line per target for the operator: its confidence and uncertainty,
@@ -366,7 +366,12 @@ fn after(now_ns: u64, s: f64) -> u64 {
 impl Sequencer {
     /// `confirm`: wait for [`Sequencer::go`] before each start; otherwise start
     /// as soon as the targets are on the edge.
-    pub fn new(cfg: SequenceConfig, perceiver: Perceiver, confirm: bool, client: &Client) -> Self {
+    pub fn new(
+        cfg: SequenceConfig,
+        perceiver: Perceiver,
+        confirm: bool,
+        client: &EdgeMirror,
+    ) -> Self {
         Sequencer {
             cfg,
             perceiver,
@@ -495,7 +500,7 @@ impl Sequencer {
     }
 
     /// What to send now, if anything; `now_ns` on the shell's clock.
-    pub fn poll(&mut self, now_ns: u64, client: &Client) -> Option<Request> {
+    pub fn poll(&mut self, now_ns: u64, client: &EdgeMirror) -> Option<Request> {
         if self.pending.is_some() {
             return None;
         }
@@ -540,7 +545,7 @@ impl Sequencer {
     /// Before this station's first task: a task the edge reports running (a
     /// station before this one started it) is watched to its end instead of
     /// perceiving a scene the arm is working in.
-    fn attach(&mut self, client: &Client) -> bool {
+    fn attach(&mut self, client: &EdgeMirror) -> bool {
         let Some(state) = client.state() else {
             return false;
         };
@@ -775,7 +780,7 @@ impl Sequencer {
         }
     }
 
-    fn watch(&mut self, now_ns: u64, since: u64, client: &Client) {
+    fn watch(&mut self, now_ns: u64, since: u64, client: &EdgeMirror) {
         let Some(end) = client.last_task_end() else {
             return;
         };
@@ -835,7 +840,7 @@ impl Sequencer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::client::TASK_ENDED_KIND;
+    use crate::model::mirror::TASK_ENDED_KIND;
     use common::geometry::{GraspFrame, InteractionField, Target};
     use common::monitor::MonitorConfig;
     use common::robot::Handedness;
@@ -845,8 +850,8 @@ mod tests {
 
     const S: u64 = 1_000_000_000;
 
-    fn client() -> Client {
-        Client::new(
+    fn client() -> EdgeMirror {
+        EdgeMirror::new(
             "r1",
             MonitorConfig {
                 degraded_after_s: 0.3,
@@ -859,7 +864,7 @@ mod tests {
         )
     }
 
-    fn sequencer(confirm: bool, client: &Client) -> Sequencer {
+    fn sequencer(confirm: bool, client: &EdgeMirror) -> Sequencer {
         let cfg = SequenceConfig {
             perceive_attempts: 3,
             max_reperceives: 1,
@@ -868,7 +873,7 @@ mod tests {
         sequencer_with(cfg, confirm, client)
     }
 
-    fn sequencer_with(cfg: SequenceConfig, confirm: bool, client: &Client) -> Sequencer {
+    fn sequencer_with(cfg: SequenceConfig, confirm: bool, client: &EdgeMirror) -> Sequencer {
         let perceiver = Perceiver {
             config: PerceptionConfig::default(),
             camera: Isometry3::identity(),
@@ -968,7 +973,7 @@ mod tests {
     }
 
     /// Drives one stick from the view to the running task; returns the time.
-    fn start_one(s: &mut Sequencer, c: &Client, now: u64, sticks: usize) -> u64 {
+    fn start_one(s: &mut Sequencer, c: &EdgeMirror, now: u64, sticks: usize) -> u64 {
         assert_eq!(s.poll(now, c), Some(Request::Snapshot { frames: 1 }));
         s.on_view(now, Ok(view(sticks, now)));
         assert!(matches!(s.poll(now, c), Some(Request::Targets(t)) if t.targets.len() == sticks));

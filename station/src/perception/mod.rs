@@ -25,13 +25,13 @@ pub(crate) mod synthetic;
 
 use std::time::Instant;
 
-use common::geometry::Target;
+use common::geometry::{Plane, Target, TargetSet};
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
 pub use config::{Hand, PerceptionConfig};
 use moments::Moments;
-use plane::{Plane, PlaneSearch, distance_f32};
+use plane::{PlaneSearch, distance_f32};
 use rng::SplitMix64;
 use stick::{Found, Pixels, Scene};
 pub use stick::{GraspHeight, Lying, TargetDetail, Uncertainty};
@@ -108,6 +108,17 @@ pub struct Perception {
     pub details: Vec<TargetDetail>,
     pub rejected: Vec<Rejected>,
     pub timing_ms: Timing,
+}
+
+impl Perception {
+    /// The targets as the target set the edge takes.
+    pub fn target_set(&self, frame_stamp_ns: u64) -> TargetSet {
+        TargetSet {
+            frame_stamp_ns,
+            source: "perception".to_owned(),
+            targets: self.targets.clone(),
+        }
+    }
 }
 
 /// n·p + offset = 0 with n toward the camera.

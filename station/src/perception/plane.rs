@@ -1,56 +1,10 @@
 //! Plane detection: RANSAC over point triples with a constraint on the normal's
 //! tilt, then a least-squares (principal axis) refit on the inliers.
 
-use nalgebra::Vector3;
+use common::geometry::Plane;
 
 use super::moments::{Moments, to_f64};
 use super::rng::SplitMix64;
-
-/// n·p + offset = 0, |n| = 1.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Plane {
-    pub normal: Vector3<f64>,
-    pub offset: f64,
-}
-
-impl Plane {
-    pub fn through(point: Vector3<f64>, normal: Vector3<f64>) -> Self {
-        Plane {
-            normal,
-            offset: -normal.dot(&point),
-        }
-    }
-
-    pub fn signed_distance(&self, p: &Vector3<f64>) -> f64 {
-        self.normal.dot(p) + self.offset
-    }
-
-    pub fn flipped(&self) -> Self {
-        Plane {
-            normal: -self.normal,
-            offset: -self.offset,
-        }
-    }
-
-    /// The same plane with its normal on the side of `viewpoint`.
-    pub fn facing(&self, viewpoint: &Vector3<f64>) -> Self {
-        if self.signed_distance(viewpoint) < 0.0 {
-            self.flipped()
-        } else {
-            *self
-        }
-    }
-
-    /// f32 coefficients for the per-point loops.
-    pub fn coefficients(&self) -> [f32; 4] {
-        [
-            self.normal.x as f32,
-            self.normal.y as f32,
-            self.normal.z as f32,
-            self.offset as f32,
-        ]
-    }
-}
 
 #[inline]
 pub fn distance_f32(c: &[f32; 4], p: &[f32; 3]) -> f32 {
@@ -151,6 +105,7 @@ pub fn refit(points: &[[f32; 3]], plane: &Plane, search: &PlaneSearch) -> Option
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
 
     fn grid_on_plane(
         origin: Vector3<f64>,

@@ -13,8 +13,8 @@ use serde::Serialize;
 use super::config::{ConfidenceConfig, Hand, StickConfig, UncertaintyConfig};
 use super::fit::{Line, LineSearch, fit_cylinder, fit_line};
 use super::moments::to_f64;
-use super::plane::Plane;
 use super::rng::SplitMix64;
+use common::geometry::Plane;
 
 /// Bin length along a stick for the visible-fraction estimate, m.
 const COVERAGE_BIN: f64 = 0.02;

@@ -3,12 +3,13 @@
 //! camera and passed through a PLY file image before perception sees them.
 
 use common::cloud::{Cloud, read_ply, write_ply};
+use common::geometry::Plane;
 use common::geometry::Target;
 use common::robot::Handedness;
 use nalgebra::{Isometry3, Vector3};
-use sim::camera::{CameraConfig, Plane, Scene, Shape, Smoke};
-use sim::truth::{self, Stick};
-use station::perceive::cloud_of;
+use sim::scene::camera::{CameraConfig, Scene, Shape, Smoke};
+use sim::scene::truth::{self, Stick};
+use station::app::perceive::cloud_of;
 use station::perception::{
     FrozenClock, Hand, Perception, PerceptionConfig, PerceptionError, Request, perceive,
 };
@@ -81,7 +82,7 @@ pub fn render_scene(
     grasp_height: f64,
 ) -> Frame {
     let camera = CameraConfig::default();
-    let frame = sim::camera::render(&camera, scene, &smoke, 0, seed);
+    let frame = sim::scene::camera::render(&camera, scene, &smoke, 0, seed);
     let bytes = write_ply(&Cloud::Organized(frame.to_cloud()), seed % 2 == 0);
     let cloud = read_ply(&bytes).expect("a PLY the workspace wrote reads back");
     Frame {

@@ -294,9 +294,10 @@ fn print_table(experiments: &[Experiment]) {
             println!("  {:<12} task {}: {}", e.name, i + 1, phases.join(", "));
         }
     }
-    let margin = edge::config::EdgeConfig::load(&config_dir().join("edge.toml"))
-        .map(|c| format!("{:.1}", c.safety.position_margin.to_degrees()))
-        .unwrap_or_else(|e| format!("unknown ({e})"));
+    let margin =
+        common::config::load::<edge::core::config::EdgeConfig>(&config_dir().join("edge.toml"))
+            .map(|c| format!("{:.1}", c.safety.position_margin.to_degrees()))
+            .unwrap_or_else(|e| format!("unknown ({e})"));
     println!(
         "\nLeast distance of each joint to its position limit over the task (deg; the safety layer's margin is {margin}):"
     );

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use anyhow::{Result, anyhow};
 use plotters::prelude::*;
-use station::plot::render::{FAMILY, font_registered};
+use station::ui::plot::render::{FAMILY, font_registered};
 
 use super::report::wilson;
 use super::trial::TrialResult;

@@ -158,7 +158,7 @@ impl Campaign {
     /// Every trial's world, drawn on the campaign's jobs: the stand check
     /// settles each draw in the simulator.
     fn worlds(&self) -> Vec<World> {
-        let stands = |s: &sim::scenario::Scenario| trial::sticks_stand(&self.setup, s);
+        let stands = |s: &sim::scene::scenario::Scenario| trial::sticks_stand(&self.setup, s);
         let next = AtomicUsize::new(0);
         let mut worlds: Vec<World> = std::thread::scope(|scope| {
             let workers: Vec<_> = (0..self.jobs.max(1))

@@ -16,24 +16,24 @@ use common::wire::{
     self, Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, Heartbeat, ReducedCloud,
     TargetsRequest, WireMessage,
 };
-use edge::config::EdgeConfig;
-use edge::cycle::{Event, FsmState};
+use edge::core::config::EdgeConfig;
+use edge::core::events::{Event, FsmState};
+use edge::core::params::Params;
 use edge::link::camera::CameraLink;
 use edge::link::service::{LinkService, Service};
-use edge::params::Params;
+use edge::runtime::summary::TaskSummary;
 use edge::runtime::{ConfigTexts, Lockstep, RunSettings};
-use edge::summary::TaskSummary;
 use nalgebra::{Point3, Vector3};
 use serde::Serialize;
 use sim::config::SimConfig;
-use sim::output::RunLog;
-use sim::scenario::{PushClock, PushEvent, PushProfile};
-use sim::simulation::Simulation;
-use station::client::Client;
-use station::config::StationConfig;
+use sim::fri::simulation::Simulation;
+use sim::outputs::output::RunLog;
+use sim::scene::scenario::{PushClock, PushEvent, PushProfile};
+use station::app::config::StationConfig;
+use station::model::mirror::EdgeMirror;
+use station::model::pointing::Designation;
 use station::ops::{Perceiver, Request, Sequencer, Verdict};
 use station::perception::Hand;
-use station::pointing::Designation;
 
 use super::net::{Due, Net, Requests};
 use super::world::World;
@@ -208,7 +208,7 @@ struct Cell<'a> {
     edge: Lockstep,
     service: LinkService,
     camera: CameraLink,
-    client: Client,
+    client: EdgeMirror,
     sequencer: Sequencer,
     net: Net,
     requests: Requests<Query>,
@@ -236,7 +236,7 @@ const STANDS_WITHIN_M: f64 = 0.02;
 /// simulator has settled it (up to 10 s of physics, the arm at home). A
 /// scenario the simulator refuses counts as standing: its trial then fails
 /// with that error.
-pub fn sticks_stand(setup: &Setup, scenario: &sim::scenario::Scenario) -> bool {
+pub fn sticks_stand(setup: &Setup, scenario: &sim::scene::scenario::Scenario) -> bool {
     let wall_x = scenario.world.wall_x;
     let Ok(sim) = Simulation::new(
         &setup.sim,
@@ -252,7 +252,9 @@ pub fn sticks_stand(setup: &Setup, scenario: &sim::scenario::Scenario) -> bool {
         .iter()
         .zip(&sim.world.sticks)
         .all(|(spec, settled)| {
-            let placed = sim::stick::Stick::from_spec(spec, wall_x).axis_points().1;
+            let placed = sim::physics::stick::Stick::from_spec(spec, wall_x)
+                .axis_points()
+                .1;
             (settled.axis_points().1 - placed).norm() <= STANDS_WITHIN_M
         })
 }
@@ -296,7 +298,7 @@ pub fn run(
     })?;
     let mut service = LinkService::new(&link, params, None, 0);
     service.station_liveliness(true);
-    let mut client = Client::new("eval", setup.station.link.monitor, 0);
+    let mut client = EdgeMirror::new("eval", setup.station.link.monitor, 0);
     client.on_liveliness(true, 0);
     let perceiver = Perceiver {
         config: setup.station.perception.clone(),

@@ -7,7 +7,9 @@ use common::config::{self, ConfigError, Validate, Validator};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use sim::scenario::{CameraError, Placement, Scenario, SmokeKey, StickShape, StickSpec, WorldSpec};
+use sim::scene::scenario::{
+    CameraError, Placement, Scenario, SmokeKey, StickShape, StickSpec, WorldSpec,
+};
 
 /// `[min, max]`, drawn uniformly.
 pub type Range = [f64; 2];
@@ -309,7 +311,7 @@ fn direction(rng: &mut ChaCha8Rng) -> [f64; 3] {
 /// Axis end points of a leaning stick as the simulator places it (its centre
 /// line from the foot up).
 fn axis(spec: &StickSpec, wall_x: f64) -> ([f64; 3], [f64; 3]) {
-    let stick = sim::stick::Stick::from_spec(spec, wall_x);
+    let stick = sim::physics::stick::Stick::from_spec(spec, wall_x);
     let (a, b) = stick.axis_points();
     ([a.x, a.y, a.z], [b.x, b.y, b.z])
 }
@@ -487,7 +489,7 @@ fn standing(seed: u64, wall_x: f64, grasp_height: f64, sticks: &[StickSpec]) -> 
         description: String::new(),
         duration: 1.0,
         seed,
-        initial_joint_position_deg: sim::scenario::HOME_DEG,
+        initial_joint_position_deg: sim::scene::scenario::HOME_DEG,
         world: WorldSpec {
             wall_x,
             grasp_height,

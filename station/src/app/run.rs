@@ -1,0 +1,610 @@
+//! The station's commands on a live edge: `station status`, `station params`
+//! and `station run` (perceive, publish targets, start, supervise, record).
+
+use std::collections::BTreeMap;
+use std::io::{BufRead as _, Write as _};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use common::cli::CommonArgs;
+use common::config::ConfigError;
+use common::robot::RobotConfig;
+use common::wire::{Ack, ParamInfo, ParamValue, TaskCommandKind};
+use serde::Serialize;
+
+use crate::app::config::StationConfig;
+use crate::link::session::{EdgeLink, Options, RequestError, SessionError, lock};
+use crate::model::mirror::{CameraFigures, LinkFigures};
+use crate::model::pointing::Designation;
+use crate::model::snapshot::{self, Snapshot};
+use crate::ops::{Perceiver, Request, Sequencer};
+use crate::perception::Hand;
+use crate::ui::view::{self, Action};
+
+/// Poll period of the waits below: fine against a 100 Hz state, cheap on a CPU.
+const POLL: Duration = Duration::from_millis(20);
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    #[error(transparent)]
+    Request(#[from] RequestError),
+    #[error("no edge heard on debris/{robot} within {timeout_s} s")]
+    NoEdge { robot: String, timeout_s: f64 },
+    #[error("writing {}: {source}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("the live view: {0}")]
+    Terminal(std::io::Error),
+}
+
+fn load_config(common: &CommonArgs) -> Result<StationConfig, RunError> {
+    Ok(StationConfig::load(&common.config_path("station.toml"))?)
+}
+
+/// Waits until the edge is heard (a state) or `deadline`.
+fn wait_for_state(edge: &EdgeLink, deadline: Instant) -> bool {
+    while Instant::now() < deadline {
+        if edge.client().state().is_some() {
+            return true;
+        }
+        std::thread::sleep(POLL);
+    }
+    false
+}
+
+/// Waits until the edge announces itself or is heard, at most `timeout`: a
+/// request before the session has found the edge would only time out.
+fn wait_for_edge(edge: &EdgeLink, timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        let snap = edge.snapshot();
+        if snap.edge_alive || edge.client().state().is_some() {
+            return;
+        }
+        std::thread::sleep(POLL);
+    }
+}
+
+/// `station status`: one state from the edge and its parameter version. The
+/// round trip is that of the parameter read, so a look at the edge never
+/// disturbs the heartbeats its link monitor judges.
+pub fn status(common: &CommonArgs, timeout: Duration) -> Result<Snapshot, RunError> {
+    let cfg = load_config(common)?;
+    let edge = EdgeLink::connect(common, cfg.link, &Options::default())?;
+    if !wait_for_state(&edge, Instant::now() + timeout) {
+        return Err(RunError::NoEdge {
+            robot: edge.robot().to_string(),
+            timeout_s: timeout.as_secs_f64(),
+        });
+    }
+    // The state carries the version too; a slow parameter service costs only the RTT.
+    let _ = edge.params(Vec::new(), None);
+    let sequence = edge.station_sequence()?;
+    let snapshot = Snapshot {
+        sequence: sequence.as_ref().map(snapshot::Sequence::from),
+        ..edge.snapshot()
+    };
+    edge.close()?;
+    Ok(snapshot)
+}
+
+/// `station params`: the edge's parameters and their version.
+pub fn params_get(common: &CommonArgs) -> Result<Ack, RunError> {
+    let cfg = load_config(common)?;
+    let edge = EdgeLink::connect(common, cfg.link, &Options::default())?;
+    wait_for_edge(&edge, cfg.link.request_timeout());
+    let ack = edge.params(Vec::new(), None)?;
+    edge.close()?;
+    Ok(ack)
+}
+
+/// `station params set`: all of `set` or nothing; the ack says which and why.
+pub fn params_set(
+    common: &CommonArgs,
+    set: &[ParamValue],
+    if_version: Option<u64>,
+) -> Result<Ack, RunError> {
+    let cfg = load_config(common)?;
+    let edge = EdgeLink::connect(common, cfg.link, &Options::default())?;
+    wait_for_edge(&edge, cfg.link.request_timeout());
+    let ack = edge.params(set.to_vec(), if_version)?;
+    edge.close()?;
+    Ok(ack)
+}
+
+/// What `station target` sent and how the edge answered.
+#[derive(Debug, Clone)]
+pub struct Designated {
+    /// Which target was sent and why (perception's stick or a hypothesis).
+    pub line: String,
+    pub targets: Ack,
+    /// The answer to START, when asked to start.
+    pub start: Option<Ack>,
+}
+
+/// `station target --near`: a fused view from the edge's camera, the target
+/// the designation gives on it, sent to the edge; with `start`, the task
+/// started on it (a `station run` then attaches and supervises it).
+pub fn designate(
+    common: &CommonArgs,
+    designation: &Designation,
+    frames: u32,
+    start: bool,
+) -> Result<Designated, RunError> {
+    let cfg = load_config(common)?;
+    let hand = Hand::from(&RobotConfig::load(&cfg.robot)?.tool);
+    let edge = EdgeLink::connect(common, cfg.link, &Options::default())?;
+    wait_for_edge(&edge, cfg.link.request_timeout());
+    let perceiver = Perceiver {
+        config: cfg.perception.clone(),
+        camera: cfg.camera.isometry(),
+        hand,
+        grasp_height: cfg.grasp_height,
+    };
+    let cloud = edge.camera_snapshot(frames)?;
+    let view = perceiver.perceive(&cloud);
+    let (set, mut line) = designation.target_set(cloud.stamp_ns, view.as_ref().ok());
+    if let Err(e) = &view {
+        line.push_str(&format!(" (perception: {e})"));
+    }
+    let targets = edge.send_targets(&set)?;
+    let start = if start && targets.accepted {
+        Some(edge.command(TaskCommandKind::Start)?)
+    } else {
+        None
+    };
+    edge.close()?;
+    Ok(Designated {
+        line,
+        targets,
+        start,
+    })
+}
+
+/// `x,y,z` in metres, as `--near` takes it.
+pub fn parse_point(text: &str) -> Result<[f64; 3], String> {
+    let values: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("{text:?}: {e}; expected x,y,z in metres"))?;
+    <[f64; 3]>::try_from(values)
+        .map_err(|v| format!("{text:?}: {} values; expected x,y,z in metres", v.len()))
+}
+
+/// `KEY=VALUE` of `station params set`: a number, or the word of a choice
+/// (`link.policy.grasped=hold`); the edge checks which the key takes.
+pub fn parse_assignment(text: &str) -> Result<ParamValue, String> {
+    let (key, value) = text
+        .split_once('=')
+        .ok_or_else(|| format!("`{text}` is not KEY=VALUE"))?;
+    let (key, value) = (key.trim(), value.trim());
+    if key.is_empty() {
+        return Err(format!("`{text}` has no key"));
+    }
+    let mut assignment = ParamValue {
+        key: key.to_owned(),
+        ..ParamValue::default()
+    };
+    match value.parse::<f64>() {
+        Ok(number) => assignment.value = number,
+        Err(_) if is_word(value) => assignment.word = value.to_owned(),
+        Err(_) => return Err(format!("`{value}` is neither a number nor a word")),
+    }
+    Ok(assignment)
+}
+
+fn is_word(text: &str) -> bool {
+    !text.is_empty()
+        && text
+            .chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+}
+
+/// A parameter's value as the config file writes it: a choice's word, or the number.
+fn value_text(p: &ParamInfo) -> String {
+    p.choices
+        .get(p.value as usize)
+        .filter(|_| !p.choices.is_empty())
+        .cloned()
+        .unwrap_or_else(|| p.value.to_string())
+}
+
+fn allowed_text(min: f64, max: f64, choices: &[String]) -> String {
+    if choices.is_empty() {
+        format!("[{min}, {max}]")
+    } else {
+        choices.join("|")
+    }
+}
+
+/// `{"version": N, "params": {"KEY": {"value": V, "unit": "…", "min": A, "max": B}, …}}`;
+/// a choice has its word as the value and `"choices": [...]` instead of a range.
+pub fn params_json(ack: &Ack) -> serde_json::Value {
+    let params: serde_json::Map<String, serde_json::Value> = ack
+        .params
+        .iter()
+        .map(|p| {
+            let entry = if p.choices.is_empty() {
+                serde_json::json!({"value": p.value, "unit": p.unit, "min": p.min, "max": p.max})
+            } else {
+                serde_json::json!({"value": value_text(p), "unit": p.unit, "choices": p.choices})
+            };
+            (p.key.clone(), entry)
+        })
+        .collect();
+    serde_json::json!({"version": ack.params_version, "params": params})
+}
+
+/// One line per parameter under its version.
+pub fn params_text(ack: &Ack) -> String {
+    let width = ack.params.iter().map(|p| p.key.len()).max().unwrap_or(0);
+    let mut out = format!("params version {}\n", ack.params_version);
+    for p in &ack.params {
+        out.push_str(&format!(
+            "  {:<width$}  {:>12}  {:<8} {}\n",
+            p.key,
+            value_text(p),
+            p.unit,
+            allowed_text(p.min, p.max, &p.choices)
+        ));
+    }
+    out
+}
+
+/// Why a set was refused: each offending key with what it allows.
+pub fn refusal_text(ack: &Ack) -> String {
+    let mut out = format!("refused, nothing applied: {}\n", ack.reason);
+    for p in &ack.problems {
+        out.push_str(&format!(
+            "  {}: {} (allowed {})\n",
+            p.key,
+            p.reason,
+            allowed_text(p.min, p.max, &p.choices)
+        ));
+    }
+    out
+}
+
+/// `station params set --json` on refusal.
+pub fn refusal_json(ack: &Ack) -> serde_json::Value {
+    let problems: Vec<_> = ack
+        .problems
+        .iter()
+        .map(|p| {
+            if p.choices.is_empty() {
+                serde_json::json!({"key": p.key, "reason": p.reason, "min": p.min, "max": p.max})
+            } else {
+                serde_json::json!({"key": p.key, "reason": p.reason, "choices": p.choices})
+            }
+        })
+        .collect();
+    serde_json::json!({
+        "accepted": false,
+        "reason": ack.reason,
+        "version": ack.params_version,
+        "problems": problems,
+    })
+}
+
+/// When the task starts once targets are on the edge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StartMode {
+    /// At once.
+    Auto,
+    /// After Enter on stdin (or `s` in the live view).
+    Confirm,
+    /// Only from the live view's `s`; without a terminal, not at all.
+    Key,
+}
+
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub start: StartMode,
+    pub record: Option<PathBuf>,
+    /// End once the task has an outcome.
+    pub once: bool,
+    pub summary_json: Option<PathBuf>,
+    pub timeout: Option<Duration>,
+    /// The live view; plain lines otherwise.
+    pub tui: bool,
+    /// The operator's pointing for the first stick.
+    pub designation: Option<Designation>,
+}
+
+/// What `station run --summary-json` writes.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// "done" once the scene is clear, or what stopped the sequence; None if it
+    /// was still under way when the run ended.
+    pub outcome: Option<String>,
+    /// Why the sequence stopped short, for the operator.
+    pub reason: Option<String>,
+    /// Sticks removed (tasks that ended done).
+    pub removed: u32,
+    /// The edge was already running a task when this station came, and the
+    /// station supervised it (a restarted station).
+    pub attached: bool,
+    pub timed_out: bool,
+    /// Frames that gave targets.
+    pub perceptions: u32,
+    /// Fresh views the edge asked for.
+    pub reperceives: u32,
+    /// Robot time per FSM state, from the edge's events, s.
+    pub state_times_s: BTreeMap<String, f64>,
+    pub link: LinkFigures,
+    pub camera: CameraFigures,
+}
+
+impl Summary {
+    /// `--once`: 0 when the task is done, 1 otherwise.
+    pub fn exit_code(&self) -> u8 {
+        u8::from(self.outcome.as_deref() != Some("done"))
+    }
+}
+
+/// What the operator thread and the sequencer share.
+struct Shared {
+    edge: EdgeLink,
+    sequencer: Mutex<Sequencer>,
+    stop: AtomicBool,
+    lines: Mutex<Vec<String>>,
+}
+
+impl Shared {
+    fn stopped(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+
+    /// Sends a task command, showing it pending and then its answer.
+    fn command(&self, kind: TaskCommandKind) -> Result<Ack, String> {
+        let word = kind.word();
+        self.edge.client().begin_request(word);
+        let answer = self.edge.command(kind).map_err(|e| e.to_string());
+        self.edge.client().finish_request(word, &answer);
+        answer
+    }
+
+    fn verdict_outcome(&self) -> Option<String> {
+        lock(&self.sequencer)
+            .verdict()
+            .map(|v| v.outcome().to_owned())
+    }
+}
+
+/// `station run`.
+pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> {
+    let cfg = load_config(common)?;
+    let hand = Hand::from(&RobotConfig::load(&cfg.robot)?.tool);
+    let options = Options {
+        supervise: true,
+        record: opts.record.clone(),
+    };
+    let edge = EdgeLink::connect(common, cfg.link, &options)?;
+    let perceiver = Perceiver {
+        config: cfg.perception.clone(),
+        camera: cfg.camera.isometry(),
+        hand,
+        grasp_height: cfg.grasp_height,
+    };
+    let mut sequencer = Sequencer::new(
+        cfg.sequence,
+        perceiver,
+        opts.start != StartMode::Auto,
+        &edge.client(),
+    );
+    if let Some(d) = opts.designation {
+        sequencer.designate(d);
+    }
+    let shared = Arc::new(Shared {
+        edge,
+        sequencer: Mutex::new(sequencer),
+        stop: AtomicBool::new(false),
+        lines: Mutex::new(Vec::new()),
+    });
+    if opts.start == StartMode::Key && !opts.tui {
+        lock(&shared.lines).push(
+            "start the task from a station with a terminal, or with --auto-start or --confirm"
+                .into(),
+        );
+    }
+    if opts.start == StartMode::Confirm && !opts.tui {
+        let shared = shared.clone();
+        // Detached: a blocked read of stdin must not hold up the exit.
+        std::thread::spawn(move || {
+            for line in std::io::stdin().lock().lines() {
+                if line.is_err() || shared.stopped() {
+                    return;
+                }
+                lock(&shared.sequencer).go();
+            }
+        });
+    }
+    let sequencer = {
+        let shared = shared.clone();
+        std::thread::spawn(move || sequence(&shared))
+    };
+    let (commands_tx, commands_rx) = mpsc::channel::<TaskCommandKind>();
+    let commander = {
+        let shared = shared.clone();
+        std::thread::spawn(move || {
+            for kind in commands_rx {
+                let _ = shared.command(kind);
+            }
+        })
+    };
+    let started = Instant::now();
+    let timed_out =
+        |shared: &Shared| opts.timeout.is_some_and(|t| started.elapsed() >= t) && !shared.stopped();
+    let mut timed_out_flag = false;
+    let ui = if opts.tui {
+        view::run_tui_while(
+            || {
+                if shared.verdict_outcome().is_some() && opts.once || shared.stopped() {
+                    return None;
+                }
+                if timed_out(&shared) {
+                    timed_out_flag = true;
+                    return None;
+                }
+                shared.edge.client().take_lines();
+                lock(&shared.lines).clear();
+                Some(shared.edge.snapshot())
+            },
+            |action| match action {
+                Action::Start => {
+                    let mut sequencer = lock(&shared.sequencer);
+                    if sequencer.awaiting_go() {
+                        sequencer.go();
+                    } else {
+                        drop(sequencer);
+                        let _ = commands_tx.send(TaskCommandKind::Start);
+                    }
+                }
+                Action::Pause => {
+                    let _ = commands_tx.send(TaskCommandKind::Pause);
+                }
+                Action::Resume => {
+                    let _ = commands_tx.send(TaskCommandKind::Resume);
+                }
+                Action::Abort => {
+                    let _ = commands_tx.send(TaskCommandKind::Abort);
+                }
+                Action::Designate(d) => lock(&shared.sequencer).designate(d),
+                Action::Quit => {}
+            },
+        )
+        .map_err(RunError::Terminal)
+    } else {
+        let interrupted = interrupt_flag();
+        let mut next_line = Instant::now();
+        let mut out = std::io::stdout().lock();
+        loop {
+            let mut lines = shared.edge.client().take_lines();
+            lines.append(&mut lock(&shared.lines));
+            for line in lines {
+                let _ = writeln!(out, "{line}");
+            }
+            if Instant::now() >= next_line {
+                let _ = writeln!(out, "{}", view::plain_line(&shared.edge.snapshot()));
+                next_line += Duration::from_secs(1);
+            }
+            let _ = out.flush();
+            let done = opts.once && shared.verdict_outcome().is_some();
+            if done || shared.stopped() || interrupted.load(Ordering::Relaxed) {
+                break;
+            }
+            if timed_out(&shared) {
+                timed_out_flag = true;
+                let _ = writeln!(
+                    out,
+                    "no outcome within {:.0} s",
+                    started.elapsed().as_secs_f64()
+                );
+                break;
+            }
+            std::thread::sleep(POLL);
+        }
+        Ok(())
+    };
+    shared.stop.store(true, Ordering::Relaxed);
+    drop(commands_tx);
+    let _ = commander.join();
+    let _ = sequencer.join();
+    let summary = {
+        let client = shared.edge.client();
+        let sequencer = lock(&shared.sequencer);
+        let verdict = sequencer.verdict();
+        Summary {
+            outcome: verdict.map(|v| v.outcome().to_owned()),
+            reason: verdict.and_then(|v| match v {
+                crate::ops::Verdict::GaveUp { reason, .. } => Some(reason.clone()),
+                crate::ops::Verdict::Clear { .. } => None,
+            }),
+            removed: sequencer.removed(),
+            attached: sequencer.attached(),
+            timed_out: timed_out_flag,
+            perceptions: sequencer.perceptions,
+            reperceives: sequencer.reperceives_total,
+            state_times_s: client.state_times(),
+            link: client.link_figures(shared.edge.clock().now_ns()),
+            camera: client.camera.clone(),
+        }
+    };
+    if let Some(path) = &opts.summary_json {
+        write_json(path, &summary)?;
+    }
+    ui?;
+    if let Ok(shared) = Arc::try_unwrap(shared) {
+        shared.edge.close()?;
+    }
+    Ok(summary)
+}
+
+fn write_json(path: &Path, summary: &Summary) -> Result<(), RunError> {
+    let text = serde_json::to_string_pretty(summary).expect("a summary serialises") + "\n";
+    std::fs::write(path, text).map_err(|source| RunError::Write {
+        path: path.to_owned(),
+        source,
+    })
+}
+
+/// Set by Ctrl-C, so the plain mode ends with a finished recording.
+fn interrupt_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let set = flag.clone();
+    // Fails only if a handler is already installed, and then that one stands.
+    let _ = ctrlc::set_handler(move || set.store(true, Ordering::Relaxed));
+    flag
+}
+
+/// Runs the sequencer against the edge until it has a verdict or the run stops:
+/// its requests go out one at a time, with the session's timeouts and retries,
+/// and the lock on it is never held while one is under way.
+fn sequence(shared: &Shared) {
+    while !shared.stopped() {
+        let now = shared.edge.clock().now_ns();
+        let (request, report) = {
+            let client = shared.edge.client();
+            let mut sequencer = lock(&shared.sequencer);
+            let request = sequencer.poll(now, &client);
+            lock(&shared.lines).extend(sequencer.take_lines());
+            let robot_ns = client.state().map_or(0, |s| s.stamp_ns);
+            (request, sequencer.report(robot_ns))
+        };
+        // Over is not the end: an operator's designation starts it again.
+        shared.edge.report_sequence(report);
+        match request {
+            Some(Request::Snapshot { frames }) => {
+                let answer = shared
+                    .edge
+                    .camera_snapshot(frames)
+                    .map_err(|e| e.to_string());
+                let now = shared.edge.clock().now_ns();
+                lock(&shared.sequencer).on_snapshot(now, answer);
+            }
+            Some(Request::Targets(set)) => {
+                shared.edge.client().begin_request("targets");
+                let answer = shared.edge.send_targets(&set).map_err(|e| e.to_string());
+                shared.edge.client().finish_request("targets", &answer);
+                let now = shared.edge.clock().now_ns();
+                lock(&shared.sequencer).on_ack(now, answer);
+            }
+            Some(Request::Command(kind)) => {
+                let answer = shared.command(kind);
+                let now = shared.edge.clock().now_ns();
+                lock(&shared.sequencer).on_ack(now, answer);
+            }
+            None => std::thread::sleep(POLL),
+        }
+    }
+}
