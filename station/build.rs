@@ -1,13 +1,10 @@
 //! Compiles the protobuf schemas into the station's message types; protox parses
 //! the .proto files, so no system `protoc` is needed.
 //!
-//! - The edge's flight-log schema: one schema, two readers, and no dependency on
-//!   the edge crate (the station owns no control).
 //! - Foxglove's well-known schemas for the station's recorder, whose encoded
 //!   FileDescriptorSet the recorder embeds in its MCAP files. The descriptor
 //!   types come along so the recorder can list the messages of the wire schema.
 
-const EDGE_PROTO_DIR: &str = "../edge/proto";
 const PROTO_DIR: &str = "proto";
 /// The Foxglove messages the recorder writes; their imports come along.
 const FOXGLOVE_FILES: [&str; 3] = [
@@ -17,11 +14,7 @@ const FOXGLOVE_FILES: [&str; 3] = [
 ];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    println!("cargo:rerun-if-changed={EDGE_PROTO_DIR}/flight_log.proto");
     println!("cargo:rerun-if-changed={PROTO_DIR}");
-    let descriptors = protox::compile(["flight_log.proto"], [EDGE_PROTO_DIR])?;
-    prost_build::Config::new().compile_fds(descriptors)?;
-
     let schemas = protox::Compiler::new([PROTO_DIR])?
         .include_imports(true)
         .open_files(FOXGLOVE_FILES)?

@@ -5,6 +5,8 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::robot::{Handedness, ToolConfig};
+
 /// A plane n·p + offset = 0, |n| = 1, base frame: the wall and the floor as the
 /// simulator draws them and as perception finds them.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -66,6 +68,66 @@ impl Plane {
             self.offset as f32,
         ]
     }
+}
+
+/// What of the hand decides a target: sticks must be longer and narrower than the
+/// palm, the interaction field's radius is the finger length, and the grasp goes
+/// to the stick's edge on the hand's side.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hand {
+    /// m
+    pub palm_width: f64,
+    /// m
+    pub finger_length: f64,
+    pub handedness: Handedness,
+}
+
+impl From<&ToolConfig> for Hand {
+    fn from(tool: &ToolConfig) -> Self {
+        Hand {
+            palm_width: tool.palm_width,
+            finger_length: tool.finger_length,
+            handedness: tool.handedness,
+        }
+    }
+}
+
+impl Hand {
+    /// Which way along [`wall_right`] the grasp edge lies: +1 for a right hand.
+    pub fn side(&self) -> f64 {
+        match self.handedness {
+            Handedness::Right => 1.0,
+            Handedness::Left => -1.0,
+        }
+    }
+}
+
+/// (−n_w) × ẑ, unit: the robot's right when it faces a wall whose normal `n_w`
+/// points toward it.
+pub fn wall_right(wall_normal: &Vector3<f64>) -> Vector3<f64> {
+    let r = (-wall_normal).cross(&Vector3::z());
+    r.try_normalize(1e-9).unwrap_or_else(Vector3::y)
+}
+
+/// From a stick's axis to the right-most (`side` = 1) or left-most (−1) point of
+/// its horizontal cross-section at the grasp height, an ellipse when the stick is
+/// tilted: where the fingers close. The simulator's true targets and perception
+/// both grasp there.
+///
+/// With h₁ = `right`, h₂ = ẑ × h₁ and b = (a·h₁, a·h₂), the section is
+/// uᵀ(I − bbᵀ)u = r², (I − bbᵀ)⁻¹ = I + bbᵀ/a_z², and the extreme along h₁ is
+/// u = r M⁻¹h₁ / √(h₁ᵀM⁻¹h₁).
+pub fn grasp_edge_offset(
+    axis: &Vector3<f64>,
+    right: &Vector3<f64>,
+    radius: f64,
+    side: f64,
+) -> Vector3<f64> {
+    let h2 = Vector3::z().cross(right);
+    let (b1, b2) = (axis.dot(right), axis.dot(&h2));
+    let az2 = axis.z.powi(2).max(1e-6);
+    let (m1, m2) = (1.0 + b1 * b1 / az2, b1 * b2 / az2);
+    (right * m1 + h2 * m2) * (side * radius / m1.sqrt())
 }
 
 /// A grasp frame in the robot base frame: x along the stick pointing up,

@@ -8,6 +8,7 @@ pub mod alloc_count;
 pub mod cli;
 pub mod cloud;
 pub mod config;
+pub mod flight_log;
 pub mod fri;
 pub mod geometry;
 #[cfg(feature = "zenoh")]

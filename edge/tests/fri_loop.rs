@@ -10,11 +10,12 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use common::cli::CommonArgs;
+use common::flight_log as proto;
 use common::fri::{MAX_DATAGRAM_LEN, SessionState};
 use edge::app::run::{RunArgs, settings};
 use edge::core::config::registry::Value;
 use edge::runtime::Running;
-use edge::runtime::recorder::{Topic, proto};
+use edge::runtime::recorder::Topic;
 use prost::Message;
 use support::FakeController;
 

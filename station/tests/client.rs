@@ -74,7 +74,7 @@ fn event(seq: u64) -> EdgeEvent {
         schema_version: EdgeEvent::SCHEMA_VERSION,
         seq,
         stamp_ns: seq * 1_000_000_000,
-        kind: "note".into(),
+        kind: common::wire::EventKind::StationNote as i32,
         text: format!("event {seq}"),
         from: String::new(),
         to: String::new(),

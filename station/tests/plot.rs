@@ -6,9 +6,10 @@ use std::io::Cursor;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use common::flight_log as proto;
 use mcap::records::MessageHeader;
 use mcap::{Compression, WriteOptions};
-use station::ui::plot::log::{CYCLE_TOPIC, EVENT_TOPIC, proto};
+use station::ui::plot::log::{CYCLE_TOPIC, EVENT_TOPIC};
 use station::ui::plot::render::{Quantity, WIDTH, figure_height};
 use station::ui::plot::{self, FIG5_FILE, FIG6_FILE};
 
@@ -115,7 +116,7 @@ fn flight_log(cycles: &[proto::Cycle], with_cycles: bool) -> Vec<u8> {
             let event = proto::Event {
                 cycle: c.cycle,
                 t_ns: c.t_ns,
-                kind: "state".into(),
+                kind: common::wire::EventKind::State as i32,
                 detail: format!("{} → {}", previous.unwrap_or_default(), c.state),
             };
             write(

@@ -8,6 +8,7 @@
 //! still scene are. A grasp counts as found when it lies within 5 cm of a true
 //! one; errors are to the nearest true grasp.
 
+use common::geometry::Hand;
 use edge::core::config::EdgeConfig;
 use edge::link::camera::CameraLink;
 use nalgebra::Vector3;
@@ -16,7 +17,6 @@ use sim::fri::simulation::Simulation;
 use sim::scene::scenario::{CameraError, SmokeKey};
 use station::app::config::StationConfig;
 use station::ops::Perceiver;
-use station::perception::Hand;
 use system_tests::config_dir;
 use system_tests::eval::world::{Ranges, world};
 

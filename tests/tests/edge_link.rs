@@ -14,8 +14,8 @@ use common::cli::CommonArgs;
 use common::geometry::TargetSet;
 use common::link::{Role, peer_config};
 use common::wire::{
-    self, Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, Heartbeat, ParamValue,
-    ParamsRequest, ReducedCloud, TargetsRequest, TaskCommandKind, WireMessage, keys,
+    self, Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, EventKind, Heartbeat,
+    ParamValue, ParamsRequest, ReducedCloud, TargetsRequest, TaskCommandKind, WireMessage, keys,
 };
 use system_tests::{
     Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
@@ -337,7 +337,7 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
     let kinds: Vec<String> = history
         .events
         .iter()
-        .filter(|e| e.kind == "state")
+        .filter(|e| e.kind() == EventKind::State)
         .map(|e| e.to.clone())
         .collect();
     for state in ["Homing", "Reach", "SafeHold", "Idle"] {
@@ -350,7 +350,7 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
         history
             .events
             .iter()
-            .any(|e| e.kind == "params" && e.text.contains("version 1"))
+            .any(|e| e.kind() == EventKind::Params && e.text.contains("version 1"))
     );
 
     beating.store(false, Ordering::Relaxed);

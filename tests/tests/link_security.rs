@@ -23,8 +23,8 @@ use common::cli::CommonArgs;
 use common::geometry::TargetSet;
 use common::link::{Role, peer_config};
 use common::wire::{
-    self, Ack, CommandRequest, EdgeState, EventHistory, Heartbeat, ParamValue, ParamsRequest,
-    ReducedCloud, TargetsRequest, TaskCommandKind, WireMessage, keys,
+    self, Ack, CommandRequest, EdgeState, EventHistory, EventKind, Heartbeat, ParamValue,
+    ParamsRequest, ReducedCloud, TargetsRequest, TaskCommandKind, WireMessage, keys,
 };
 use system_tests::{
     Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
@@ -544,7 +544,7 @@ fn only_the_station_changes_the_edge(setup: Setup) -> Result<()> {
     let changes: Vec<_> = history
         .events
         .iter()
-        .filter(|e| e.kind == "command" || e.kind == "params")
+        .filter(|e| e.kind() == EventKind::Command || e.kind() == EventKind::Params)
         .collect();
     ensure!(
         changes.is_empty(),

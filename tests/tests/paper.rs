@@ -55,7 +55,8 @@ fn task_figure(summary: &Value, key: &str) -> Option<f64> {
 /// cycles with I_e (the law is gated by it), and it does rise in Pick.
 /// Reach and Adjust set their own search stiffness; state entries set K_c.
 fn ensure_k_rises_only_with_ie(name: &str, run: &PaperRun) -> Result<()> {
-    use edge::runtime::recorder::{Topic, proto};
+    use common::flight_log as proto;
+    use edge::runtime::recorder::Topic;
     use prost::Message as _;
     let bytes = std::fs::read(&run.log).context("reading the flight log")?;
     let log = edge::runtime::recorder::read_messages(&bytes).context("opening the flight log")?;

@@ -2,6 +2,7 @@
 //! simulator's full depth frame and on the snapshot the edge makes of the same
 //! frame for the link give the same targets.
 
+use common::geometry::Hand;
 use common::geometry::TargetSet;
 use edge::core::config::EdgeConfig;
 use edge::link::camera::CameraLink;
@@ -11,7 +12,7 @@ use sim::fri::simulation::Simulation;
 use sim::scene::scenario::{Scenario, SmokeKey};
 use station::app::config::StationConfig;
 use station::ops::Perceiver;
-use station::perception::{self, Cloud, FrozenClock, Grid, Hand, Request};
+use station::perception::{self, Cloud, FrozenClock, Grid, Request};
 use system_tests::config_dir;
 use system_tests::eval::world::{Ranges, world};
 

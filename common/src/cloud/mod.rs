@@ -114,6 +114,23 @@ impl Pose {
     }
 }
 
+/// x y z qw qx qy qz: the order of FRI and of the flight log's poses.
+impl From<[f64; 7]> for Pose {
+    fn from([x, y, z, qw, qx, qy, qz]: [f64; 7]) -> Self {
+        Pose {
+            position: [x, y, z],
+            orientation: [qw, qx, qy, qz],
+        }
+    }
+}
+
+impl From<Pose> for [f64; 7] {
+    fn from(p: Pose) -> Self {
+        let ([x, y, z], [qw, qx, qy, qz]) = (p.position, p.orientation);
+        [x, y, z, qw, qx, qy, qz]
+    }
+}
+
 /// One depth image with everything needed to turn it into points in the base frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DepthFrame {

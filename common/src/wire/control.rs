@@ -2,7 +2,7 @@
 //! may rely on once [`decode`](super::decode) accepted one.
 
 use super::{
-    Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, Heartbeat, ParamsRequest,
+    Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, EventKind, Heartbeat, ParamsRequest,
     SequencePhase, SequenceReport, TargetsRequest, TaskCommandKind, WireError, WireMessage,
 };
 
@@ -94,14 +94,15 @@ impl WireMessage for Heartbeat {
 
 impl WireMessage for EdgeEvent {
     const NAME: &'static str = "edge event";
-    const SCHEMA_VERSION: u32 = 1;
+    const SCHEMA_VERSION: u32 = 2;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
     }
 
     fn check(&self) -> Result<(), WireError> {
-        if self.kind.is_empty() {
+        // Unknown non-zero kinds pass: a newer edge's event still shows its text.
+        if self.kind == EventKind::Unspecified as i32 {
             return Err(WireError::MissingField {
                 message: Self::NAME,
                 field: "kind",
@@ -238,6 +239,34 @@ impl WireMessage for SequenceReport {
     }
 }
 
+impl EventKind {
+    /// The kind in the words scripts and `station status --json` match on.
+    pub fn word(self) -> &'static str {
+        match self {
+            EventKind::Unspecified => "unspecified",
+            EventKind::State => "state",
+            EventKind::SafetyTrip => "safety_trip",
+            EventKind::SafetyLimit => "safety_limit",
+            EventKind::Fault => "fault",
+            EventKind::TaskEnded => "task_ended",
+            EventKind::Reperceive => "reperceive",
+            EventKind::GraspConfirmed => "grasp_confirmed",
+            EventKind::ObjectLost => "object_lost",
+            EventKind::GraspMissed => "grasp_missed",
+            EventKind::GroundContact => "ground_contact",
+            EventKind::Commanding => "commanding",
+            EventKind::CommandIgnored => "command_ignored",
+            EventKind::Link => "link",
+            EventKind::LinkPolicy => "link_policy",
+            EventKind::Command => "command",
+            EventKind::TargetsRejected => "targets_rejected",
+            EventKind::Params => "params",
+            EventKind::SequenceEnded => "sequence_ended",
+            EventKind::StationNote => "note",
+        }
+    }
+}
+
 impl SequencePhase {
     /// The operator's word for it.
     pub fn word(self) -> &'static str {
@@ -269,16 +298,5 @@ impl TaskCommandKind {
             TaskCommandKind::Resume => "resume",
             TaskCommandKind::Abort => "abort",
         }
-    }
-
-    pub fn from_word(word: &str) -> Option<Self> {
-        [
-            TaskCommandKind::Start,
-            TaskCommandKind::Pause,
-            TaskCommandKind::Resume,
-            TaskCommandKind::Abort,
-        ]
-        .into_iter()
-        .find(|k| k.word() == word)
     }
 }

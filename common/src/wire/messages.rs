@@ -167,6 +167,12 @@ impl From<&cloud::Pose> for Pose {
     }
 }
 
+impl From<&nalgebra::Isometry3<f64>> for Pose {
+    fn from(pose: &nalgebra::Isometry3<f64>) -> Self {
+        Pose::from(&cloud::Pose::from_isometry(pose))
+    }
+}
+
 /// A finite pose with a non-zero quaternion, normalised.
 impl TryFrom<&Pose> for nalgebra::Isometry3<f64> {
     type Error = WireError;

@@ -687,9 +687,7 @@ impl Cycle {
 }
 
 fn pose_array(p: &Isometry3<f64>) -> [f64; 7] {
-    let t = p.translation.vector;
-    let q = p.rotation.quaternion();
-    [t.x, t.y, t.z, q.w, q.i, q.j, q.k]
+    common::cloud::Pose::from_isometry(p).into()
 }
 
 fn describe(e: &GeometryError) -> &'static str {

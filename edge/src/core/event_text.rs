@@ -1,32 +1,33 @@
-//! What an event is called: a machine-readable kind (stable words the station,
+//! What an event is called: its kind (the wire's `EventKind`, which the station,
 //! the flight log and scripts match on) and a sentence for the operator. The
 //! time is not in the sentence: every event carries it beside the text.
 
 use std::fmt;
+
+use common::wire::EventKind;
 
 use crate::core::events::Outcome;
 use crate::core::events::{Event, LinkAction, TaskCommand};
 use crate::core::events::{FaultSource, LimitCause, TripCause};
 
 impl Event {
-    /// The kind, in words that stay when variants are renamed.
-    pub fn kind(&self) -> &'static str {
+    /// The kind the wire and the flight log carry.
+    pub fn kind(&self) -> EventKind {
         match self {
-            Event::StateChanged { .. } => "state",
-            Event::SafetyTrip { .. } => "safety_trip",
-            Event::SafetyLimit { .. } => "safety_limit",
-            Event::Fault { .. } => "fault",
-            Event::TaskEnded { .. } => "task_ended",
-            Event::ReperceiveRequested { .. } => "reperceive",
-            Event::GraspConfirmed { .. } => "grasp_confirmed",
-            Event::ObjectLost { .. } => "object_lost",
-            Event::GraspMissed { .. } => "grasp_missed",
-            Event::GroundContact { .. } => "ground_contact",
-            Event::CommandingChanged { .. } => "commanding",
-            Event::CommandIgnored { .. } => "command_ignored",
-            Event::TargetsAccepted { .. } => "targets_accepted",
-            Event::LinkChanged { .. } => "link",
-            Event::LinkPolicy { .. } => "link_policy",
+            Event::StateChanged { .. } => EventKind::State,
+            Event::SafetyTrip { .. } => EventKind::SafetyTrip,
+            Event::SafetyLimit { .. } => EventKind::SafetyLimit,
+            Event::Fault { .. } => EventKind::Fault,
+            Event::TaskEnded { .. } => EventKind::TaskEnded,
+            Event::ReperceiveRequested { .. } => EventKind::Reperceive,
+            Event::GraspConfirmed { .. } => EventKind::GraspConfirmed,
+            Event::ObjectLost { .. } => EventKind::ObjectLost,
+            Event::GraspMissed { .. } => EventKind::GraspMissed,
+            Event::GroundContact { .. } => EventKind::GroundContact,
+            Event::CommandingChanged { .. } => EventKind::Commanding,
+            Event::CommandIgnored { .. } => EventKind::CommandIgnored,
+            Event::LinkChanged { .. } => EventKind::Link,
+            Event::LinkPolicy { .. } => EventKind::LinkPolicy,
         }
     }
 }
@@ -153,7 +154,6 @@ impl fmt::Display for Event {
             Event::CommandIgnored { command, .. } => {
                 write!(f, "{} ignored in this state", command_word(command))
             }
-            Event::TargetsAccepted { count, .. } => write!(f, "{count} target(s) accepted"),
             Event::LinkChanged { state, .. } => write!(f, "station link {}", state.name()),
             Event::LinkPolicy { action, .. } => f.write_str(match action {
                 LinkAction::Paused => "station link lost: task paused",
@@ -207,7 +207,7 @@ mod tests {
             ),
         ];
         for (event, kind, text) in cases {
-            assert_eq!(event.kind(), kind);
+            assert_eq!(event.kind().word(), kind);
             assert_eq!(event.to_string(), text);
         }
     }

@@ -188,10 +188,6 @@ pub enum Event {
         t_ns: u64,
         command: TaskCommand,
     },
-    TargetsAccepted {
-        t_ns: u64,
-        count: u8,
-    },
     /// The link monitor's judgement of the station link changed.
     LinkChanged {
         t_ns: u64,

@@ -4,7 +4,7 @@
 
 use std::collections::VecDeque;
 
-use common::wire::{EdgeEvent, EventHistory, WireMessage};
+use common::wire::{EdgeEvent, EventHistory, EventKind, WireMessage};
 
 use crate::core::events::Event;
 
@@ -34,7 +34,7 @@ impl EventLog {
     pub fn push(
         &mut self,
         stamp_ns: u64,
-        kind: &str,
+        kind: EventKind,
         text: String,
         from: &str,
         to: &str,
@@ -43,7 +43,7 @@ impl EventLog {
             schema_version: EdgeEvent::SCHEMA_VERSION,
             seq: self.next_seq,
             stamp_ns,
-            kind: kind.to_owned(),
+            kind: kind as i32,
             text,
             from: from.to_owned(),
             to: to.to_owned(),
@@ -95,7 +95,7 @@ mod tests {
     fn sequence_is_gap_free_and_history_returns_what_followed() {
         let mut log = EventLog::new(3);
         for i in 0..5 {
-            log.push(i, "params", format!("set {i}"), "", "");
+            log.push(i, EventKind::Params, format!("set {i}"), "", "");
         }
         assert_eq!(log.last_seq(), 5);
         let h = log.history(3);
@@ -120,7 +120,7 @@ mod tests {
             },
         );
         assert_eq!(
-            (e.kind.as_str(), e.from.as_str(), e.to.as_str()),
+            (e.kind().word(), e.from.as_str(), e.to.as_str()),
             ("state", "Reach", "Adjust")
         );
         assert_eq!(e.stamp_ns, 7);

@@ -11,9 +11,9 @@ use std::collections::{HashMap, VecDeque};
 use common::geometry::TargetSet;
 use common::monitor::{LinkMonitor, LinkState};
 use common::wire::{
-    self, Ack, CommandRequest, EdgeState, Heartbeat, NO_TARGETS_HELD, ParamInfo, ParamProblem,
-    ParamsRequest, SequencePhase, SequenceReport, TASK_RUNNING, TargetsRequest, TaskCommandKind,
-    WireMessage,
+    self, Ack, CommandRequest, EdgeState, EventKind, Heartbeat, NO_TARGETS_HELD, ParamInfo,
+    ParamProblem, ParamsRequest, SequencePhase, SequenceReport, TASK_RUNNING, TargetsRequest,
+    TaskCommandKind, WireMessage,
 };
 
 use super::events::EventLog;
@@ -30,9 +30,6 @@ const ANSWERS_KEPT: usize = 256;
 
 /// Far above a report's 16 steps of operator text; a larger one is dropped.
 const MAX_SEQUENCE_REPORT_BYTES: usize = 64 * 1024;
-
-/// The event kind of a station's sequence that ended (clear or gave up).
-pub const SEQUENCE_ENDED_KIND: &str = "sequence_ended";
 
 /// The queryables a station sends requests to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -91,10 +88,6 @@ impl LinkService {
         self.malformed
     }
 
-    pub fn link_state(&self) -> LinkState {
-        self.monitor.state()
-    }
-
     pub fn params(&self) -> &Params {
         &self.params
     }
@@ -139,7 +132,7 @@ impl LinkService {
                     report.removed, report.tasks
                 ),
             };
-            let msg = wire::encode(self.log.push(t_ns, SEQUENCE_ENDED_KIND, text, "", ""));
+            let msg = wire::encode(self.log.push(t_ns, EventKind::SequenceEnded, text, "", ""));
             self.outbox.push(msg);
         }
         self.sequence = Some(report);
@@ -162,7 +155,7 @@ impl LinkService {
         if controls.send_link(state).is_err() {
             self.note(
                 controls,
-                "fault",
+                EventKind::Fault,
                 format!(
                     "link {} not passed to the controller: queue full",
                     state.name()
@@ -175,14 +168,14 @@ impl LinkService {
     /// A controller event, numbered and queued for publishing.
     pub fn controller_event(&mut self, t_ns: u64, event: &Event) {
         if let Event::SafetyTrip { cause, .. } = event {
-            self.last_trip = format!("{cause:?}");
+            self.last_trip = cause.to_string();
         }
         let msg = wire::encode(self.log.push_controller(t_ns, event));
         self.outbox.push(msg);
     }
 
     /// An event of the link itself (a command's fate, a parameter change).
-    pub fn note(&mut self, controls: &Controls, kind: &str, text: String) {
+    pub fn note(&mut self, controls: &Controls, kind: EventKind, text: String) {
         let t = controls.status().t_ns;
         let msg = wire::encode(self.log.push(t, kind, text, "", ""));
         self.outbox.push(msg);
@@ -203,15 +196,7 @@ impl LinkService {
     /// holds zero quaternions: nothing to say yet).
     pub fn state(&self, status: &Status, now_ns: u64) -> Option<Vec<u8>> {
         let r = &status.record;
-        let pose = |x: &[f64; 7]| common::wire::Pose {
-            position: Some([x[0], x[1], x[2]].into()),
-            orientation: Some(common::wire::Quaternion {
-                x: x[4],
-                y: x[5],
-                z: x[6],
-                w: x[3],
-            }),
-        };
+        let pose = |x: &[f64; 7]| common::wire::Pose::from(&common::cloud::Pose::from(*x));
         let msg = EdgeState {
             schema_version: EdgeState::SCHEMA_VERSION,
             stamp_ns: status.t_ns,
@@ -330,7 +315,7 @@ impl LinkService {
         };
         self.note(
             controls,
-            "command",
+            EventKind::Command,
             format!(
                 "{} {}",
                 kind.word(),
@@ -361,7 +346,7 @@ impl LinkService {
         };
         let now = controls.status().t_ns;
         if let Err(e) = validate_targets(&self.params.config().targets, &set, now) {
-            self.note(controls, "targets_rejected", e.to_string());
+            self.note(controls, EventKind::TargetsRejected, e.to_string());
             return refused(&e.to_string());
         }
         let n = set.targets.len();
@@ -421,7 +406,7 @@ impl LinkService {
                 {
                     self.note(
                         controls,
-                        "fault",
+                        EventKind::Fault,
                         format!("parameters applied but not persisted: {e}"),
                     );
                 }
@@ -438,11 +423,15 @@ impl LinkService {
                 if let Err(e) = controls.send_config(config, version) {
                     self.note(
                         controls,
-                        "fault",
+                        EventKind::Fault,
                         format!("parameters version {version} not applied: {e}"),
                     );
                 }
-                self.note(controls, "params", format!("version {version}: {text}"));
+                self.note(
+                    controls,
+                    EventKind::Params,
+                    format!("version {version}: {text}"),
+                );
                 Ack {
                     accepted: true,
                     params_version: version,
@@ -554,7 +543,7 @@ mod tests {
         }
         let ended = events(&mut s);
         assert_eq!(ended.len(), 1, "the same end again is no new event");
-        assert_eq!(ended[0].kind, SEQUENCE_ENDED_KIND);
+        assert_eq!(ended[0].kind(), EventKind::SequenceEnded);
         assert_eq!(ended[0].stamp_ns, 20);
         assert_eq!(
             ended[0].text,

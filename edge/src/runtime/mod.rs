@@ -27,9 +27,10 @@ use crate::core::cycle::{Cycle, EdgeError};
 use crate::core::events::{Event, TaskCommand};
 use crate::core::params::Params;
 use crate::runtime::fri_loop::{FriClient, FriLoop, LoopChannels, LoopReport};
-use crate::runtime::recorder::{FlightRecorder, RecorderError, Topic, proto};
+use crate::runtime::recorder::{FlightRecorder, RecorderError, Topic};
 use crate::runtime::summary::{Summary, SummaryBuilder};
 use channels::{INBOUND_RING_CAPACITY, Inbound, LOG_RING_CAPACITY, Status, StatusCell};
+use common::flight_log as proto;
 use common::monitor::LinkState;
 use sink::{Sink, SinkReport};
 

@@ -1,5 +1,5 @@
 //! Flight recorder: an MCAP file with zstd-compressed chunks, one protobuf message
-//! per record (schema in `proto/flight_log.proto`, embedded in the file so Foxglove
+//! per record (schema in `common/proto/flight_log.proto`, embedded in the file so Foxglove
 //! and any MCAP reader decode it). It runs off the RT thread.
 //!
 //! Crash safety: a chunk becomes readable only once it is finished, so the
@@ -20,15 +20,8 @@ use mcap::{Compression, McapError, WriteOptions, records::MessageHeader};
 use crate::core::cycle::CycleInput;
 use crate::core::events::{Event, TaskCommand};
 use crate::runtime::channels::CycleLog;
+use common::flight_log::{self as proto, SCHEMA_DESCRIPTORS};
 use common::monitor::LinkState;
-
-/// The flight-log messages, generated from `proto/flight_log.proto`.
-pub mod proto {
-    include!(concat!(env!("OUT_DIR"), "/edge.log.rs"));
-}
-
-/// The encoded `FileDescriptorSet` of the flight-log schema.
-pub const SCHEMA_DESCRIPTORS: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/flight_log.fds"));
 
 /// Longest span of records that sits in an unfinished chunk.
 pub const FLUSH_INTERVAL: Duration = Duration::from_millis(500);
@@ -276,7 +269,7 @@ pub fn event_message(cycle: u64, t_ns: u64, event: &Event) -> proto::Event {
     proto::Event {
         cycle,
         t_ns,
-        kind: event.kind().to_owned(),
+        kind: event.kind() as i32,
         detail: event.to_string(),
     }
 }

@@ -17,7 +17,8 @@ use crate::core::config::registry;
 use crate::core::cycle::{Cycle, CycleOutput, EdgeError};
 use crate::core::events::{Event, EventSink};
 use crate::core::params::{OverlayError, Params};
-use crate::runtime::recorder::{self, Topic, proto};
+use crate::runtime::recorder::{self, Topic};
+use common::flight_log as proto;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {

@@ -8,8 +8,9 @@ use std::time::Duration;
 
 use crate::core::config::EdgeConfig;
 use crate::runtime::channels::LogItem;
-use crate::runtime::recorder::{FlightRecorder, RecorderError, Topic, proto};
+use crate::runtime::recorder::{FlightRecorder, RecorderError, Topic};
 use crate::runtime::summary::{Observation, SummaryBuilder};
+use common::flight_log as proto;
 
 /// Sleep when the ring is empty: short against the recorder's flush interval and
 /// the ring's capacity at 1 kHz.

@@ -455,7 +455,7 @@ impl Simulation {
         Ok(truth::target_set(
             &sticks,
             &common::geometry::Plane::wall(self.world.wall_x()),
-            &truth::Hand::from(tool),
+            &common::geometry::Hand::from(tool),
             self.scenario.world.grasp_height,
             self.time_ns,
         )?)

@@ -18,7 +18,7 @@
 
 use anyhow::{Context, anyhow};
 use common::cli::CommonArgs;
-use common::cloud::{self, DepthFrame};
+use common::cloud::DepthFrame;
 use common::link::{self, Role};
 use common::robot::ToolConfig;
 use common::wire::{self, GroundTruth, ObjectPose, keys};
@@ -135,9 +135,7 @@ impl Observer for TruthPublisher {
             .enumerate()
             .map(|(i, s)| ObjectPose {
                 name: s.name.clone(),
-                pose: Some(wire::Pose::from(&cloud::Pose::from_isometry(
-                    &sim.world.stick_pose(i),
-                ))),
+                pose: Some(wire::Pose::from(&sim.world.stick_pose(i))),
                 length: s.length,
                 radius: s.radius,
                 mass: s.mass,

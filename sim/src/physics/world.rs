@@ -522,17 +522,6 @@ impl World {
     pub fn reset_friction(&mut self) {
         self.contacts.reset_springs();
     }
-
-    /// Kinetic energy of the free sticks, J.
-    pub fn sticks_kinetic_energy(&self) -> f64 {
-        let held = self.grasped();
-        self.sticks
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| held != Some(*i))
-            .map(|(_, s)| s.kinetic_energy())
-            .sum()
-    }
 }
 
 fn segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {

@@ -2,8 +2,9 @@
 //! Method B computed from a stick's true geometry, as perception would find them
 //! from a perfect cloud.
 
-use common::geometry::{GraspFrame, InteractionField, Plane, Target, TargetSet};
-use common::robot::{Handedness, ToolConfig};
+use common::geometry::{
+    GraspFrame, Hand, InteractionField, Plane, Target, TargetSet, grasp_edge_offset, wall_right,
+};
 use nalgebra::{Point3, Vector3};
 
 /// How a stick's ends are shaped.
@@ -42,24 +43,6 @@ impl Stick {
     }
 }
 
-/// What of the hand decides the target: the interaction-field radius and which
-/// edge of the stick the grasp goes to.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Hand {
-    /// m
-    pub finger_length: f64,
-    pub handedness: Handedness,
-}
-
-impl From<&ToolConfig> for Hand {
-    fn from(tool: &ToolConfig) -> Self {
-        Hand {
-            finger_length: tool.finger_length,
-            handedness: tool.handedness,
-        }
-    }
-}
-
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TruthError {
     #[error("stick has zero length, a non-positive radius or a non-finite value")]
@@ -70,16 +53,6 @@ pub enum TruthError {
     OutOfReach(f64),
     #[error("stick axis is parallel to the wall normal or horizontal; no grasp frame")]
     NoGraspFrame,
-}
-
-/// Side-to-side direction of a grasp: "right" as seen from the robot looking at
-/// the wall, (−n_w) × ẑ, for a right hand, its opposite for a left hand.
-fn grasp_side(wall_normal: &Vector3<f64>, hand: Handedness) -> Vector3<f64> {
-    let right = (-wall_normal).cross(&Vector3::z());
-    match hand {
-        Handedness::Right => right,
-        Handedness::Left => -right,
-    }
 }
 
 /// Method B's target for one stick. The wall normal is oriented toward the robot
@@ -132,24 +105,7 @@ pub fn stick_target(
     }
     let centre = low + x_g * ((grasp_height - low.z) / x_g.z);
 
-    // The surface's horizontal section at the grasp height is an ellipse: the points
-    // centre + r (cos θ f1 + sin θ f2), with e1, e2 ⊥ axis and f = e − (e_z / a_z) a
-    // their horizontal shears. Its extreme toward `side` has a closed form.
-    let side = grasp_side(&n_w, hand.handedness);
-    let e1 = Vector3::z()
-        .cross(&x_g)
-        .try_normalize(1e-12)
-        .unwrap_or_else(Vector3::x);
-    let e2 = x_g.cross(&e1);
-    let shear = |e: Vector3<f64>| e - x_g * (e.z / x_g.z);
-    let (f1, f2) = (shear(e1), shear(e2));
-    let (a, b) = (f1.dot(&side), f2.dot(&side));
-    let norm = a.hypot(b);
-    let offset = if norm > 0.0 {
-        (f1 * a + f2 * b) * (stick.radius / norm)
-    } else {
-        Vector3::zeros()
-    };
+    let offset = grasp_edge_offset(&x_g, &wall_right(&n_w), stick.radius, hand.side());
     let position = centre + offset;
 
     Ok(Target {
@@ -185,7 +141,7 @@ pub fn target_set(
         .map(|s| stick_target(s, wall, hand, grasp_height))
         .collect::<Result<Vec<_>, _>>()?;
     let n_w = wall.normal * wall.offset.signum();
-    let side = grasp_side(&n_w, hand.handedness);
+    let side = wall_right(&n_w) * hand.side();
     let along = |t: &Target| -Vector3::from(t.grasp.position).dot(&side);
     targets.sort_by(|a, b| along(a).total_cmp(&along(b)));
     Ok(TargetSet {
@@ -199,7 +155,10 @@ pub fn target_set(
 mod tests {
     use super::*;
 
+    use common::robot::Handedness;
+
     const RIGHT: Hand = Hand {
+        palm_width: 0.08,
         finger_length: 0.10,
         handedness: Handedness::Right,
     };

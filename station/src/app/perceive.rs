@@ -11,8 +11,9 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
 use crate::app::config::StationConfig;
 use crate::perception::{
-    self, Cloud, GraspHeight, Grid, Hand, MonotonicClock, Perception, PerceptionError, Request,
+    self, Cloud, GraspHeight, Grid, MonotonicClock, Perception, PerceptionError, Request,
 };
+use common::geometry::Hand;
 
 /// What the command was asked, with the command line's overrides of the config.
 #[derive(Debug, Clone)]

@@ -21,8 +21,8 @@ use crate::model::mirror::{CameraFigures, LinkFigures};
 use crate::model::pointing::Designation;
 use crate::model::snapshot::{self, Snapshot};
 use crate::ops::{Perceiver, Request, Sequencer};
-use crate::perception::Hand;
 use crate::ui::view::{self, Action};
+use common::geometry::Hand;
 
 /// Poll period of the waits below: fine against a 100 Hz state, cheap on a CPU.
 const POLL: Duration = Duration::from_millis(20);

@@ -7,7 +7,7 @@
 use std::collections::{BTreeMap, VecDeque};
 
 use common::monitor::{LinkMonitor, LinkState, MonitorConfig};
-use common::wire::{Ack, EdgeEvent, EdgeState, EventHistory, NO_TARGETS_HELD};
+use common::wire::{Ack, EdgeEvent, EdgeState, EventHistory, EventKind, NO_TARGETS_HELD};
 use serde::Serialize;
 
 use crate::model::snapshot::{self, RecentEvent, Snapshot};
@@ -18,9 +18,6 @@ pub const BEHIND_GRACE_NS: u64 = 200_000_000;
 
 /// Window of the state-rate estimate.
 const RATE_WINDOW_NS: u64 = 1_000_000_000;
-
-/// The event kind with which the edge asks for new targets.
-pub const REPERCEIVE_KIND: &str = "reperceive";
 
 fn seconds(ns: u64) -> f64 {
     ns as f64 / 1e9
@@ -35,9 +32,6 @@ pub struct TaskEnd {
     /// "done" or the failure.
     pub outcome: String,
 }
-
-/// The event kind with which the edge reports a task's end.
-pub const TASK_ENDED_KIND: &str = "task_ended";
 
 /// One event in sequence order, as the station logs and records it.
 #[derive(Debug, Clone, PartialEq)]
@@ -56,7 +50,7 @@ impl Applied {
             "event #{} t={:.3}s {}: {}{mark}",
             e.seq,
             seconds(e.stamp_ns),
-            e.kind,
+            e.kind().word(),
             e.text
         )
     }
@@ -212,7 +206,7 @@ pub struct StateTimes {
 
 impl StateTimes {
     pub fn on_event(&mut self, event: &EdgeEvent) {
-        if event.kind != "state" {
+        if event.kind() != EventKind::State {
             return;
         }
         if let Some((state, since)) = self.current.take() {
@@ -469,10 +463,10 @@ impl EdgeMirror {
     fn apply(&mut self, applied: &[Applied]) {
         for a in applied {
             self.state_times.on_event(&a.event);
-            if a.event.kind == REPERCEIVE_KIND {
+            if a.event.kind() == EventKind::Reperceive {
                 self.reperceive_requests += 1;
             }
-            if a.event.kind == TASK_ENDED_KIND {
+            if a.event.kind() == EventKind::TaskEnded {
                 self.last_task_end = Some(TaskEnd {
                     seq: a.event.seq,
                     stamp_ns: a.event.stamp_ns,
@@ -543,10 +537,6 @@ impl EdgeMirror {
 
     pub fn state(&self) -> Option<&EdgeState> {
         self.state.as_ref()
-    }
-
-    pub fn link_state(&self) -> LinkState {
-        self.monitor.state()
     }
 
     pub fn latest_rtt_ms(&self) -> Option<f64> {
@@ -708,7 +698,7 @@ mod tests {
             schema_version: 1,
             seq,
             stamp_ns: seq * 1_000 * MS,
-            kind: "note".into(),
+            kind: EventKind::StationNote as i32,
             text: format!("e{seq}"),
             from: String::new(),
             to: String::new(),
@@ -950,7 +940,7 @@ mod tests {
     fn state_events_give_the_time_per_state() {
         let mut c = EdgeMirror::new("r1", monitor(), 0);
         let transition = |seq, stamp_ms, from: &str, to: &str| EdgeEvent {
-            kind: "state".into(),
+            kind: EventKind::State as i32,
             from: from.into(),
             to: to.into(),
             stamp_ns: stamp_ms * MS,

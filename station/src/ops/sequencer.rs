@@ -25,9 +25,10 @@ use serde::Deserialize;
 use crate::model::mirror::EdgeMirror;
 use crate::model::pointing::Designation;
 use crate::perception::{
-    self, Cloud, FrozenClock, GraspHeight, Hand, Lying, Perception, PerceptionConfig,
-    PerceptionError, Request as Perceive,
+    self, Cloud, FrozenClock, GraspHeight, Lying, Perception, PerceptionConfig, PerceptionError,
+    Request as Perceive,
 };
+use common::geometry::Hand;
 
 /// `[sequence]` of the station's configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -840,11 +841,10 @@ impl Sequencer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::mirror::TASK_ENDED_KIND;
     use common::geometry::{GraspFrame, InteractionField, Target};
     use common::monitor::MonitorConfig;
     use common::robot::Handedness;
-    use common::wire::EdgeEvent;
+    use common::wire::{EdgeEvent, EventKind, WireMessage};
 
     use crate::perception::{Rejected, TargetDetail, Timing, Uncertainty, WallPlane};
 
@@ -960,13 +960,13 @@ mod tests {
         })
     }
 
-    fn event(seq: u64, stamp_ns: u64, kind: &str, outcome: &str) -> EdgeEvent {
+    fn event(seq: u64, stamp_ns: u64, kind: EventKind, outcome: &str) -> EdgeEvent {
         EdgeEvent {
-            schema_version: 1,
+            schema_version: EdgeEvent::SCHEMA_VERSION,
             seq,
             stamp_ns,
-            kind: kind.into(),
-            text: kind.into(),
+            kind: kind as i32,
+            text: kind.word().into(),
             outcome: outcome.into(),
             ..EdgeEvent::default()
         }
@@ -992,11 +992,11 @@ mod tests {
         let mut c = client();
         let mut s = sequencer(false, &c);
         let started = start_one(&mut s, &c, S, 2);
-        c.on_event(event(1, started + 50 * S, TASK_ENDED_KIND, "done"));
+        c.on_event(event(1, started + 50 * S, EventKind::TaskEnded, "done"));
         let t = started + 51 * S;
         let started = start_one(&mut s, &c, t, 1);
         assert_eq!(s.removed(), 1);
-        c.on_event(event(2, started + 50 * S, TASK_ENDED_KIND, "done"));
+        c.on_event(event(2, started + 50 * S, EventKind::TaskEnded, "done"));
         let mut t = started + 51 * S;
         for frames in [1, 5, 15] {
             assert_eq!(s.poll(t, &c), Some(Request::Snapshot { frames }));
@@ -1038,7 +1038,7 @@ mod tests {
         let mut c = client();
         let mut s = sequencer(false, &c);
         let started = start_one(&mut s, &c, S, 1);
-        c.on_event(event(1, started + 50 * S, TASK_ENDED_KIND, "done"));
+        c.on_event(event(1, started + 50 * S, EventKind::TaskEnded, "done"));
         let mut t = started + 51 * S;
         while s.verdict().is_none() {
             assert!(matches!(s.poll(t, &c), Some(Request::Snapshot { .. })));
@@ -1108,7 +1108,12 @@ mod tests {
             (SequencePhase::Running, 1, started)
         );
         assert_eq!(report.steps.last().unwrap(), "task 1 started at t=1.000s");
-        c.on_event(event(1, started + 50 * S, TASK_ENDED_KIND, "no_contact"));
+        c.on_event(event(
+            1,
+            started + 50 * S,
+            EventKind::TaskEnded,
+            "no_contact",
+        ));
         assert_eq!(s.poll(started + 51 * S, &c), None);
         let report = s.report(started + 51 * S);
         assert_eq!(report.phase(), SequencePhase::GaveUp);
@@ -1193,7 +1198,7 @@ mod tests {
             s.take_lines()[0].starts_with("attached to the task running on the edge (Hold"),
             "the operator is told"
         );
-        c.on_event(event(1, 70 * S, TASK_ENDED_KIND, "done"));
+        c.on_event(event(1, 70 * S, EventKind::TaskEnded, "done"));
         assert_eq!(s.poll(71 * S, &c), Some(Request::Snapshot { frames: 1 }));
         assert_eq!(s.removed(), 1);
         for i in 0..3 {
@@ -1227,7 +1232,7 @@ mod tests {
             Some(Request::Command(TaskCommandKind::Start))
         );
         s.on_ack(S, ack(true, "", S + 1));
-        c.on_event(event(1, 60 * S, TASK_ENDED_KIND, "done"));
+        c.on_event(event(1, 60 * S, EventKind::TaskEnded, "done"));
         assert_eq!(s.poll(61 * S, &c), Some(Request::Snapshot { frames: 1 }));
         s.on_view(61 * S, Ok(view(1, 61 * S)));
         let Some(Request::Targets(set)) = s.poll(61 * S, &c) else {
@@ -1295,11 +1300,21 @@ mod tests {
         let mut c = client();
         let mut s = sequencer(false, &c);
         let started = start_one(&mut s, &c, S, 1);
-        c.on_event(event(1, started + S, "reperceive", ""));
-        c.on_event(event(2, started + 2 * S, TASK_ENDED_KIND, "no_contact"));
+        c.on_event(event(1, started + S, EventKind::Reperceive, ""));
+        c.on_event(event(
+            2,
+            started + 2 * S,
+            EventKind::TaskEnded,
+            "no_contact",
+        ));
         let started = start_one(&mut s, &c, started + 3 * S, 1);
-        c.on_event(event(3, started + S, "reperceive", ""));
-        c.on_event(event(4, started + 2 * S, TASK_ENDED_KIND, "no_contact"));
+        c.on_event(event(3, started + S, EventKind::Reperceive, ""));
+        c.on_event(event(
+            4,
+            started + 2 * S,
+            EventKind::TaskEnded,
+            "no_contact",
+        ));
         assert_eq!(s.poll(started + 3 * S, &c), None);
         match s.verdict() {
             Some(v @ Verdict::GaveUp { reason, .. }) => {
@@ -1316,14 +1331,14 @@ mod tests {
         let mut c = client();
         let mut s = sequencer(false, &c);
         let started = start_one(&mut s, &c, S, 1);
-        c.on_event(event(1, started - 1, TASK_ENDED_KIND, "done"));
+        c.on_event(event(1, started - 1, EventKind::TaskEnded, "done"));
         assert_eq!(
             s.poll(started + S, &c),
             None,
             "an end before the start is not ours"
         );
         assert!(s.verdict().is_none());
-        c.on_event(event(2, started + S, TASK_ENDED_KIND, "safety_stop"));
+        c.on_event(event(2, started + S, EventKind::TaskEnded, "safety_stop"));
         s.poll(started + 2 * S, &c);
         assert_eq!(s.verdict().map(Verdict::outcome), Some("safety_stop"));
     }
@@ -1411,7 +1426,7 @@ mod tests {
         s.on_ack(3 * S, ack(true, "", 3 * S));
         s.poll(3 * S, &c);
         s.on_ack(3 * S, ack(true, "", 3 * S + 1));
-        c.on_event(event(1, 10 * S, TASK_ENDED_KIND, "done"));
+        c.on_event(event(1, 10 * S, EventKind::TaskEnded, "done"));
         assert_eq!(s.poll(11 * S, &c), Some(Request::Snapshot { frames: 1 }));
     }
 

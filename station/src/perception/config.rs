@@ -2,7 +2,6 @@
 //! `config/station.toml`.
 
 use common::config::{Validate, Validator};
-use common::robot::{Handedness, ToolConfig};
 use serde::Deserialize;
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -372,25 +371,5 @@ impl Validate for UncertaintyConfig {
             "deg",
         );
         v.range("smoke_range_bias", self.smoke_range_bias, 0.0, 0.5, "");
-    }
-}
-
-/// What the pipeline needs to know about the hand.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Hand {
-    /// Sticks are longer and narrower than this, m.
-    pub palm_width: f64,
-    /// Radius of the interaction field, m.
-    pub finger_length: f64,
-    pub handedness: Handedness,
-}
-
-impl From<&ToolConfig> for Hand {
-    fn from(tool: &ToolConfig) -> Self {
-        Hand {
-            palm_width: tool.palm_width,
-            finger_length: tool.finger_length,
-            handedness: tool.handedness,
-        }
     }
 }

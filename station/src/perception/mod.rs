@@ -25,11 +25,11 @@ pub(crate) mod synthetic;
 
 use std::time::Instant;
 
-use common::geometry::{Plane, Target, TargetSet};
+use common::geometry::{Hand, Plane, Target, TargetSet};
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 
-pub use config::{Hand, PerceptionConfig};
+pub use config::PerceptionConfig;
 use moments::Moments;
 use plane::{PlaneSearch, distance_f32};
 use rng::SplitMix64;
@@ -577,10 +577,7 @@ fn fit_clusters(
         }
     }
 
-    let side = match scene.hand.handedness {
-        common::robot::Handedness::Right => 1.0,
-        common::robot::Handedness::Left => -1.0,
-    };
+    let side = scene.hand.side();
     let right = scene.right();
     let mut targets = Vec::new();
     let mut rejected = Vec::new();

@@ -6,11 +6,11 @@
 use std::fmt;
 
 use common::geometry::{GraspFrame, InteractionField, Target};
-use common::robot::Handedness;
+use common::geometry::{Hand, grasp_edge_offset, wall_right};
 use nalgebra::Vector3;
 use serde::Serialize;
 
-use super::config::{ConfidenceConfig, Hand, StickConfig, UncertaintyConfig};
+use super::config::{ConfidenceConfig, StickConfig, UncertaintyConfig};
 use super::fit::{Line, LineSearch, fit_cylinder, fit_line};
 use super::moments::to_f64;
 use super::rng::SplitMix64;
@@ -33,18 +33,9 @@ pub struct Scene<'a> {
 }
 
 impl Scene<'_> {
-    /// (−n_w) × ẑ: the robot's right when it faces the wall.
+    /// The robot's right when it faces the wall.
     pub fn right(&self) -> Vector3<f64> {
-        let r = (-self.wall.normal).cross(&Vector3::z());
-        r.try_normalize(1e-9).unwrap_or_else(Vector3::y)
-    }
-
-    /// Which way along `right` the grasp edge lies.
-    fn side(&self) -> f64 {
-        match self.hand.handedness {
-            Handedness::Right => 1.0,
-            Handedness::Left => -1.0,
-        }
+        wall_right(&self.wall.normal)
     }
 
     fn line_search(&self) -> LineSearch {
@@ -337,7 +328,8 @@ pub fn analyse(
     let (t_grasp, grasp_height) = grasp_along(&axis, t_min, t_max, scene)?;
 
     let right = scene.right();
-    let position = axis.at(t_grasp) + edge_offset(&axis.direction, &right, radius, scene.side());
+    let position =
+        axis.at(t_grasp) + grasp_edge_offset(&axis.direction, &right, radius, scene.hand.side());
     let x = axis.direction;
     let y = scene.wall.normal.cross(&x).normalize();
     let z = x.cross(&y);
@@ -489,25 +481,6 @@ fn uncertainty(e: &Evidence, u: &UncertaintyConfig) -> Uncertainty {
     }
 }
 
-/// From the axis to the right-most (`side` = 1) or left-most (−1) point of the
-/// stick's horizontal cross-section, an ellipse when the stick is tilted.
-///
-/// With h₁ = `right`, h₂ = ẑ × h₁ and b = (a·h₁, a·h₂), the section is
-/// uᵀ(I − bbᵀ)u = r², (I − bbᵀ)⁻¹ = I + bbᵀ/a_z², and the extreme along h₁ is
-/// u = r M⁻¹h₁ / √(h₁ᵀM⁻¹h₁).
-pub fn edge_offset(
-    axis: &Vector3<f64>,
-    right: &Vector3<f64>,
-    radius: f64,
-    side: f64,
-) -> Vector3<f64> {
-    let h2 = Vector3::z().cross(right);
-    let (b1, b2) = (axis.dot(right), axis.dot(&h2));
-    let az2 = axis.z.powi(2).max(1e-6);
-    let (m1, m2) = (1.0 + b1 * b1 / az2, b1 * b2 / az2);
-    (right * m1 + h2 * m2) * (side * radius / m1.sqrt())
-}
-
 /// Spread of the points across the axis as seen from the camera (2nd to 98th
 /// percentile): the silhouette width, ≈ the diameter.
 fn apparent_width(points: &[Vector3<f64>], axis: &Line, camera: &Vector3<f64>) -> f64 {
@@ -572,6 +545,7 @@ mod tests {
     use super::*;
     use crate::perception::config::PerceptionConfig;
     use crate::perception::synthetic::half_cylinder;
+    use common::robot::Handedness;
 
     fn scene(cfg: &PerceptionConfig, handedness: Handedness) -> Scene<'_> {
         Scene {
@@ -618,11 +592,11 @@ mod tests {
     #[test]
     fn edge_offset_of_an_upright_and_a_rolled_stick() {
         let right = -Vector3::y();
-        let up = edge_offset(&Vector3::z(), &right, 0.02, 1.0);
+        let up = grasp_edge_offset(&Vector3::z(), &right, 0.02, 1.0);
         assert!((up - right * 0.02).norm() < 1e-12);
         // Rolled 30° sideways: the horizontal section is an ellipse 2r/cos30° wide.
         let rolled = Vector3::new(0.0, -(30f64).to_radians().sin(), (30f64).to_radians().cos());
-        let left = edge_offset(&rolled, &right, 0.02, -1.0);
+        let left = grasp_edge_offset(&rolled, &right, 0.02, -1.0);
         assert!(
             (left.dot(&right) + 0.02 / (30f64).to_radians().cos()).abs() < 1e-9,
             "{left:?}"

@@ -3,6 +3,7 @@
 //! camera and passed through a PLY file image before perception sees them.
 
 use common::cloud::{Cloud, read_ply, write_ply};
+use common::geometry::Hand;
 use common::geometry::Plane;
 use common::geometry::Target;
 use common::robot::Handedness;
@@ -11,7 +12,7 @@ use sim::scene::camera::{CameraConfig, Scene, Shape, Smoke};
 use sim::scene::truth::{self, Stick};
 use station::app::perceive::cloud_of;
 use station::perception::{
-    FrozenClock, Hand, Perception, PerceptionConfig, PerceptionError, Request, perceive,
+    FrozenClock, Perception, PerceptionConfig, PerceptionError, Request, perceive,
 };
 
 pub const WALL_X: f64 = 0.8;
@@ -63,11 +64,7 @@ pub fn render(
     for s in extra {
         scene.push(*s);
     }
-    let truth_hand = truth::Hand {
-        finger_length: hand().finger_length,
-        handedness: hand().handedness,
-    };
-    let truth = truth::target_set(sticks, &Plane::wall(WALL_X), &truth_hand, grasp_height, 0)
+    let truth = truth::target_set(sticks, &Plane::wall(WALL_X), &hand(), grasp_height, 0)
         .expect("every test stick reaches the grasp height")
         .targets;
     render_scene(&scene, smoke, seed, truth, grasp_height)

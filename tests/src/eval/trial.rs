@@ -10,6 +10,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use common::fri::{MAX_DATAGRAM_LEN, MonitoringMessage};
+use common::geometry::Hand;
 use common::model::RobotModel;
 use common::robot::RobotConfig;
 use common::wire::{
@@ -33,7 +34,6 @@ use station::app::config::StationConfig;
 use station::model::mirror::EdgeMirror;
 use station::model::pointing::Designation;
 use station::ops::{Perceiver, Request, Sequencer, Verdict};
-use station::perception::Hand;
 
 use super::net::{Due, Net, Requests};
 use super::world::World;

@@ -1,15 +1,11 @@
 //! Reads the edge's flight log: an MCAP file with one protobuf message per record,
-//! in the schema of the edge's `proto/flight_log.proto`.
+//! in the schema of `common/proto/flight_log.proto`.
 
 use std::collections::BTreeSet;
 
+use common::flight_log as proto;
 use mcap::McapError;
 use prost::Message as _;
-
-/// The flight-log messages, generated from the edge's schema file.
-pub mod proto {
-    include!(concat!(env!("OUT_DIR"), "/edge.log.rs"));
-}
 
 pub const CYCLE_TOPIC: &str = "/edge/cycle";
 pub const EVENT_TOPIC: &str = "/edge/event";

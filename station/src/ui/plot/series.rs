@@ -1,13 +1,14 @@
 //! The time series and FSM phases of the paper's Fig. 5 and Fig. 6, taken from the
 //! logged control cycles.
 
-use super::log::proto;
+use common::flight_log as proto;
+use common::wire::EventKind;
 
 /// The FSM state whose interval Fig. 6 shows.
 pub const PICK: &str = "Pick";
 
 /// Event kinds marked on the figures: what stopped or disturbed the controller.
-const MARKED_EVENTS: [&str; 2] = ["safety_trip", "fault"];
+const MARKED_EVENTS: [EventKind; 2] = [EventKind::SafetyTrip, EventKind::Fault];
 
 #[derive(Debug, thiserror::Error)]
 pub enum SeriesError {
@@ -153,10 +154,10 @@ pub fn markers(events: &[proto::Event], cycles: &[proto::Cycle]) -> Vec<Marker> 
     let t0 = cycles.first().map_or(0, |c| c.t_ns);
     events
         .iter()
-        .filter(|e| MARKED_EVENTS.contains(&e.kind.as_str()))
+        .filter(|e| MARKED_EVENTS.contains(&e.kind()))
         .map(|e| Marker {
             t: seconds_since(e.t_ns, t0),
-            label: e.kind.clone(),
+            label: e.kind().word().to_owned(),
         })
         .collect()
 }
@@ -279,15 +280,15 @@ mod tests {
     #[test]
     fn markers_keep_trips_and_faults_only() {
         let cycles = run();
-        let event = |kind: &str, t_ns| proto::Event {
+        let event = |kind: EventKind, t_ns| proto::Event {
             t_ns,
-            kind: kind.to_string(),
+            kind: kind as i32,
             ..Default::default()
         };
         let events = [
-            event("state", 5_003_000_000),
-            event("safety_trip", 5_008_000_000),
-            event("fault", 5_009_500_000),
+            event(EventKind::State, 5_003_000_000),
+            event(EventKind::SafetyTrip, 5_008_000_000),
+            event(EventKind::Fault, 5_009_500_000),
         ];
         let marks = markers(&events, &cycles);
         assert_eq!(marks.len(), 2);
