@@ -1,4 +1,4 @@
-//! The station's Zenoh client against a fake edge in the test: a Zenoh session
+//! The station's Zenoh mirror against a fake edge in the test: a Zenoh session
 //! on a free loopback port that answers the edge's queryables as the wire
 //! contract says and publishes state messages that echo the station's heartbeat.
 
@@ -534,11 +534,11 @@ fn a_gap_in_the_events_is_recovered_from_the_history_in_order() {
     });
     edge.event(&events, 1, true);
     edge.event(&events, 2, true);
-    wait_until("events 1 and 2", || station.client().events.last_seq() == 2);
+    wait_until("events 1 and 2", || station.mirror().events.last_seq() == 2);
     edge.event(&events, 3, false);
     edge.event(&events, 4, false);
     edge.event(&events, 5, true);
-    wait_until("events 3 to 5", || station.client().events.last_seq() == 5);
+    wait_until("events 3 to 5", || station.mirror().events.last_seq() == 5);
 
     let snap = station.snapshot();
     let texts: Vec<&str> = snap.last_events.iter().map(|e| e.text.as_str()).collect();
@@ -553,14 +553,14 @@ fn a_gap_in_the_events_is_recovered_from_the_history_in_order() {
         ]
     );
     {
-        let client = station.client();
-        let tracker = &client.events;
+        let mirror = station.mirror();
+        let tracker = &mirror.events;
         assert_eq!((tracker.recovered, tracker.gaps, tracker.lost), (2, 1, 0));
     }
     assert_eq!(edge.log.lock().unwrap().history_queries.last(), Some(&2));
     // The station's heartbeat came back in the state: a round trip on its clock.
     wait_until("a heartbeat echo", || {
-        station.client().link_figures(0).rtt_p50_ms.is_some()
+        station.mirror().link_figures(0).rtt_p50_ms.is_some()
     });
     station.close().unwrap();
 }

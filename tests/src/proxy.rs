@@ -14,7 +14,7 @@ use anyhow::{Context, Result};
 /// How often blocked threads look at the cut and stop flags.
 const POLL: Duration = Duration::from_millis(20);
 
-struct Shared {
+struct ProxyState {
     cut: AtomicBool,
     stop: AtomicBool,
     /// Both halves of every live connection, to close them at a cut.
@@ -24,7 +24,7 @@ struct Shared {
 
 pub struct TcpProxy {
     port: u16,
-    shared: Arc<Shared>,
+    shared: Arc<ProxyState>,
     acceptor: Option<JoinHandle<()>>,
 }
 
@@ -34,7 +34,7 @@ impl TcpProxy {
         let listener = TcpListener::bind("127.0.0.1:0").context("binding the proxy")?;
         listener.set_nonblocking(true)?;
         let port = listener.local_addr()?.port();
-        let shared = Arc::new(Shared {
+        let shared = Arc::new(ProxyState {
             cut: AtomicBool::new(false),
             stop: AtomicBool::new(false),
             open: Mutex::new(Vec::new()),
@@ -82,7 +82,7 @@ impl Drop for TcpProxy {
     }
 }
 
-fn accept(listener: TcpListener, target: SocketAddr, shared: Arc<Shared>) {
+fn accept(listener: TcpListener, target: SocketAddr, shared: Arc<ProxyState>) {
     while !shared.stop.load(Ordering::SeqCst) {
         match listener.accept() {
             Ok((client, _)) => {
@@ -110,7 +110,7 @@ fn accept(listener: TcpListener, target: SocketAddr, shared: Arc<Shared>) {
 }
 
 /// Copies `from` into `to` on its own thread until either end closes.
-fn pipe(from: &TcpStream, to: &TcpStream, shared: &Arc<Shared>) {
+fn pipe(from: &TcpStream, to: &TcpStream, shared: &Arc<ProxyState>) {
     let (Ok(mut from), Ok(mut to)) = (from.try_clone(), to.try_clone()) else {
         return;
     };

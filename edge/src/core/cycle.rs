@@ -15,6 +15,7 @@ use common::model::{Frame, JointVector, RobotModel, Terms};
 
 use crate::core::config::{EdgeConfig, TargetPolicy};
 use crate::core::controller::selftune::SelfTuner;
+use crate::core::controller::trajectory::PoseSample;
 use crate::core::controller::{self, Gains, Operational};
 use crate::core::events::{Event, EventSink, FsmState, TaskCommand};
 use crate::core::expectancy::{FieldTracker, interaction_expectancy};
@@ -140,6 +141,39 @@ pub enum EdgeError {
     BadHome,
 }
 
+/// Why a running task is held still (its clock frozen, I_m off).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Hold {
+    None,
+    /// The operator paused it; a resume goes on.
+    Operator,
+    /// FRI stopped commanding; it goes on when FRI commands again with the arm
+    /// still at X_d, and ends otherwise.
+    Commanding,
+    /// The link-loss policy holds it until the station link returns (or the
+    /// operator resumes).
+    Link,
+}
+
+impl Hold {
+    fn is_held(self) -> bool {
+        self != Hold::None
+    }
+}
+
+/// What the task asks of one cycle, after the FSM and the self-tuning law.
+struct Plan {
+    desired: PoseSample,
+    hand_command: f64,
+    /// The conditioned F_ext the law differenced.
+    force: Vector6<f64>,
+    /// K_c for the torque: the law's, or Adjust's search compliance.
+    stiffness: Vector6<f64>,
+    i_m: bool,
+    i_f: bool,
+    i_e: bool,
+}
+
 pub struct Cycle {
     cfg: EdgeConfig,
     model: RobotModel,
@@ -154,8 +188,6 @@ pub struct Cycle {
     link: LinkState,
     /// A link change not yet reported (it arrives between steps).
     link_changed: bool,
-    /// The link-loss policy paused the task (not the operator).
-    link_paused: bool,
     pending: [Option<TaskCommand>; 4],
     k_default: Vector6<f64>,
     q_home: JointVector,
@@ -163,9 +195,7 @@ pub struct Cycle {
     qd: JointVector,
     t_prev: Option<u64>,
     task_ns: u64,
-    paused: bool,
-    /// Paused because FRI stopped commanding (not by the operator).
-    suspended: bool,
+    hold: Hold,
     commanding: bool,
     started: bool,
     /// The last cycle's measurement was unusable.
@@ -199,7 +229,6 @@ impl Cycle {
             // no station to lose).
             link: LinkState::Up,
             link_changed: false,
-            link_paused: false,
             pending: [None; 4],
             k_default,
             q_home,
@@ -207,8 +236,7 @@ impl Cycle {
             qd: JointVector::zeros(),
             t_prev: None,
             task_ns: 0,
-            paused: false,
-            suspended: false,
+            hold: Hold::None,
             commanding: false,
             started: false,
             faulted: false,
@@ -325,49 +353,124 @@ impl Cycle {
                 commanding,
             });
         }
-
-        let measured_ok = input.q.iter().chain(self.qd.iter()).all(|v| v.is_finite());
-        let op = if measured_ok {
-            self.model
-                .compute_all(&input.q, &self.qd, Frame::Tcp, &mut self.terms);
-            Operational::new(
-                &self.terms,
-                &self.qd,
-                &input.tau_external,
-                self.cfg.controller.fext_pinv_damping,
-            )
-        } else {
-            None
-        };
-        let Some(op) = op else {
+        let Some(op) = self.measure(input) else {
             self.fault(input, out, commanding, events);
             return;
         };
         self.faulted = false;
         let x_a = self.terms.tcp;
+        self.supervise(commanding, &x_a, dt, t, events);
+        let plan = self.plan(input, &op, &x_a, dt, events);
+        let cmd = controller::torque(
+            &self.terms.jacobian,
+            &op,
+            &input.q,
+            &self.qd,
+            &x_a,
+            &plan.desired,
+            &Gains {
+                stiffness: &plan.stiffness,
+                damping_ratio: self.cfg.controller.damping_ratio,
+                nullspace_stiffness: self.cfg.controller.nullspace.stiffness,
+                nullspace_damping: self.cfg.controller.nullspace.damping,
+                nullspace_max_error: self.cfg.controller.nullspace.max_error,
+                preferred: &self.q_home,
+            },
+        );
+        let tau = if commanding {
+            self.guard(&cmd.tau, input, &op, &x_a, dt, events)
+        } else {
+            self.safety.idle();
+            JointVector::zeros()
+        };
 
+        out.tau_command = tau;
+        out.hand_command = plan.hand_command;
+        out.commanding = commanding;
+        let r = &mut out.record;
+        r.t_ns = t;
+        r.task_ns = self.task_ns;
+        r.q = input.q.into();
+        r.qd = self.qd.into();
+        r.tau_cmd = tau.into();
+        r.tau_ext = input.tau_external.into();
+        r.f_ext = op.f_ext.into();
+        r.f_ext_conditioned = plan.force.into();
+        r.x_d = pose_array(&plan.desired.pose);
+        r.x_a = pose_array(&x_a);
+        r.xd_dot = plan.desired.twist.into();
+        r.k_diag = plan.stiffness.into();
+        r.d_diag = cmd.damping.diagonal().into();
+        r.i_m = plan.i_m;
+        r.i_f = plan.i_f;
+        r.i_e = plan.i_e;
+        r.state = self.fsm.state();
+        r.hand_command = plan.hand_command;
+        r.hand_measured = input.hand_measured;
+        r.commanding = commanding;
+        r.paused = self.hold.is_held();
+        r.safety_hold = self.safety.tripped().is_some();
+    }
+
+    /// The model terms at the measured state and the operational-space quantities
+    /// (F_ext by eq. 10); `None` when the measurement is not usable.
+    fn measure(&mut self, input: &CycleInput) -> Option<Operational> {
+        if !input.q.iter().chain(self.qd.iter()).all(|v| v.is_finite()) {
+            return None;
+        }
+        self.model
+            .compute_all(&input.q, &self.qd, Frame::Tcp, &mut self.terms);
+        Operational::new(
+            &self.terms,
+            &self.qd,
+            &input.tau_external,
+            self.cfg.controller.fext_pinv_damping,
+        )
+    }
+
+    /// Before the task moves: FRI commanding, the task clock, the operator's
+    /// commands and the link-loss policy.
+    fn supervise(
+        &mut self,
+        commanding: bool,
+        x_a: &Isometry3<f64>,
+        dt: f64,
+        t: u64,
+        events: &mut impl EventSink,
+    ) {
         if !self.started {
             self.started = true;
-            self.fsm.track(x_a, self.task_ns);
+            self.fsm.track(*x_a, self.task_ns);
         }
-        self.supervise_commanding(commanding, &x_a, t, events);
-        if commanding && !self.paused {
+        self.supervise_commanding(commanding, x_a, t, events);
+        if commanding && !self.hold.is_held() {
             self.task_ns += (dt * 1e9).round() as u64;
         }
-        self.run_commands(&x_a, t, events);
+        self.run_commands(x_a, t, events);
         self.supervise_link(t, events);
         if !commanding {
-            self.fsm.track(x_a, self.task_ns);
+            self.fsm.track(*x_a, self.task_ns);
         }
+    }
 
+    /// The task's step (X_d, I_m, the hand, stiffness resets), the interaction
+    /// field and I_e (eq. 9), and the self-tuning law (eqs. 4–7).
+    fn plan(
+        &mut self,
+        input: &CycleInput,
+        op: &Operational,
+        x_a: &Isometry3<f64>,
+        dt: f64,
+        events: &mut impl EventSink,
+    ) -> Plan {
         self.tuner.observe(&op.f_ext, dt);
         let force = self.tuner.conditioned_force();
         let filtered = self.tuner.filtered_force();
         let fsm_out = self.fsm.step(
             &FsmInput {
                 task_ns: self.task_ns,
-                robot_ns: t,
-                x_a: &x_a,
+                robot_ns: input.robot_time_ns,
+                x_a,
                 force: &force,
                 filtered: &filtered,
                 hand: input.hand_measured,
@@ -379,14 +482,13 @@ impl Cycle {
         }
         match fsm_out.field {
             FieldOp::Keep => {}
-            FieldOp::Attach => self.field.attach(&x_a),
-            FieldOp::Release => self.field.release(&x_a),
+            FieldOp::Attach => self.field.attach(x_a),
+            FieldOp::Release => self.field.release(x_a),
         }
-        let i_m = fsm_out.interaction && !self.paused;
-        let i_f = self.field.contains_tcp(&x_a);
+        let i_m = fsm_out.interaction && !self.hold.is_held();
+        let i_f = self.field.contains_tcp(x_a);
         let i_e = interaction_expectancy(i_m, i_f);
-        let desired = fsm_out.desired;
-        let error = controller::impedance::pose_error(&desired.pose, &x_a);
+        let error = controller::impedance::pose_error(&fsm_out.desired.pose, x_a);
         let before = *self.tuner.stiffness();
         self.tuner.adapt(&error, dt, i_e);
         if fsm_out.soften_only {
@@ -394,79 +496,50 @@ impl Cycle {
         } else if fsm_out.stiffen_only {
             self.tuner.set_stiffness(before.sup(self.tuner.stiffness()));
         }
+        Plan {
+            desired: fsm_out.desired,
+            hand_command: fsm_out.hand_command,
+            force,
+            stiffness: fsm_out.search_stiffness.unwrap_or(*self.tuner.stiffness()),
+            i_m,
+            i_f,
+            i_e,
+        }
+    }
 
-        let stiffness = fsm_out.search_stiffness.unwrap_or(*self.tuner.stiffness());
-        let cmd = controller::torque(
-            &self.terms.jacobian,
-            &op,
-            &input.q,
-            &self.qd,
-            &x_a,
-            &desired,
-            &Gains {
-                stiffness: &stiffness,
-                damping_ratio: self.cfg.controller.damping_ratio,
-                nullspace_stiffness: self.cfg.controller.nullspace.stiffness,
-                nullspace_damping: self.cfg.controller.nullspace.damping,
-                nullspace_max_error: self.cfg.controller.nullspace.max_error,
-                preferred: &self.q_home,
+    /// The safety layer over the proposed torque; a trip stops the task.
+    fn guard(
+        &mut self,
+        tau: &JointVector,
+        input: &CycleInput,
+        op: &Operational,
+        x_a: &Isometry3<f64>,
+        dt: f64,
+        events: &mut impl EventSink,
+    ) -> JointVector {
+        let t = input.robot_time_ns;
+        let (tau, report) = self.safety.apply(
+            tau,
+            &SafetyInput {
+                q: &input.q,
+                qd: &self.qd,
+                tcp_speed: op.twist.fixed_rows::<3>(0).norm(),
+                f_ext: &op.f_ext,
+                dt,
             },
         );
-
-        let tau = if commanding {
-            let (tau, report) = self.safety.apply(
-                &cmd.tau,
-                &SafetyInput {
-                    q: &input.q,
-                    qd: &self.qd,
-                    tcp_speed: op.twist.fixed_rows::<3>(0).norm(),
-                    f_ext: &op.f_ext,
-                    dt,
-                },
-            );
-            if let Some(cause) = report.limit {
-                events.push(Event::SafetyLimit { t_ns: t, cause });
+        if let Some(cause) = report.limit {
+            events.push(Event::SafetyLimit { t_ns: t, cause });
+        }
+        if let Some(cause) = report.trip {
+            match cause {
+                TripCause::NonFinite(what) => events.push(Event::Fault { t_ns: t, what }),
+                _ => events.push(Event::SafetyTrip { t_ns: t, cause }),
             }
-            if let Some(cause) = report.trip {
-                match cause {
-                    TripCause::NonFinite(what) => events.push(Event::Fault { t_ns: t, what }),
-                    _ => events.push(Event::SafetyTrip { t_ns: t, cause }),
-                }
-                self.fsm
-                    .stop(Outcome::SafetyStop(cause), x_a, self.task_ns, t, events);
-            }
-            tau
-        } else {
-            self.safety.idle();
-            JointVector::zeros()
-        };
-
-        out.tau_command = tau;
-        out.hand_command = fsm_out.hand_command;
-        out.commanding = commanding;
-        let r = &mut out.record;
-        r.t_ns = t;
-        r.task_ns = self.task_ns;
-        r.q = input.q.into();
-        r.qd = self.qd.into();
-        r.tau_cmd = tau.into();
-        r.tau_ext = input.tau_external.into();
-        r.f_ext = op.f_ext.into();
-        r.f_ext_conditioned = force.into();
-        r.x_d = pose_array(&desired.pose);
-        r.x_a = pose_array(&x_a);
-        r.xd_dot = desired.twist.into();
-        r.k_diag = stiffness.into();
-        r.d_diag = cmd.damping.diagonal().into();
-        r.i_m = i_m;
-        r.i_f = i_f;
-        r.i_e = i_e;
-        r.state = self.fsm.state();
-        r.hand_command = fsm_out.hand_command;
-        r.hand_measured = input.hand_measured;
-        r.commanding = commanding;
-        r.paused = self.paused;
-        r.safety_hold = self.safety.tripped().is_some();
+            self.fsm
+                .stop(Outcome::SafetyStop(cause), *x_a, self.task_ns, t, events);
+        }
+        tau
     }
 
     /// Updates dt and q̇ (filtered finite difference); returns dt in s (0 on the
@@ -510,15 +583,13 @@ impl Cycle {
     ) {
         let was = self.commanding;
         self.commanding = commanding;
-        if was && !commanding && self.fsm.is_running() && !self.paused {
-            self.paused = true;
-            self.suspended = true;
+        if was && !commanding && self.fsm.is_running() && !self.hold.is_held() {
+            self.hold = Hold::Commanding;
         }
         if !was && commanding {
             self.safety.idle();
-            if self.suspended {
-                self.suspended = false;
-                self.paused = false;
+            if self.hold == Hold::Commanding {
+                self.hold = Hold::None;
                 let x_d = self.fsm.desired(self.task_ns).pose;
                 let off = (x_d.translation.vector - x_a.translation.vector).norm();
                 if off > self.cfg.fsm.motion.resume_tolerance {
@@ -543,21 +614,20 @@ impl Cycle {
             match cmd {
                 TaskCommand::Start if !running => {
                     self.safety.reset();
-                    self.paused = false;
-                    self.suspended = false;
+                    self.hold = Hold::None;
                     self.tuner.set_stiffness(self.k_default);
                     let target = self.next_target();
                     self.field.set(target.as_ref().map(|t| &t.field));
                     self.fsm.start(target, self.task_ns, t, events);
                 }
-                TaskCommand::Pause if running && !self.paused => self.paused = true,
-                TaskCommand::Resume if running && self.paused && !self.suspended => {
-                    self.paused = false
+                TaskCommand::Pause if running && !self.hold.is_held() => self.hold = Hold::Operator,
+                TaskCommand::Resume
+                    if running && matches!(self.hold, Hold::Operator | Hold::Link) =>
+                {
+                    self.hold = Hold::None
                 }
                 TaskCommand::Abort if running => {
-                    self.paused = false;
-                    self.suspended = false;
-                    self.link_paused = false;
+                    self.hold = Hold::None;
                     let here = self.fsm.desired(self.task_ns).pose;
                     let hold = if self.commanding { here } else { *x_a };
                     self.fsm.abort(hold, self.task_ns, t, events);
@@ -582,7 +652,7 @@ impl Cycle {
         let state = self.fsm.state();
         let approaching = matches!(state, FsmState::Reach | FsmState::Adjust);
         let link = &self.cfg.link;
-        if self.link == LinkState::Lost && self.fsm.is_running() && !self.paused {
+        if self.link == LinkState::Lost && self.fsm.is_running() && !self.hold.is_held() {
             let grasped = matches!(
                 state,
                 FsmState::Grasp
@@ -601,8 +671,7 @@ impl Cycle {
             match policy {
                 OnLoss::Continue => {}
                 OnLoss::Hold => {
-                    self.paused = true;
-                    self.link_paused = true;
+                    self.hold = Hold::Link;
                     events.push(Event::LinkPolicy {
                         t_ns: t,
                         action: LinkAction::Paused,
@@ -618,15 +687,14 @@ impl Cycle {
                 }
             }
         }
-        if self.link != LinkState::Lost && self.link_paused {
-            self.link_paused = false;
-            self.paused = false;
+        if self.link != LinkState::Lost && self.hold == Hold::Link {
+            self.hold = Hold::None;
             events.push(Event::LinkPolicy {
                 t_ns: t,
                 action: LinkAction::Resumed,
             });
         }
-        if approaching && !self.paused {
+        if approaching && !self.hold.is_held() {
             let age_s = self
                 .targets_frame_ns
                 .map_or(f64::INFINITY, |f| t.saturating_sub(f) as f64 * 1e-9);

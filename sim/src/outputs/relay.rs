@@ -121,7 +121,7 @@ pub fn parse_relay(text: &str) -> Result<(SocketAddr, SocketAddr), String> {
 }
 
 #[derive(Debug, Default)]
-struct Shared {
+struct RelayState {
     stop: AtomicBool,
     /// Bytes delivered, either way.
     bytes: AtomicU64,
@@ -140,7 +140,7 @@ pub struct RelayCounters {
 
 pub struct LinkRelay {
     addr: SocketAddr,
-    shared: Arc<Shared>,
+    shared: Arc<RelayState>,
     acceptor: Option<JoinHandle<()>>,
 }
 
@@ -160,7 +160,7 @@ impl LinkRelay {
             .with_context(|| format!("binding the link relay {listen}"))?;
         listener.set_nonblocking(true)?;
         let addr = listener.local_addr()?;
-        let shared = Arc::new(Shared::default());
+        let shared = Arc::new(RelayState::default());
         let events = events.to_vec();
         let s = Arc::clone(&shared);
         let acceptor = std::thread::Builder::new()
@@ -201,7 +201,7 @@ fn accept(
     events: &[LinkEvent],
     seed: u64,
     clock: &RobotClock,
-    shared: &Arc<Shared>,
+    shared: &Arc<RelayState>,
 ) {
     let mut pumps = Vec::new();
     while !shared.stop.load(Ordering::SeqCst) {
@@ -242,7 +242,7 @@ fn pump(
     mut to: TcpStream,
     mut impairment: Impairment,
     clock: RobotClock,
-    shared: &Arc<Shared>,
+    shared: &Arc<RelayState>,
 ) -> Vec<JoinHandle<()>> {
     let queue = Arc::new(Queue::default());
     let reader = {

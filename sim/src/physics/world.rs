@@ -33,6 +33,93 @@ impl Body {
     }
 }
 
+/// One side of a contact pair: the body the force acts on and its shape where it is.
+#[derive(Clone, Copy)]
+struct Side<'a> {
+    body: Body,
+    pose: &'a Pose,
+    shape: &'a dyn Shape,
+}
+
+/// The arm's links and the hand as capsules, with their bounds.
+struct ArmShapes {
+    shapes: [Capsule; DOF + 1],
+    bounds: [Bounds; DOF + 1],
+}
+
+impl ArmShapes {
+    fn new(capsules: &[(Point3<f64>, Point3<f64>, f64); DOF + 1]) -> Self {
+        ArmShapes {
+            shapes: std::array::from_fn(|i| {
+                let (a, b, r) = capsules[i];
+                Capsule::new(to_pvec(&a.coords), to_pvec(&b.coords), r as f32)
+            }),
+            bounds: std::array::from_fn(|i| {
+                let (a, b, r) = capsules[i];
+                Bounds::of_segment(&a, &b, r)
+            }),
+        }
+    }
+
+    /// Capsule `i`; the last one is the hand, on link 7.
+    fn side(&self, i: usize) -> Side<'_> {
+        Side {
+            body: Body::Link((i + 1).min(DOF)),
+            pose: &IDENTITY,
+            shape: &self.shapes[i],
+        }
+    }
+}
+
+/// The sticks' poses, bounds and collision shapes for one substep.
+struct StickShapes {
+    poses: Vec<Isometry3<f64>>,
+    bounds: Vec<Bounds>,
+    geometry: Vec<(StickGeometry, Isometry3<f64>)>,
+}
+
+impl StickShapes {
+    /// Where stick `i`'s collision shape is.
+    fn pose(&self, i: usize) -> Pose {
+        to_pose(&(self.poses[i] * self.geometry[i].1))
+    }
+}
+
+/// The floor z = 0 and the wall x = wall_x.
+struct Site {
+    floor: HalfSpace,
+    wall: HalfSpace,
+    wall_pose: Pose,
+}
+
+impl Site {
+    fn new(wall_x: f64) -> Self {
+        Site {
+            floor: HalfSpace::new(PVec::Z),
+            wall: HalfSpace::new(-PVec::X),
+            wall_pose: to_pose(&Isometry3::translation(wall_x, 0.0, 0.0)),
+        }
+    }
+
+    fn floor(&self) -> Side<'_> {
+        Side {
+            body: Body::Static,
+            pose: &IDENTITY,
+            shape: &self.floor,
+        }
+    }
+
+    fn wall(&self) -> Side<'_> {
+        Side {
+            body: Body::Static,
+            pose: &self.wall_pose,
+            shape: &self.wall,
+        }
+    }
+}
+
+const IDENTITY: Pose = Pose::IDENTITY;
+
 /// Things that happened in a substep, for the run log.
 #[derive(Debug, Clone, PartialEq)]
 pub enum WorldEvent {
@@ -252,168 +339,125 @@ impl World {
         }
     }
 
+    /// Every contact of this substep, in a fixed order (the friction springs
+    /// are keyed by pair, and the sums must not depend on the order they are
+    /// found in): the arm against the site, then each stick against the site,
+    /// the arm and the sticks after it.
     fn collide_all(&mut self, dt: f64) {
-        let capsules = self.arm_capsules();
-        let capsule_shapes: [Capsule; DOF + 1] = std::array::from_fn(|i| {
-            Capsule::new(
-                to_pvec(&capsules[i].0.coords),
-                to_pvec(&capsules[i].1.coords),
-                capsules[i].2 as f32,
-            )
-        });
-        let capsule_bounds: [Bounds; DOF + 1] = std::array::from_fn(|i| {
-            Bounds::of_segment(&capsules[i].0, &capsules[i].1, capsules[i].2)
-        });
-        let capsule_body = |i: usize| Body::Link((i + 1).min(DOF));
-        let identity = Pose::identity();
-        let floor = HalfSpace::new(PVec::Z);
-        let wall = HalfSpace::new(-PVec::X);
-        let wall_pose = to_pose(&Isometry3::translation(self.wall_x, 0.0, 0.0));
+        let arm = ArmShapes::new(&self.arm_capsules());
+        let site = Site::new(self.wall_x);
         let cfg = self.contacts.config().clone();
-        let held = self.grasped();
-
         self.contacts.begin();
-        // Arm and hand against floor and wall.
-        for i in 0..=DOF {
-            let b = &capsule_bounds[i];
-            if b.reaches_plane(&Vector3::z(), 0.0) {
-                self.pair(
-                    Body::Static,
-                    capsule_body(i),
-                    i as u64,
-                    &identity,
-                    &floor,
-                    &identity,
-                    &capsule_shapes[i],
-                    cfg.floor_friction.min(cfg.arm_friction),
-                    dt,
-                );
-            }
-            if b.reaches_plane(&-Vector3::x(), -self.wall_x) {
-                self.pair(
-                    Body::Static,
-                    capsule_body(i),
-                    10 + i as u64,
-                    &wall_pose,
-                    &wall,
-                    &identity,
-                    &capsule_shapes[i],
-                    cfg.wall_friction.min(cfg.arm_friction),
-                    dt,
-                );
-            }
-        }
-        let poses: Vec<Isometry3<f64>> =
-            (0..self.sticks.len()).map(|i| self.stick_pose(i)).collect();
-        // Taken out for the loop so the pairs can update the world's accumulators.
-        let geometry = std::mem::take(&mut self.geometry);
+        self.collide_arm_with_site(&arm, &site, &cfg, dt);
+        // The geometry is taken out for the loop so the pairs can update the
+        // world's accumulators.
+        let sticks = StickShapes {
+            poses: (0..self.sticks.len()).map(|i| self.stick_pose(i)).collect(),
+            bounds: (0..self.sticks.len())
+                .map(|i| Bounds {
+                    centre: Point3::from(self.stick_pose(i).translation.vector),
+                    radius: self.sticks[i].length / 2.0,
+                })
+                .collect(),
+            geometry: std::mem::take(&mut self.geometry),
+        };
         for i in 0..self.sticks.len() {
-            let body = if held == Some(i) {
-                Body::Link(DOF)
-            } else {
-                Body::Stick(i)
-            };
-            let parry_pose = to_pose(&(poses[i] * geometry[i].1));
-            let bounds = Bounds {
-                centre: Point3::from(poses[i].translation.vector),
-                radius: self.sticks[i].length / 2.0,
-            };
-            let mu = self.sticks[i].friction;
-            let shape = geometry[i].0.shape();
-            if bounds.reaches_plane(&Vector3::z(), 0.0) {
-                self.pair(
-                    Body::Static,
-                    body,
-                    0,
-                    &identity,
-                    &floor,
-                    &parry_pose,
-                    shape,
-                    (mu * cfg.floor_friction).sqrt(),
-                    dt,
-                );
-            }
-            if bounds.reaches_plane(&-Vector3::x(), -self.wall_x) {
-                self.pair(
-                    Body::Static,
-                    body,
-                    1,
-                    &wall_pose,
-                    &wall,
-                    &parry_pose,
-                    shape,
-                    (mu * cfg.wall_friction).sqrt(),
-                    dt,
-                );
-            }
-            if held != Some(i) {
-                for c in 0..=DOF {
-                    if capsule_bounds[c].overlaps(&bounds) {
-                        let friction = if c == DOF {
-                            cfg.hand_friction
-                        } else {
-                            cfg.arm_friction
-                        };
-                        self.pair(
-                            capsule_body(c),
-                            body,
-                            20 + c as u64,
-                            &identity,
-                            &capsule_shapes[c],
-                            &parry_pose,
-                            shape,
-                            (mu * friction).sqrt(),
-                            dt,
-                        );
-                    }
-                }
-            }
-            for j in i + 1..self.sticks.len() {
-                let other = Bounds {
-                    centre: Point3::from(poses[j].translation.vector),
-                    radius: self.sticks[j].length / 2.0,
-                };
-                if !other.overlaps(&bounds) {
-                    continue;
-                }
-                let body_j = if held == Some(j) {
-                    Body::Link(DOF)
-                } else {
-                    Body::Stick(j)
-                };
-                let pose_j = to_pose(&(poses[j] * geometry[j].1));
-                let shape_j = geometry[j].0.shape();
-                let mu_j = (mu * self.sticks[j].friction).sqrt();
-                self.pair(
-                    body,
-                    body_j,
-                    40,
-                    &parry_pose,
-                    shape,
-                    &pose_j,
-                    shape_j,
-                    mu_j,
-                    dt,
-                );
-            }
+            self.collide_stick(i, &sticks, &arm, &site, &cfg, dt);
         }
         self.contacts.end();
-        self.geometry = geometry;
+        self.geometry = sticks.geometry;
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn pair(
+    fn collide_arm_with_site(
         &mut self,
-        a: Body,
-        b: Body,
-        salt: u64,
-        pose_a: &Pose,
-        shape_a: &dyn Shape,
-        pose_b: &Pose,
-        shape_b: &dyn Shape,
-        friction: f64,
+        arm: &ArmShapes,
+        site: &Site,
+        cfg: &ContactConfig,
         dt: f64,
     ) {
+        for i in 0..=DOF {
+            let b = &arm.bounds[i];
+            let link = arm.side(i);
+            if b.reaches_plane(&Vector3::z(), 0.0) {
+                let friction = cfg.floor_friction.min(cfg.arm_friction);
+                self.pair(site.floor(), link, i as u64, friction, dt);
+            }
+            if b.reaches_plane(&-Vector3::x(), -self.wall_x) {
+                let friction = cfg.wall_friction.min(cfg.arm_friction);
+                self.pair(site.wall(), link, 10 + i as u64, friction, dt);
+            }
+        }
+    }
+
+    /// Stick `i` against the floor, the wall, the arm (unless the hand holds it)
+    /// and the sticks after it.
+    fn collide_stick(
+        &mut self,
+        i: usize,
+        sticks: &StickShapes,
+        arm: &ArmShapes,
+        site: &Site,
+        cfg: &ContactConfig,
+        dt: f64,
+    ) {
+        let held = self.grasped();
+        let body_of = |k: usize| {
+            if held == Some(k) {
+                Body::Link(DOF)
+            } else {
+                Body::Stick(k)
+            }
+        };
+        let pose = sticks.pose(i);
+        let stick = Side {
+            body: body_of(i),
+            pose: &pose,
+            shape: sticks.geometry[i].0.shape(),
+        };
+        let bounds = sticks.bounds[i];
+        let mu = self.sticks[i].friction;
+        if bounds.reaches_plane(&Vector3::z(), 0.0) {
+            self.pair(site.floor(), stick, 0, (mu * cfg.floor_friction).sqrt(), dt);
+        }
+        if bounds.reaches_plane(&-Vector3::x(), -self.wall_x) {
+            self.pair(site.wall(), stick, 1, (mu * cfg.wall_friction).sqrt(), dt);
+        }
+        if held != Some(i) {
+            for c in 0..=DOF {
+                if arm.bounds[c].overlaps(&bounds) {
+                    let friction = if c == DOF {
+                        cfg.hand_friction
+                    } else {
+                        cfg.arm_friction
+                    };
+                    self.pair(
+                        arm.side(c),
+                        stick,
+                        20 + c as u64,
+                        (mu * friction).sqrt(),
+                        dt,
+                    );
+                }
+            }
+        }
+        for j in i + 1..self.sticks.len() {
+            if !sticks.bounds[j].overlaps(&bounds) {
+                continue;
+            }
+            let pose_j = sticks.pose(j);
+            let other = Side {
+                body: body_of(j),
+                pose: &pose_j,
+                shape: sticks.geometry[j].0.shape(),
+            };
+            let friction = (mu * self.sticks[j].friction).sqrt();
+            self.pair(stick, other, 40, friction, dt);
+        }
+    }
+
+    fn pair(&mut self, a: Side<'_>, b: Side<'_>, salt: u64, friction: f64, dt: f64) {
+        let (a, pose_a, shape_a) = (a.body, a.pose, a.shape);
+        let (b, pose_b, shape_b) = (b.body, b.pose, b.shape);
         let key = (a.id() << 40) | (b.id() << 16) | salt;
         let sticks = &self.sticks;
         let k = self.arm.kinematics();

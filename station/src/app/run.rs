@@ -53,7 +53,7 @@ fn load_config(common: &CommonArgs) -> Result<StationConfig, RunError> {
 /// Waits until the edge is heard (a state) or `deadline`.
 fn wait_for_state(edge: &EdgeLink, deadline: Instant) -> bool {
     while Instant::now() < deadline {
-        if edge.client().state().is_some() {
+        if edge.mirror().state().is_some() {
             return true;
         }
         std::thread::sleep(POLL);
@@ -67,7 +67,7 @@ fn wait_for_edge(edge: &EdgeLink, timeout: Duration) {
     let deadline = Instant::now() + timeout;
     while Instant::now() < deadline {
         let snap = edge.snapshot();
-        if snap.edge_alive || edge.client().state().is_some() {
+        if snap.edge_alive || edge.mirror().state().is_some() {
             return;
         }
         std::thread::sleep(POLL);
@@ -353,14 +353,14 @@ impl Summary {
 }
 
 /// What the operator thread and the sequencer share.
-struct Shared {
+struct Operation {
     edge: EdgeLink,
     sequencer: Mutex<Sequencer>,
     stop: AtomicBool,
     lines: Mutex<Vec<String>>,
 }
 
-impl Shared {
+impl Operation {
     fn stopped(&self) -> bool {
         self.stop.load(Ordering::Relaxed)
     }
@@ -368,9 +368,9 @@ impl Shared {
     /// Sends a task command, showing it pending and then its answer.
     fn command(&self, kind: TaskCommandKind) -> Result<Ack, String> {
         let word = kind.word();
-        self.edge.client().begin_request(word);
+        self.edge.mirror().begin_request(word);
         let answer = self.edge.command(kind).map_err(|e| e.to_string());
-        self.edge.client().finish_request(word, &answer);
+        self.edge.mirror().finish_request(word, &answer);
         answer
     }
 
@@ -383,34 +383,7 @@ impl Shared {
 
 /// `station run`.
 pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> {
-    let cfg = load_config(common)?;
-    let hand = Hand::from(&RobotConfig::load(&cfg.robot)?.tool);
-    let options = Options {
-        supervise: true,
-        record: opts.record.clone(),
-    };
-    let edge = EdgeLink::connect(common, cfg.link, &options)?;
-    let perceiver = Perceiver {
-        config: cfg.perception.clone(),
-        camera: cfg.camera.isometry(),
-        hand,
-        grasp_height: cfg.grasp_height,
-    };
-    let mut sequencer = Sequencer::new(
-        cfg.sequence,
-        perceiver,
-        opts.start != StartMode::Auto,
-        &edge.client(),
-    );
-    if let Some(d) = opts.designation {
-        sequencer.designate(d);
-    }
-    let shared = Arc::new(Shared {
-        edge,
-        sequencer: Mutex::new(sequencer),
-        stop: AtomicBool::new(false),
-        lines: Mutex::new(Vec::new()),
-    });
+    let shared = Arc::new(connect(common, opts)?);
     if opts.start == StartMode::Key && !opts.tui {
         lock(&shared.lines).push(
             "start the task from a station with a terminal, or with --auto-start or --confirm"
@@ -442,112 +415,167 @@ pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> 
             }
         })
     };
-    let started = Instant::now();
-    let timed_out =
-        |shared: &Shared| opts.timeout.is_some_and(|t| started.elapsed() >= t) && !shared.stopped();
-    let mut timed_out_flag = false;
-    let ui = if opts.tui {
-        view::run_tui_while(
-            || {
-                if shared.verdict_outcome().is_some() && opts.once || shared.stopped() {
-                    return None;
-                }
-                if timed_out(&shared) {
-                    timed_out_flag = true;
-                    return None;
-                }
-                shared.edge.client().take_lines();
-                lock(&shared.lines).clear();
-                Some(shared.edge.snapshot())
-            },
-            |action| match action {
-                Action::Start => {
-                    let mut sequencer = lock(&shared.sequencer);
-                    if sequencer.awaiting_go() {
-                        sequencer.go();
-                    } else {
-                        drop(sequencer);
-                        let _ = commands_tx.send(TaskCommandKind::Start);
-                    }
-                }
-                Action::Pause => {
-                    let _ = commands_tx.send(TaskCommandKind::Pause);
-                }
-                Action::Resume => {
-                    let _ = commands_tx.send(TaskCommandKind::Resume);
-                }
-                Action::Abort => {
-                    let _ = commands_tx.send(TaskCommandKind::Abort);
-                }
-                Action::Designate(d) => lock(&shared.sequencer).designate(d),
-                Action::Quit => {}
-            },
-        )
-        .map_err(RunError::Terminal)
+    let ending = if opts.tui {
+        operate_tui(&shared, opts, &commands_tx)
     } else {
-        let interrupted = interrupt_flag();
-        let mut next_line = Instant::now();
-        let mut out = std::io::stdout().lock();
-        loop {
-            let mut lines = shared.edge.client().take_lines();
-            lines.append(&mut lock(&shared.lines));
-            for line in lines {
-                let _ = writeln!(out, "{line}");
-            }
-            if Instant::now() >= next_line {
-                let _ = writeln!(out, "{}", view::plain_line(&shared.edge.snapshot()));
-                next_line += Duration::from_secs(1);
-            }
-            let _ = out.flush();
-            let done = opts.once && shared.verdict_outcome().is_some();
-            if done || shared.stopped() || interrupted.load(Ordering::Relaxed) {
-                break;
-            }
-            if timed_out(&shared) {
-                timed_out_flag = true;
-                let _ = writeln!(
-                    out,
-                    "no outcome within {:.0} s",
-                    started.elapsed().as_secs_f64()
-                );
-                break;
-            }
-            std::thread::sleep(POLL);
-        }
-        Ok(())
+        Ok(operate_plain(&shared, opts))
     };
     shared.stop.store(true, Ordering::Relaxed);
     drop(commands_tx);
     let _ = commander.join();
     let _ = sequencer.join();
-    let summary = {
-        let client = shared.edge.client();
-        let sequencer = lock(&shared.sequencer);
-        let verdict = sequencer.verdict();
-        Summary {
-            outcome: verdict.map(|v| v.outcome().to_owned()),
-            reason: verdict.and_then(|v| match v {
-                crate::ops::Verdict::GaveUp { reason, .. } => Some(reason.clone()),
-                crate::ops::Verdict::Clear { .. } => None,
-            }),
-            removed: sequencer.removed(),
-            attached: sequencer.attached(),
-            timed_out: timed_out_flag,
-            perceptions: sequencer.perceptions,
-            reperceives: sequencer.reperceives_total,
-            state_times_s: client.state_times(),
-            link: client.link_figures(shared.edge.clock().now_ns()),
-            camera: client.camera.clone(),
-        }
-    };
+    let summary = summarise(&shared, matches!(ending, Ok(Ending::TimedOut)));
     if let Some(path) = &opts.summary_json {
         write_json(path, &summary)?;
     }
-    ui?;
+    ending?;
     if let Ok(shared) = Arc::try_unwrap(shared) {
         shared.edge.close()?;
     }
     Ok(summary)
+}
+
+/// How the operator's side of a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Ending {
+    /// The sequence's verdict with `--once`, a stop, Ctrl-C or q.
+    Finished,
+    /// `--timeout` passed first.
+    TimedOut,
+}
+
+/// The session to the edge, supervising, and the sequencer on the config's
+/// perception.
+fn connect(common: &CommonArgs, opts: &RunOptions) -> Result<Operation, RunError> {
+    let cfg = load_config(common)?;
+    let hand = Hand::from(&RobotConfig::load(&cfg.robot)?.tool);
+    let options = Options {
+        supervise: true,
+        record: opts.record.clone(),
+    };
+    let edge = EdgeLink::connect(common, cfg.link, &options)?;
+    let perceiver = Perceiver {
+        config: cfg.perception.clone(),
+        camera: cfg.camera.isometry(),
+        hand,
+        grasp_height: cfg.grasp_height,
+    };
+    let mut sequencer = Sequencer::new(
+        cfg.sequence,
+        perceiver,
+        opts.start != StartMode::Auto,
+        &edge.mirror(),
+    );
+    if let Some(d) = opts.designation {
+        sequencer.designate(d);
+    }
+    Ok(Operation {
+        edge,
+        sequencer: Mutex::new(sequencer),
+        stop: AtomicBool::new(false),
+        lines: Mutex::new(Vec::new()),
+    })
+}
+
+/// The live terminal view until the run ends; keys become commands.
+fn operate_tui(
+    shared: &Operation,
+    opts: &RunOptions,
+    commands: &mpsc::Sender<TaskCommandKind>,
+) -> Result<Ending, RunError> {
+    let started = Instant::now();
+    let mut ending = Ending::Finished;
+    view::run_tui_while(
+        || {
+            if shared.verdict_outcome().is_some() && opts.once || shared.stopped() {
+                return None;
+            }
+            if opts.timeout.is_some_and(|t| started.elapsed() >= t) {
+                ending = Ending::TimedOut;
+                return None;
+            }
+            shared.edge.mirror().take_lines();
+            lock(&shared.lines).clear();
+            Some(shared.edge.snapshot())
+        },
+        |action| {
+            let command = match action {
+                Action::Start => {
+                    let mut sequencer = lock(&shared.sequencer);
+                    if sequencer.awaiting_go() {
+                        sequencer.go();
+                        return;
+                    }
+                    TaskCommandKind::Start
+                }
+                Action::Pause => TaskCommandKind::Pause,
+                Action::Resume => TaskCommandKind::Resume,
+                Action::Abort => TaskCommandKind::Abort,
+                Action::Designate(d) => {
+                    lock(&shared.sequencer).designate(d);
+                    return;
+                }
+                Action::Quit => return,
+            };
+            let _ = commands.send(command);
+        },
+    )
+    .map_err(RunError::Terminal)?;
+    Ok(ending)
+}
+
+/// Log lines and a status line each second on stdout until the run ends.
+fn operate_plain(shared: &Operation, opts: &RunOptions) -> Ending {
+    let started = Instant::now();
+    let interrupted = interrupt_flag();
+    let mut next_line = Instant::now();
+    let mut out = std::io::stdout().lock();
+    loop {
+        let mut lines = shared.edge.mirror().take_lines();
+        lines.append(&mut lock(&shared.lines));
+        for line in lines {
+            let _ = writeln!(out, "{line}");
+        }
+        if Instant::now() >= next_line {
+            let _ = writeln!(out, "{}", view::plain_line(&shared.edge.snapshot()));
+            next_line += Duration::from_secs(1);
+        }
+        let _ = out.flush();
+        let done = opts.once && shared.verdict_outcome().is_some();
+        if done || shared.stopped() || interrupted.load(Ordering::Relaxed) {
+            return Ending::Finished;
+        }
+        if opts.timeout.is_some_and(|t| started.elapsed() >= t) {
+            let _ = writeln!(
+                out,
+                "no outcome within {:.0} s",
+                started.elapsed().as_secs_f64()
+            );
+            return Ending::TimedOut;
+        }
+        std::thread::sleep(POLL);
+    }
+}
+
+fn summarise(shared: &Operation, timed_out: bool) -> Summary {
+    let mirror = shared.edge.mirror();
+    let sequencer = lock(&shared.sequencer);
+    let verdict = sequencer.verdict();
+    Summary {
+        outcome: verdict.map(|v| v.outcome().to_owned()),
+        reason: verdict.and_then(|v| match v {
+            crate::ops::Verdict::GaveUp { reason, .. } => Some(reason.clone()),
+            crate::ops::Verdict::Clear { .. } => None,
+        }),
+        removed: sequencer.removed(),
+        attached: sequencer.attached(),
+        timed_out,
+        perceptions: sequencer.perceptions,
+        reperceives: sequencer.reperceives_total,
+        state_times_s: mirror.state_times(),
+        link: mirror.link_figures(shared.edge.clock().now_ns()),
+        camera: mirror.camera.clone(),
+    }
 }
 
 fn write_json(path: &Path, summary: &Summary) -> Result<(), RunError> {
@@ -570,15 +598,15 @@ fn interrupt_flag() -> Arc<AtomicBool> {
 /// Runs the sequencer against the edge until it has a verdict or the run stops:
 /// its requests go out one at a time, with the session's timeouts and retries,
 /// and the lock on it is never held while one is under way.
-fn sequence(shared: &Shared) {
+fn sequence(shared: &Operation) {
     while !shared.stopped() {
         let now = shared.edge.clock().now_ns();
         let (request, report) = {
-            let client = shared.edge.client();
+            let mirror = shared.edge.mirror();
             let mut sequencer = lock(&shared.sequencer);
-            let request = sequencer.poll(now, &client);
+            let request = sequencer.poll(now, &mirror);
             lock(&shared.lines).extend(sequencer.take_lines());
-            let robot_ns = client.state().map_or(0, |s| s.stamp_ns);
+            let robot_ns = mirror.state().map_or(0, |s| s.stamp_ns);
             (request, sequencer.report(robot_ns))
         };
         // Over is not the end: an operator's designation starts it again.
@@ -593,9 +621,9 @@ fn sequence(shared: &Shared) {
                 lock(&shared.sequencer).on_snapshot(now, answer);
             }
             Some(Request::Targets(set)) => {
-                shared.edge.client().begin_request("targets");
+                shared.edge.mirror().begin_request("targets");
                 let answer = shared.edge.send_targets(&set).map_err(|e| e.to_string());
-                shared.edge.client().finish_request("targets", &answer);
+                shared.edge.mirror().finish_request("targets", &answer);
                 let now = shared.edge.clock().now_ns();
                 lock(&shared.sequencer).on_ack(now, answer);
             }

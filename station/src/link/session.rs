@@ -282,8 +282,8 @@ pub struct Options {
 }
 
 /// What the callbacks share.
-struct Shared {
-    client: Mutex<EdgeMirror>,
+struct CallbackState {
+    mirror: Mutex<EdgeMirror>,
     clock: StationClock,
     record: Option<RecordSink>,
     /// Wakes the history worker.
@@ -292,9 +292,9 @@ struct Shared {
     sequence: Mutex<Option<(SequenceReport, Instant)>>,
 }
 
-impl Shared {
-    fn client(&self) -> MutexGuard<'_, EdgeMirror> {
-        lock(&self.client)
+impl CallbackState {
+    fn mirror(&self) -> MutexGuard<'_, EdgeMirror> {
+        lock(&self.mirror)
     }
 
     fn record_events(&self, applied: &[Applied]) {
@@ -319,7 +319,7 @@ pub struct EdgeLink {
     session: Session,
     robot: RobotId,
     link: LinkConfig,
-    shared: Arc<Shared>,
+    shared: Arc<CallbackState>,
     ids: RequestIds,
     stop: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
@@ -352,8 +352,8 @@ impl EdgeLink {
             .map(|path| spawn_recorder(path, recorder_stats.clone()))
             .transpose()?;
         let (history_tx, history_rx) = mpsc::channel();
-        let shared = Arc::new(Shared {
-            client: Mutex::new(EdgeMirror::new(
+        let shared = Arc::new(CallbackState {
+            mirror: Mutex::new(EdgeMirror::new(
                 &args.robot_id,
                 link.monitor,
                 clock.now_ns(),
@@ -394,9 +394,9 @@ impl EdgeLink {
         self.shared.clock
     }
 
-    /// The client state, briefly: callbacks wait while it is held.
-    pub fn client(&self) -> MutexGuard<'_, EdgeMirror> {
-        self.shared.client()
+    /// The mirror state, briefly: callbacks wait while it is held.
+    pub fn mirror(&self) -> MutexGuard<'_, EdgeMirror> {
+        self.shared.mirror()
     }
 
     /// The view at this moment, with the recorder's progress.
@@ -406,12 +406,12 @@ impl EdgeLink {
         let sequence = lock(&self.shared.sequence)
             .as_ref()
             .map(|(report, _)| snapshot::Sequence::from(report));
-        let mut client = self.client();
-        client.set_recorder(recorder);
-        client.tick(now);
+        let mut mirror = self.mirror();
+        mirror.set_recorder(recorder);
+        mirror.tick(now);
         snapshot::Snapshot {
             sequence,
-            ..client.snapshot(now)
+            ..mirror.snapshot(now)
         }
     }
 
@@ -448,7 +448,7 @@ impl EdgeLink {
             .history(true)
             .callback(move |sample: Sample| {
                 let alive = sample.kind() == SampleKind::Put;
-                shared.client().on_liveliness(alive, shared.clock.now_ns());
+                shared.mirror().on_liveliness(alive, shared.clock.now_ns());
                 if alive {
                     shared.wake_history();
                 }
@@ -459,7 +459,7 @@ impl EdgeLink {
         Ok(())
     }
 
-    /// Queries the edge's event history whenever the client finds it due.
+    /// Queries the edge's event history whenever the mirror finds it due.
     fn spawn_history_worker(&mut self, wake: Receiver<()>) -> Result<(), SessionError> {
         let shared = self.shared.clone();
         let requester = Requester {
@@ -477,15 +477,15 @@ impl EdgeLink {
                         Ok(()) | Err(RecvTimeoutError::Timeout) => {}
                         Err(RecvTimeoutError::Disconnected) => return,
                     }
-                    let Some(after) = shared.client().events.take_history_request() else {
+                    let Some(after) = shared.mirror().events.take_history_request() else {
                         continue;
                     };
                     let selector = format!("{key}?after={after}");
                     let answer =
                         requester.request::<EventHistory>(&selector, None, Priority::DataHigh);
                     let applied = match answer {
-                        Ok(history) => shared.client().on_history(history),
-                        Err(e) => shared.client().on_history_failed(&e.to_string()),
+                        Ok(history) => shared.mirror().on_history(history),
+                        Err(e) => shared.mirror().on_history_failed(&e.to_string()),
                     };
                     shared.record_events(&applied);
                 }
@@ -541,7 +541,7 @@ impl EdgeLink {
                     };
                     // Dropped on congestion by design; the next one follows.
                     let _ = publisher.put(wire::encode(&beat)).wait();
-                    shared.client().tick(now);
+                    shared.mirror().tick(now);
                     next += period;
                     std::thread::sleep(next.saturating_duration_since(Instant::now()));
                 }
@@ -603,7 +603,7 @@ impl EdgeLink {
             Priority::InteractiveHigh,
         )?;
         if ack.accepted {
-            self.client()
+            self.mirror()
                 .on_targets_sent(&set.source, set.frame_stamp_ns);
         }
         Ok(ack)
@@ -629,11 +629,11 @@ impl EdgeLink {
             wire::encode(&request),
             Priority::InteractiveLow,
         )?;
-        let mut client = self.client();
-        client.set_params_version(ack.params_version);
+        let mut mirror = self.mirror();
+        mirror.set_params_version(ack.params_version);
         // A read is a round trip too: `status` measures the link with it.
         if request.set.is_empty() {
-            client.on_round_trip(sent.elapsed().as_secs_f64() * 1e3);
+            mirror.on_round_trip(sent.elapsed().as_secs_f64() * 1e3);
         }
         Ok(ack)
     }
@@ -657,11 +657,11 @@ impl EdgeLink {
         let (bytes, cloud) = match answer {
             Ok(answer) => answer,
             Err(e) => {
-                self.client().camera.on_snapshot_failed(&e.to_string());
+                self.mirror().camera.on_snapshot_failed(&e.to_string());
                 return Err(e);
             }
         };
-        self.client()
+        self.mirror()
             .camera
             .on_cloud(bytes.len(), cloud.source_frame_bytes, cloud.stamp_ns);
         self.record_raw(SNAPSHOT_TOPIC, "ReducedCloud", cloud.stamp_ns, &bytes);
@@ -863,12 +863,12 @@ impl Requester {
     }
 }
 
-fn on_state(shared: &Shared, sample: &Sample) {
+fn on_state(shared: &CallbackState, sample: &Sample) {
     let bytes = sample.payload().to_bytes();
     let now = shared.clock.now_ns();
     let state: EdgeState = match wire::decode(&bytes) {
         Ok(state) => state,
-        Err(e) => return shared.client().on_undecodable("state", &e.to_string()),
+        Err(e) => return shared.mirror().on_undecodable("state", &e.to_string()),
     };
     if let Some(record) = &shared.record {
         record.raw(STATE_TOPIC, "EdgeState", state.stamp_ns, bytes.to_vec());
@@ -877,9 +877,9 @@ fn on_state(shared: &Shared, sample: &Sample) {
         }
     }
     let wake = {
-        let mut client = shared.client();
-        client.on_state(state, now);
-        client.events.history_due()
+        let mut mirror = shared.mirror();
+        mirror.on_state(state, now);
+        mirror.events.history_due()
     };
     if wake {
         shared.wake_history();
@@ -897,16 +897,16 @@ fn tcp_of(state: &EdgeState) -> Option<RecordJob> {
     })
 }
 
-fn on_event(shared: &Shared, sample: &Sample) {
+fn on_event(shared: &CallbackState, sample: &Sample) {
     let bytes = sample.payload().to_bytes();
     let event: EdgeEvent = match wire::decode(&bytes) {
         Ok(event) => event,
-        Err(e) => return shared.client().on_undecodable("event", &e.to_string()),
+        Err(e) => return shared.mirror().on_undecodable("event", &e.to_string()),
     };
     let (applied, wake) = {
-        let mut client = shared.client();
-        let applied = client.on_event(event);
-        (applied, client.events.history_due())
+        let mut mirror = shared.mirror();
+        let applied = mirror.on_event(event);
+        (applied, mirror.events.history_due())
     };
     shared.record_events(&applied);
     if wake {
@@ -914,17 +914,17 @@ fn on_event(shared: &Shared, sample: &Sample) {
     }
 }
 
-fn on_cloud(shared: &Shared, bytes: &[u8], topic: &'static str) {
+fn on_cloud(shared: &CallbackState, bytes: &[u8], topic: &'static str) {
     let cloud: ReducedCloud = match wire::decode(bytes) {
         Ok(cloud) => cloud,
         Err(e) => {
             return shared
-                .client()
+                .mirror()
                 .on_undecodable("camera cloud", &e.to_string());
         }
     };
     shared
-        .client()
+        .mirror()
         .camera
         .on_cloud(bytes.len(), cloud.source_frame_bytes, cloud.stamp_ns);
     if let Some(record) = &shared.record {

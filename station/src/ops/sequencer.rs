@@ -371,7 +371,7 @@ impl Sequencer {
         cfg: SequenceConfig,
         perceiver: Perceiver,
         confirm: bool,
-        client: &EdgeMirror,
+        mirror: &EdgeMirror,
     ) -> Self {
         Sequencer {
             cfg,
@@ -389,8 +389,8 @@ impl Sequencer {
             refusals: 0,
             perceptions: 0,
             reperceives_total: 0,
-            handled_requests: client.reperceive_requests(),
-            handled_end: client.last_task_end().map_or(0, |e| e.seq),
+            handled_requests: mirror.reperceive_requests(),
+            handled_end: mirror.last_task_end().map_or(0, |e| e.seq),
             last_outcome: None,
             attached: false,
             designation: None,
@@ -501,13 +501,13 @@ impl Sequencer {
     }
 
     /// What to send now, if anything; `now_ns` on the shell's clock.
-    pub fn poll(&mut self, now_ns: u64, client: &EdgeMirror) -> Option<Request> {
+    pub fn poll(&mut self, now_ns: u64, mirror: &EdgeMirror) -> Option<Request> {
         if self.pending.is_some() {
             return None;
         }
         match self.phase.clone() {
-            Phase::Perceive { .. } if self.tasks == 0 && self.attach(client) => {
-                self.poll(now_ns, client)
+            Phase::Perceive { .. } if self.tasks == 0 && self.attach(mirror) => {
+                self.poll(now_ns, mirror)
             }
             Phase::Perceive { empty, not_before } if now_ns >= not_before => {
                 let frames = self.frames_for(empty);
@@ -525,18 +525,18 @@ impl Sequencer {
                     unanswered: false,
                     not_before: now_ns,
                 };
-                self.poll(now_ns, client)
+                self.poll(now_ns, mirror)
             }
             Phase::Start { not_before, .. } if now_ns >= not_before => {
                 self.pending = Some(Pending::Start);
                 Some(Request::Command(TaskCommandKind::Start))
             }
             Phase::Watch { since } => {
-                self.watch(now_ns, since, client);
+                self.watch(now_ns, since, mirror);
                 if matches!(self.phase, Phase::Watch { .. }) {
                     None
                 } else {
-                    self.poll(now_ns, client)
+                    self.poll(now_ns, mirror)
                 }
             }
             _ => None,
@@ -546,8 +546,8 @@ impl Sequencer {
     /// Before this station's first task: a task the edge reports running (a
     /// station before this one started it) is watched to its end instead of
     /// perceiving a scene the arm is working in.
-    fn attach(&mut self, client: &EdgeMirror) -> bool {
-        let Some(state) = client.state() else {
+    fn attach(&mut self, mirror: &EdgeMirror) -> bool {
+        let Some(state) = mirror.state() else {
             return false;
         };
         if state.fsm_state == "Idle" || !state.outcome.is_empty() {
@@ -781,8 +781,8 @@ impl Sequencer {
         }
     }
 
-    fn watch(&mut self, now_ns: u64, since: u64, client: &EdgeMirror) {
-        let Some(end) = client.last_task_end() else {
+    fn watch(&mut self, now_ns: u64, since: u64, mirror: &EdgeMirror) {
+        let Some(end) = mirror.last_task_end() else {
             return;
         };
         if end.seq <= self.handled_end || end.stamp_ns < since {
@@ -790,8 +790,8 @@ impl Sequencer {
         }
         self.handled_end = end.seq;
         let outcome = end.outcome.clone();
-        let asked = client.reperceive_requests() > self.handled_requests;
-        self.handled_requests = client.reperceive_requests();
+        let asked = mirror.reperceive_requests() > self.handled_requests;
+        self.handled_requests = mirror.reperceive_requests();
         self.say(format!(
             "task {} ended at t={:.3}s: {outcome}",
             self.tasks,
@@ -850,7 +850,7 @@ mod tests {
 
     const S: u64 = 1_000_000_000;
 
-    fn client() -> EdgeMirror {
+    fn mirror() -> EdgeMirror {
         EdgeMirror::new(
             "r1",
             MonitorConfig {
@@ -864,16 +864,16 @@ mod tests {
         )
     }
 
-    fn sequencer(confirm: bool, client: &EdgeMirror) -> Sequencer {
+    fn sequencer(confirm: bool, mirror: &EdgeMirror) -> Sequencer {
         let cfg = SequenceConfig {
             perceive_attempts: 3,
             max_reperceives: 1,
             ..SequenceConfig::default()
         };
-        sequencer_with(cfg, confirm, client)
+        sequencer_with(cfg, confirm, mirror)
     }
 
-    fn sequencer_with(cfg: SequenceConfig, confirm: bool, client: &EdgeMirror) -> Sequencer {
+    fn sequencer_with(cfg: SequenceConfig, confirm: bool, mirror: &EdgeMirror) -> Sequencer {
         let perceiver = Perceiver {
             config: PerceptionConfig::default(),
             camera: Isometry3::identity(),
@@ -884,7 +884,7 @@ mod tests {
             },
             grasp_height: 0.55,
         };
-        Sequencer::new(cfg, perceiver, confirm, client)
+        Sequencer::new(cfg, perceiver, confirm, mirror)
     }
 
     fn target() -> Target {
@@ -989,7 +989,7 @@ mod tests {
 
     #[test]
     fn a_scene_of_two_sticks_is_cleared_stick_by_stick_until_a_view_holds_none() {
-        let mut c = client();
+        let mut c = mirror();
         let mut s = sequencer(false, &c);
         let started = start_one(&mut s, &c, S, 2);
         c.on_event(event(1, started + 50 * S, EventKind::TaskEnded, "done"));
@@ -1010,7 +1010,7 @@ mod tests {
 
     #[test]
     fn targets_the_edge_keeps_refusing_end_in_a_give_up_not_a_loop() {
-        let c = client();
+        let c = mirror();
         let mut s = sequencer(false, &c);
         let mut t = S;
         let mut views = 0;
@@ -1035,7 +1035,7 @@ mod tests {
     /// One stick removed, then `view_of(t)` for every view after it until the
     /// sequencer's verdict.
     fn after_one_removal(view_of: impl Fn(u64) -> View) -> Verdict {
-        let mut c = client();
+        let mut c = mirror();
         let mut s = sequencer(false, &c);
         let started = start_one(&mut s, &c, S, 1);
         c.on_event(event(1, started + 50 * S, EventKind::TaskEnded, "done"));
@@ -1097,7 +1097,7 @@ mod tests {
 
     #[test]
     fn the_report_follows_the_sequence_and_says_why_it_gave_up() {
-        let mut c = client();
+        let mut c = mirror();
         let mut s = sequencer(false, &c);
         let phase = |s: &Sequencer| s.report(0).phase();
         assert_eq!(phase(&s), SequencePhase::Looking);
@@ -1128,7 +1128,7 @@ mod tests {
 
     #[test]
     fn the_report_keeps_only_the_newest_steps() {
-        let c = client();
+        let c = mirror();
         let mut s = sequencer_with(
             SequenceConfig {
                 perceive_attempts: 40,
@@ -1153,7 +1153,7 @@ mod tests {
 
     #[test]
     fn a_designation_after_a_give_up_looks_again_at_the_point() {
-        let c = client();
+        let c = mirror();
         let mut s = sequencer(false, &c);
         let mut t = S;
         while s.verdict().is_none() {
@@ -1182,7 +1182,7 @@ mod tests {
 
     #[test]
     fn a_station_that_finds_a_task_running_supervises_it_to_its_end() {
-        let mut c = client();
+        let mut c = mirror();
         let mut s = sequencer(false, &c);
         let running = common::wire::EdgeState {
             stamp_ns: 40 * S,
@@ -1210,7 +1210,7 @@ mod tests {
 
     #[test]
     fn a_designation_sends_a_target_where_the_view_saw_none_and_ends_with_the_task() {
-        let mut c = client();
+        let mut c = mirror();
         let mut s = sequencer(false, &c);
         s.designate(Designation::new([0.75, 0.1, 0.55], 0.06).unwrap());
         assert_eq!(s.poll(S, &c), Some(Request::Snapshot { frames: 1 }));
@@ -1243,7 +1243,7 @@ mod tests {
 
     #[test]
     fn a_view_waits_out_the_retry_after_one_that_gave_nothing() {
-        let c = client();
+        let c = mirror();
         let mut s = sequencer(false, &c);
         assert_eq!(s.poll(0, &c), Some(Request::Snapshot { frames: 1 }));
         s.on_view(0, Err("camera snapshot: no camera frame yet".into()));
@@ -1269,7 +1269,7 @@ mod tests {
 
     #[test]
     fn a_running_task_after_an_unanswered_start_is_ours_and_otherwise_a_refusal() {
-        let c = client();
+        let c = mirror();
         let mut s = sequencer(false, &c);
         assert_eq!(s.poll(0, &c), Some(Request::Snapshot { frames: 1 }));
         s.on_view(0, Ok(view(1, 0)));
@@ -1297,7 +1297,7 @@ mod tests {
 
     #[test]
     fn a_task_that_asked_for_new_targets_is_retried_a_bounded_number_of_times() {
-        let mut c = client();
+        let mut c = mirror();
         let mut s = sequencer(false, &c);
         let started = start_one(&mut s, &c, S, 1);
         c.on_event(event(1, started + S, EventKind::Reperceive, ""));
@@ -1328,7 +1328,7 @@ mod tests {
 
     #[test]
     fn a_failure_without_a_request_for_targets_ends_the_sequence() {
-        let mut c = client();
+        let mut c = mirror();
         let mut s = sequencer(false, &c);
         let started = start_one(&mut s, &c, S, 1);
         c.on_event(event(1, started - 1, EventKind::TaskEnded, "done"));
@@ -1345,7 +1345,7 @@ mod tests {
 
     #[test]
     fn with_confirmation_the_start_waits_for_the_operator() {
-        let c = client();
+        let c = mirror();
         let mut s = sequencer(true, &c);
         s.poll(0, &c);
         s.on_view(0, Ok(view(1, 0)));
@@ -1362,7 +1362,7 @@ mod tests {
 
     #[test]
     fn a_view_that_gave_nothing_is_fused_from_more_frames_and_says_why() {
-        let mut c = client();
+        let mut c = mirror();
         let cfg = SequenceConfig {
             perceive_attempts: 5,
             ..SequenceConfig::default()

@@ -1,7 +1,7 @@
 //! One trial in one thread, lockstep: the simulator plays the controller, hand
 //! and camera; every FRI datagram goes through the FRI codec to the edge's own
-//! FRI client (controller, FSM, safety, flight log), the edge's link service
-//! admits what the station sends, and the station's client and sequencer
+//! FRI mirror (controller, FSM, safety, flight log), the edge's link service
+//! admits what the station sends, and the station's mirror and sequencer
 //! perceive, send targets, start and re-perceive, over an in-process link that
 //! the trial's link event impairs. Nothing of the task is written twice: these
 //! are the deployed binaries' libraries, with the sockets taken out.
@@ -208,7 +208,7 @@ struct Cell<'a> {
     edge: Lockstep,
     service: LinkService,
     camera: CameraLink,
-    client: EdgeMirror,
+    mirror: EdgeMirror,
     sequencer: Sequencer,
     net: Net,
     requests: Requests<Query>,
@@ -298,15 +298,15 @@ pub fn run(
     })?;
     let mut service = LinkService::new(&link, params, None, 0);
     service.station_liveliness(true);
-    let mut client = EdgeMirror::new("eval", setup.station.link.monitor, 0);
-    client.on_liveliness(true, 0);
+    let mut mirror = EdgeMirror::new("eval", setup.station.link.monitor, 0);
+    mirror.on_liveliness(true, 0);
     let perceiver = Perceiver {
         config: setup.station.perception.clone(),
         camera: setup.station.camera.isometry(),
         hand: Hand::from(&setup.robot.tool),
         grasp_height: world.grasp_height,
     };
-    let mut sequencer = Sequencer::new(setup.station.sequence, perceiver, false, &client);
+    let mut sequencer = Sequencer::new(setup.station.sequence, perceiver, false, &mirror);
     if let Some(p) = world.pointed {
         sequencer.designate(Designation::new(p.point, p.radius_m)?);
     }
@@ -319,7 +319,7 @@ pub fn run(
         edge,
         service,
         camera: CameraLink::new(&link.camera)?,
-        client,
+        mirror,
         sequencer,
         net: Net::new(world.scenario.seed),
         requests: Requests::new(l.request_timeout_s, l.retries),
@@ -437,8 +437,8 @@ impl Cell<'_> {
                 && self.net.passes(now)
             {
                 match wire::decode::<EdgeState>(&bytes) {
-                    Ok(state) => self.client.on_state(state, now),
-                    Err(e) => self.client.on_undecodable("state", &e.to_string()),
+                    Ok(state) => self.mirror.on_state(state, now),
+                    Err(e) => self.mirror.on_undecodable("state", &e.to_string()),
                 }
             }
         }
@@ -446,9 +446,9 @@ impl Cell<'_> {
             if self.net.passes(now) {
                 match wire::decode::<EdgeEvent>(&bytes) {
                     Ok(event) => {
-                        self.client.on_event(event);
+                        self.mirror.on_event(event);
                     }
-                    Err(e) => self.client.on_undecodable("event", &e.to_string()),
+                    Err(e) => self.mirror.on_undecodable("event", &e.to_string()),
                 }
             }
         }
@@ -464,17 +464,17 @@ impl Cell<'_> {
                 self.service.heartbeat(&beat, now);
             }
         }
-        self.client.tick(now);
-        if let Some(after) = self.client.events.take_history_request() {
+        self.mirror.tick(now);
+        if let Some(after) = self.mirror.events.take_history_request() {
             let q = self.requests.start(Query::History(after), now);
             self.send(q, now);
         }
-        if let Some(request) = self.sequencer.poll(now, &self.client) {
+        if let Some(request) = self.sequencer.poll(now, &self.mirror) {
             let query = match request {
                 Request::Snapshot { frames } => Query::Snapshot(frames),
                 Request::Command(kind) => {
                     let id = self.request_id();
-                    self.client.begin_request(kind.word());
+                    self.mirror.begin_request(kind.word());
                     Query::Command(wire::encode(&CommandRequest {
                         schema_version: CommandRequest::SCHEMA_VERSION,
                         request_id: id,
@@ -574,7 +574,7 @@ impl Cell<'_> {
             Query::Snapshot(_) => {
                 let cloud = answer.and_then(|bytes| {
                     let cloud: ReducedCloud = wire::decode(&bytes).map_err(|e| e.to_string())?;
-                    self.client.camera.on_cloud(
+                    self.mirror.camera.on_cloud(
                         bytes.len(),
                         cloud.source_frame_bytes,
                         cloud.stamp_ns,
@@ -582,7 +582,7 @@ impl Cell<'_> {
                     Ok(cloud)
                 });
                 if let Err(e) = &cloud {
-                    self.client.camera.on_snapshot_failed(e);
+                    self.mirror.camera.on_snapshot_failed(e);
                 }
                 self.sequencer.on_snapshot(now, cloud);
             }
@@ -592,13 +592,13 @@ impl Cell<'_> {
                     .and_then(|r| common::wire::TaskCommandKind::try_from(r.command).ok())
                     .map_or("command", |k| k.word());
                 let ack = answer.and_then(|b| wire::decode::<Ack>(&b).map_err(|e| e.to_string()));
-                self.client.finish_request(word, &ack);
+                self.mirror.finish_request(word, &ack);
                 self.sequencer.on_ack(now, ack);
             }
             Query::Targets(_, source, stamp) => {
                 let ack = answer.and_then(|b| wire::decode::<Ack>(&b).map_err(|e| e.to_string()));
                 if ack.as_ref().is_ok_and(|a| a.accepted) {
-                    self.client.on_targets_sent(&source, stamp);
+                    self.mirror.on_targets_sent(&source, stamp);
                 }
                 self.sequencer.on_ack(now, ack);
             }
@@ -607,10 +607,10 @@ impl Cell<'_> {
                     .and_then(|b| wire::decode::<EventHistory>(&b).map_err(|e| e.to_string()))
                 {
                     Ok(history) => {
-                        self.client.on_history(history);
+                        self.mirror.on_history(history);
                     }
                     Err(e) => {
-                        self.client.on_history_failed(&e);
+                        self.mirror.on_history_failed(&e);
                     }
                 }
             }
