@@ -160,7 +160,8 @@ Examples:
   station run --auto-start --once --record run.mcap --summary-json summary.json
   station run --confirm > log.txt                     # Enter on stdin starts the task
   station run --auto-start --once --timeout-s 300 --connect tcp/10.0.0.2:7447
-  station run --auto-start --near 0.75,0.05,0.55 --radius 0.06   # the operator points at the stick")]
+  station run --auto-start --near 0.75,0.05,0.55 --radius 0.06   # the operator points at the stick
+  station run --foxglove                              # open ws://127.0.0.1:8765 in Foxglove, layout config/foxglove/station.json")]
 struct RunArgs {
     #[command(flatten)]
     common: CommonArgs,
@@ -192,6 +193,11 @@ struct RunArgs {
     /// The first stick is where the operator points (see `station target`).
     #[command(flatten)]
     near: NearArgs,
+
+    /// Serve a live Foxglove WebSocket view here (port 0: any free port; the
+    /// station prints the one it took).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = station::ui::live::DEFAULT_ADDR)]
+    foxglove: Option<std::net::SocketAddr>,
 }
 
 /// Finds stick-like debris in front of a wall in one depth cloud and prints the
@@ -342,6 +348,7 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
             .transpose()?,
         tui: view::is_terminal(),
         designation: args.near.designation()?,
+        foxglove: args.foxglove,
     };
     let summary = live::run(&args.common, &opts).context("station run failed")?;
     if summary.timed_out {

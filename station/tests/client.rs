@@ -522,7 +522,7 @@ fn a_gap_in_the_events_is_recovered_from_the_history_in_order() {
         .unwrap();
     let options = Options {
         supervise: true,
-        record: None,
+        ..Options::default()
     };
     let station = EdgeLink::connect(&edge.station_args(), link_config(2.0), &options).unwrap();
     // Connected: the station has asked for what it missed, and hears events.

@@ -9,11 +9,11 @@ use std::path::PathBuf;
 
 use common::geometry::{GraspFrame, InteractionField, Target, TargetSet};
 use common::wire;
+use foxglove::messages as foxglove;
 use mcap::read::Options;
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use prost::Message;
-use station::link::record::proto::foxglove;
-use station::link::record::proto::google::protobuf::FileDescriptorSet;
+use prost_types::FileDescriptorSet;
 use station::link::record::{
     CLOUD_TOPIC, FLUSH_INTERVAL, RecordError, StationRecorder, TARGETS_TOPIC, TF_TOPIC,
 };
@@ -149,8 +149,8 @@ fn fv(v: &foxglove::Vector3) -> Vector3<f64> {
 }
 
 /// Foxglove's Timestamp in ns.
-fn ns(t: &station::link::record::proto::google::protobuf::Timestamp) -> u64 {
-    t.seconds as u64 * 1_000_000_000 + t.nanos as u64
+fn ns(t: &foxglove::Timestamp) -> u64 {
+    t.total_nanos()
 }
 
 /// The raw messages of a recording: (topic, message, log, publish, bytes).

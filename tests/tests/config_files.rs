@@ -51,6 +51,7 @@ fn check(path: &Path, relative: &str) -> Result<&'static str, String> {
             Ok("urdf")
         }
         r if r.starts_with("zenoh/") && r.ends_with(".json5") => zenoh_config(path),
+        r if r.starts_with("foxglove/") && r.ends_with(".json") => foxglove_layout(path),
         "zenoh/usrpwd-dictionary.txt" => usrpwd_dictionary(path),
         "zenoh/make-test-certs.sh" => {
             // Run by common's link_security tests.
@@ -96,6 +97,40 @@ fn zenoh_config(path: &Path) -> Result<&'static str, String> {
     Ok("zenoh")
 }
 
+/// A Foxglove layout: JSON with panels and a layout tree, and every topic its
+/// panels name is one the live view (`station run --foxglove`) publishes.
+fn foxglove_layout(path: &Path) -> Result<&'static str, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
+    let layout: serde_json::Value = serde_json::from_str(&text).map_err(|e| e.to_string())?;
+    let panels = layout["configById"].as_object().ok_or("no configById")?;
+    if layout.get("layout").is_none() {
+        return Err("no layout tree".into());
+    }
+    let mut named = Vec::new();
+    for (id, panel) in panels {
+        if let Some(topics) = panel["topics"].as_object() {
+            named.extend(topics.keys().cloned());
+        }
+        for key in ["topicToRender", "topicPath", "jointStatesTopic"] {
+            named.extend(panel[key].as_str().map(str::to_owned));
+        }
+        for p in panel["paths"].as_array().into_iter().flatten() {
+            let value = p["value"]
+                .as_str()
+                .ok_or(format!("{id}: a path without value"))?;
+            named.push(value.split('.').next().unwrap_or(value).to_owned());
+        }
+    }
+    match named
+        .iter()
+        .find(|t| !station::ui::live::TOPICS.contains(&t.as_str()))
+    {
+        Some(t) => Err(format!("the live view publishes no {t}")),
+        None if named.is_empty() => Err("no panel names a topic".into()),
+        None => Ok("foxglove"),
+    }
+}
+
 /// Zenoh's user/password dictionary: one `user:password` a line, neither empty.
 fn usrpwd_dictionary(path: &Path) -> Result<&'static str, String> {
     let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
@@ -134,6 +169,7 @@ fn every_file_in_config_is_valid_for_its_component() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     for kind in [
         "edge", "sim", "station", "eval", "scenario", "robot", "urdf", "zenoh", "usrpwd", "script",
+        "foxglove",
     ] {
         assert!(kinds.contains(&kind), "no {kind} file in config/");
     }

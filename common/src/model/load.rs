@@ -130,6 +130,22 @@ impl RobotModel {
         Chain::new(&robot, flange_link)?.into_model(&robot, flange_link, gravity)
     }
 
+    /// The URDF's names of the chain [`RobotModel::link_poses`] walks: the root
+    /// link and the link each revolute joint moves, then the joints, in order.
+    pub fn chain_names(
+        urdf: &str,
+        flange_link: &str,
+    ) -> Result<(Vec<String>, Vec<String>), ModelError> {
+        let robot =
+            urdf_rs::read_from_string(urdf).map_err(|e| ModelError::Parse(e.to_string()))?;
+        let chain = Chain::new(&robot, flange_link)?;
+        let joints = chain.revolute_path.iter().map(|&j| &robot.joints[j]);
+        let links = std::iter::once(robot.links[chain.root].name.clone())
+            .chain(joints.clone().map(|j| j.child.link.clone()))
+            .collect();
+        Ok((links, joints.map(|j| j.name.clone()).collect()))
+    }
+
     /// The configured arm: URDF from `cfg.urdf`, the tool's inertia welded to the
     /// flange, the TCP at the tool's palm frame.
     pub fn from_config(cfg: &RobotConfig) -> Result<Self, ModelError> {

@@ -463,3 +463,11 @@ fn unusable_urdfs_are_rejected_with_a_reason() {
         matches!(load_error(&second_root, "lbr_link_ee"), ModelError::Roots(r) if r.len() == 2)
     );
 }
+
+#[test]
+fn the_chain_is_named_as_the_urdf_names_it() {
+    let (links, joints) = RobotModel::chain_names(IIWA_URDF, "lbr_link_ee").unwrap();
+    let expected_links: Vec<String> = (0..=7).map(|i| format!("lbr_link_{i}")).collect();
+    let expected_joints: Vec<String> = (1..=7).map(|i| format!("lbr_A{i}")).collect();
+    assert_eq!((links, joints), (expected_links, expected_joints));
+}

@@ -3,6 +3,7 @@
 
 use std::collections::BTreeMap;
 use std::io::{BufRead as _, Write as _};
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -11,16 +12,18 @@ use std::time::{Duration, Instant};
 
 use common::cli::CommonArgs;
 use common::config::ConfigError;
+use common::model::{ModelError, RobotModel};
 use common::robot::RobotConfig;
 use common::wire::{Ack, ParamInfo, ParamValue, TaskCommandKind};
 use serde::Serialize;
 
 use crate::app::config::StationConfig;
-use crate::link::session::{EdgeLink, Options, RequestError, SessionError, lock};
+use crate::link::session::{EdgeLink, Options, RequestError, SessionError, Watcher, lock};
 use crate::model::mirror::{CameraFigures, LinkFigures};
 use crate::model::pointing::Designation;
 use crate::model::snapshot::{self, Snapshot};
 use crate::ops::{Perceiver, Request, Sequencer};
+use crate::ui::live::{LiveError, LiveView, Robot};
 use crate::ui::view::{self, Action};
 use common::geometry::Hand;
 
@@ -44,6 +47,15 @@ pub enum RunError {
     },
     #[error("the live view: {0}")]
     Terminal(std::io::Error),
+    #[error("reading {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error(transparent)]
+    Live(#[from] LiveError),
 }
 
 fn load_config(common: &CommonArgs) -> Result<StationConfig, RunError> {
@@ -319,6 +331,8 @@ pub struct RunOptions {
     pub tui: bool,
     /// The operator's pointing for the first stick.
     pub designation: Option<Designation>,
+    /// Serve the live Foxglove view here.
+    pub foxglove: Option<SocketAddr>,
 }
 
 /// What `station run --summary-json` writes.
@@ -355,6 +369,8 @@ impl Summary {
 /// What the operator thread and the sequencer share.
 struct Operation {
     edge: EdgeLink,
+    /// Served for as long as the run lasts.
+    _live: Option<Arc<LiveView>>,
     sequencer: Mutex<Sequencer>,
     stop: AtomicBool,
     lines: Mutex<Vec<String>>,
@@ -448,10 +464,16 @@ enum Ending {
 /// perception.
 fn connect(common: &CommonArgs, opts: &RunOptions) -> Result<Operation, RunError> {
     let cfg = load_config(common)?;
-    let hand = Hand::from(&RobotConfig::load(&cfg.robot)?.tool);
+    let robot = RobotConfig::load(&cfg.robot)?;
+    let hand = Hand::from(&robot.tool);
+    let live = opts
+        .foxglove
+        .map(|addr| start_live_view(addr, &robot))
+        .transpose()?;
     let options = Options {
         supervise: true,
         record: opts.record.clone(),
+        watcher: live.clone().map(|view| view as Arc<dyn Watcher>),
     };
     let edge = EdgeLink::connect(common, cfg.link, &options)?;
     let perceiver = Perceiver {
@@ -471,10 +493,35 @@ fn connect(common: &CommonArgs, opts: &RunOptions) -> Result<Operation, RunError
     }
     Ok(Operation {
         edge,
+        _live: live,
         sequencer: Mutex::new(sequencer),
         stop: AtomicBool::new(false),
         lines: Mutex::new(Vec::new()),
     })
+}
+
+/// Serves the live Foxglove view of `robot` at `addr` and says where.
+fn start_live_view(addr: SocketAddr, robot: &RobotConfig) -> Result<Arc<LiveView>, RunError> {
+    let urdf = std::fs::read_to_string(&robot.urdf).map_err(|source| RunError::Read {
+        path: robot.urdf.clone(),
+        source,
+    })?;
+    let (links, joints) = RobotModel::chain_names(&urdf, &robot.flange_link)?;
+    let view = LiveView::start(
+        addr,
+        Robot {
+            model: RobotModel::from_config(robot)?,
+            urdf,
+            links,
+            joints,
+        },
+    )?;
+    println!(
+        "station: Foxglove live view on ws://{}:{}",
+        addr.ip(),
+        view.port()
+    );
+    Ok(Arc::new(view))
 }
 
 /// The live terminal view until the run ends; keys become commands.

@@ -6,7 +6,8 @@
 //!   their fields directly.
 //! - The camera cloud, the targets and the TCP pose are also written in
 //!   Foxglove's well-known schemas (`foxglove.PointCloud`, `foxglove.SceneUpdate`,
-//!   `foxglove.FrameTransform`, from `proto/foxglove/`), which its 3D panel draws.
+//!   `foxglove.FrameTransform`, with the schemas of Foxglove's SDK), which its 3D
+//!   panel draws.
 //!
 //! A message's log time is when the station received (or published) it, on the
 //! station's clock; its publish time is the robot time it carries.
@@ -19,36 +20,22 @@
 //! complete chunk.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::f64::consts::FRAC_PI_2;
 use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use common::geometry::{Target, TargetSet};
+use common::geometry::TargetSet;
 use mcap::records::MessageHeader;
 use mcap::{Compression, McapError, WriteOptions};
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::UnitQuaternion;
 use prost::Message;
 
-use proto::foxglove;
-use proto::google::protobuf::{FileDescriptorSet, Timestamp};
+use foxglove::Encode;
+use foxglove::messages::{FrameTransform, PointCloud, SceneUpdate};
+use prost_types::FileDescriptorSet;
 
-/// Foxglove's well-known schemas and the protobuf descriptor types, generated
-/// from `proto/`.
-pub mod proto {
-    pub mod foxglove {
-        include!(concat!(env!("OUT_DIR"), "/foxglove.rs"));
-    }
-    pub mod google {
-        pub mod protobuf {
-            include!(concat!(env!("OUT_DIR"), "/google.protobuf.rs"));
-        }
-    }
-}
-
-/// The encoded FileDescriptorSet of the Foxglove schemas the recorder writes.
-pub const FOXGLOVE_DESCRIPTORS: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/foxglove.fds"));
+use crate::model::scene::{self, BASE_FRAME, TCP_FRAME};
 
 /// Longest span of messages that sits in an unfinished chunk.
 pub const FLUSH_INTERVAL: Duration = Duration::from_millis(500);
@@ -63,29 +50,6 @@ pub const WIRE_PACKAGE: &str = "debris.wire";
 pub const CLOUD_TOPIC: &str = "/camera/points";
 pub const TARGETS_TOPIC: &str = "/targets/scene";
 pub const TF_TOPIC: &str = "/tf";
-/// The robot base frame: the root of the 3D scene.
-pub const BASE_FRAME: &str = "base";
-pub const TCP_FRAME: &str = "tcp";
-
-const POINT_CLOUD_SCHEMA: &str = "foxglove.PointCloud";
-const SCENE_UPDATE_SCHEMA: &str = "foxglove.SceneUpdate";
-const FRAME_TRANSFORM_SCHEMA: &str = "foxglove.FrameTransform";
-
-/// Grasp-frame arrows, m.
-const ARROW_SHAFT_LENGTH: f64 = 0.08;
-const ARROW_SHAFT_DIAMETER: f64 = 0.006;
-const ARROW_HEAD_LENGTH: f64 = 0.02;
-const ARROW_HEAD_DIAMETER: f64 = 0.014;
-/// Past the tip of the x arrow, so the label does not hide the frame.
-const LABEL_OFFSET_M: f64 = 0.12;
-/// Screen pixels.
-const LABEL_FONT_SIZE: f64 = 14.0;
-const RED: [f64; 4] = [0.9, 0.1, 0.1, 1.0];
-const GREEN: [f64; 4] = [0.1, 0.8, 0.1, 1.0];
-const BLUE: [f64; 4] = [0.1, 0.3, 0.95, 1.0];
-const WHITE: [f64; 4] = [1.0, 1.0, 1.0, 1.0];
-/// Translucent, so the stick and the cloud stay visible inside the field.
-const FIELD_COLOR: [f64; 4] = [1.0, 0.6, 0.1, 0.25];
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
@@ -147,18 +111,20 @@ impl<W: Write + Seek> StationRecorder<W> {
             .library(concat!("station ", env!("CARGO_PKG_VERSION")))
             .create(sink)?;
         let mut channels = BTreeMap::new();
+        // Foxglove's own schemas, as its SDK describes them.
         for (topic, schema) in [
-            (CLOUD_TOPIC, POINT_CLOUD_SCHEMA),
-            (TARGETS_TOPIC, SCENE_UPDATE_SCHEMA),
-            (TF_TOPIC, FRAME_TRANSFORM_SCHEMA),
+            (CLOUD_TOPIC, PointCloud::get_schema()),
+            (TARGETS_TOPIC, SceneUpdate::get_schema()),
+            (TF_TOPIC, FrameTransform::get_schema()),
         ] {
-            let schema_id = writer.add_schema(schema, "protobuf", FOXGLOVE_DESCRIPTORS)?;
+            let schema = schema.expect("Foxglove's messages carry their schema");
+            let schema_id = writer.add_schema(&schema.name, &schema.encoding, &schema.data)?;
             let id = writer.add_channel(schema_id, topic, "protobuf", &BTreeMap::new())?;
             channels.insert(
                 topic.to_string(),
                 Channel {
                     id,
-                    schema: schema.to_string(),
+                    schema: schema.name,
                 },
             );
         }
@@ -194,7 +160,7 @@ impl<W: Write + Seek> StationRecorder<W> {
         stamp_ns: u64,
         points_base_m: &[[f32; 3]],
     ) -> Result<(), RecordError> {
-        let message = point_cloud(stamp_ns, points_base_m);
+        let message = scene::point_cloud(stamp_ns, points_base_m);
         self.write_foxglove(CLOUD_TOPIC, stamp_ns, &message)
     }
 
@@ -205,7 +171,7 @@ impl<W: Write + Seek> StationRecorder<W> {
         stamp_ns: u64,
         targets: &TargetSet,
     ) -> Result<(), RecordError> {
-        let message = scene_update(stamp_ns, targets);
+        let message = scene::targets(stamp_ns, targets);
         self.write_foxglove(TARGETS_TOPIC, stamp_ns, &message)
     }
 
@@ -217,13 +183,7 @@ impl<W: Write + Seek> StationRecorder<W> {
         position_m: [f64; 3],
         orientation: &UnitQuaternion<f64>,
     ) -> Result<(), RecordError> {
-        let message = foxglove::FrameTransform {
-            timestamp: Some(timestamp(stamp_ns)),
-            parent_frame_id: BASE_FRAME.to_string(),
-            child_frame_id: TCP_FRAME.to_string(),
-            translation: Some(vector3(position_m)),
-            rotation: Some(quaternion(orientation)),
-        };
+        let message = scene::transform(stamp_ns, BASE_FRAME, TCP_FRAME, position_m, orientation);
         self.write_foxglove(TF_TOPIC, stamp_ns, &message)
     }
 
@@ -359,155 +319,4 @@ fn station_now_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
-}
-
-fn timestamp(ns: u64) -> Timestamp {
-    Timestamp {
-        seconds: (ns / 1_000_000_000) as i64,
-        nanos: (ns % 1_000_000_000) as i32,
-    }
-}
-
-fn vector3(v: [f64; 3]) -> foxglove::Vector3 {
-    foxglove::Vector3 {
-        x: v[0],
-        y: v[1],
-        z: v[2],
-    }
-}
-
-fn quaternion(q: &UnitQuaternion<f64>) -> foxglove::Quaternion {
-    foxglove::Quaternion {
-        x: q.i,
-        y: q.j,
-        z: q.k,
-        w: q.w,
-    }
-}
-
-fn pose(position: [f64; 3], orientation: &UnitQuaternion<f64>) -> foxglove::Pose {
-    foxglove::Pose {
-        position: Some(vector3(position)),
-        orientation: Some(quaternion(orientation)),
-    }
-}
-
-fn color([r, g, b, a]: [f64; 4]) -> foxglove::Color {
-    foxglove::Color { r, g, b, a }
-}
-
-/// x, y, z as little-endian f32, 12 bytes a point.
-fn point_cloud(stamp_ns: u64, points: &[[f32; 3]]) -> foxglove::PointCloud {
-    let float = |name: &str, offset: u32| foxglove::PackedElementField {
-        name: name.to_string(),
-        offset,
-        r#type: foxglove::packed_element_field::NumericType::Float32.into(),
-    };
-    let data = points
-        .iter()
-        .flat_map(|p| p.iter().flat_map(|v| v.to_le_bytes()))
-        .collect();
-    foxglove::PointCloud {
-        timestamp: Some(timestamp(stamp_ns)),
-        frame_id: BASE_FRAME.to_string(),
-        pose: Some(pose([0.0; 3], &UnitQuaternion::identity())),
-        point_stride: 12,
-        fields: vec![float("x", 0), float("y", 4), float("z", 8)],
-        data,
-    }
-}
-
-/// One entity per target, `target-<i>` in removal order, after deleting the
-/// previous set's.
-fn scene_update(stamp_ns: u64, set: &TargetSet) -> foxglove::SceneUpdate {
-    foxglove::SceneUpdate {
-        deletions: vec![foxglove::SceneEntityDeletion {
-            timestamp: Some(timestamp(stamp_ns)),
-            r#type: foxglove::scene_entity_deletion::Type::All.into(),
-            id: String::new(),
-        }],
-        entities: set
-            .targets
-            .iter()
-            .enumerate()
-            .map(|(i, target)| target_entity(stamp_ns, &set.source, i, target))
-            .collect(),
-    }
-}
-
-/// The grasp frame as three arrows (x red, y green, z blue), the interaction
-/// field as a translucent cylinder, and a label with the confidence.
-fn target_entity(stamp_ns: u64, source: &str, index: usize, t: &Target) -> foxglove::SceneEntity {
-    let grasp = t.grasp.isometry().rotation;
-    let arrow = |axis: UnitQuaternion<f64>, rgba: [f64; 4]| foxglove::ArrowPrimitive {
-        pose: Some(pose(t.grasp.position, &(grasp * axis))),
-        shaft_length: ARROW_SHAFT_LENGTH,
-        shaft_diameter: ARROW_SHAFT_DIAMETER,
-        head_length: ARROW_HEAD_LENGTH,
-        head_diameter: ARROW_HEAD_DIAMETER,
-        color: Some(color(rgba)),
-    };
-    // An arrow points along its pose's x: turn x onto y and onto z.
-    let arrows = vec![
-        arrow(UnitQuaternion::identity(), RED),
-        arrow(
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), FRAC_PI_2),
-            GREEN,
-        ),
-        arrow(
-            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -FRAC_PI_2),
-            BLUE,
-        ),
-    ];
-
-    let (p0, p1) = (t.field.p0(), t.field.p1());
-    let axis = p1 - p0;
-    let length = axis.norm();
-    // A cylinder's axis is its pose's z; opposite vectors have no shortest arc.
-    let along = UnitQuaternion::rotation_between(&Vector3::z(), &axis).unwrap_or_else(|| {
-        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
-    });
-    let diameter = 2.0 * t.field.radius;
-    let cylinder = foxglove::CylinderPrimitive {
-        pose: Some(pose(nalgebra::center(&p0, &p1).coords.into(), &along)),
-        size: Some(vector3([diameter, diameter, length])),
-        bottom_scale: 1.0,
-        top_scale: 1.0,
-        color: Some(color(FIELD_COLOR)),
-    };
-
-    let label_at = Vector3::from(t.grasp.position) + LABEL_OFFSET_M * Vector3::from(t.grasp.x_axis);
-    let text = foxglove::TextPrimitive {
-        pose: Some(pose(label_at.into(), &UnitQuaternion::identity())),
-        billboard: true,
-        font_size: LABEL_FONT_SIZE,
-        scale_invariant: true,
-        color: Some(color(WHITE)),
-        text: format!("target {index}: confidence {:.2}", t.confidence),
-    };
-
-    let metadata = [
-        ("source", source.to_string()),
-        ("confidence", t.confidence.to_string()),
-        ("length_m", t.length.to_string()),
-        ("uncertainty_m", t.uncertainty_m.to_string()),
-        ("points", t.points.to_string()),
-    ]
-    .into_iter()
-    .map(|(key, value)| foxglove::KeyValuePair {
-        key: key.to_string(),
-        value,
-    })
-    .collect();
-
-    foxglove::SceneEntity {
-        timestamp: Some(timestamp(stamp_ns)),
-        frame_id: BASE_FRAME.to_string(),
-        id: format!("target-{index}"),
-        metadata,
-        arrows,
-        cylinders: vec![cylinder],
-        texts: vec![text],
-        ..Default::default()
-    }
 }

@@ -271,14 +271,28 @@ pub fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// Sees what the station receives from the edge and what it sends, as it
+/// happens (the live Foxglove view). Called from Zenoh's callbacks and the
+/// request path: it must return at once.
+pub trait Watcher: Send + Sync {
+    fn state(&self, state: &EdgeState);
+    /// Streamed clouds and snapshot answers.
+    fn cloud(&self, cloud: &ReducedCloud);
+    /// In sequence order, each once.
+    fn event(&self, event: &EdgeEvent);
+    /// Targets the station sent.
+    fn targets(&self, set: &TargetSet);
+}
+
 /// What a connection declares beyond listening.
-#[derive(Debug, Clone, Default)]
+#[derive(Clone, Default)]
 pub struct Options {
     /// Declare the station's liveliness token and publish heartbeats: this
     /// station supervises the edge (`station run`), not just looks (`status`).
     pub supervise: bool,
     /// Record everything to this MCAP file.
     pub record: Option<PathBuf>,
+    pub watcher: Option<Arc<dyn Watcher>>,
 }
 
 /// What the callbacks share.
@@ -286,6 +300,7 @@ struct CallbackState {
     mirror: Mutex<EdgeMirror>,
     clock: StationClock,
     record: Option<RecordSink>,
+    watcher: Option<Arc<dyn Watcher>>,
     /// Wakes the history worker.
     history: Mutex<Sender<()>>,
     /// The sequencer's newest report and when it last went to the edge.
@@ -297,15 +312,20 @@ impl CallbackState {
         lock(&self.mirror)
     }
 
-    fn record_events(&self, applied: &[Applied]) {
-        let Some(record) = &self.record else { return };
+    /// Events applied in sequence order, to the recorder and the watcher.
+    fn share_events(&self, applied: &[Applied]) {
         for a in applied {
-            record.raw(
-                EVENTS_TOPIC,
-                "EdgeEvent",
-                a.event.stamp_ns,
-                wire::encode(&a.event),
-            );
+            if let Some(record) = &self.record {
+                record.raw(
+                    EVENTS_TOPIC,
+                    "EdgeEvent",
+                    a.event.stamp_ns,
+                    wire::encode(&a.event),
+                );
+            }
+            if let Some(watcher) = &self.watcher {
+                watcher.event(&a.event);
+            }
         }
     }
 
@@ -360,6 +380,7 @@ impl EdgeLink {
             )),
             clock,
             record: recorder.as_ref().map(|r| r.sink.clone()),
+            watcher: options.watcher.clone(),
             history: Mutex::new(history_tx),
             sequence: Mutex::new(None),
         });
@@ -487,7 +508,7 @@ impl EdgeLink {
                         Ok(history) => shared.mirror().on_history(history),
                         Err(e) => shared.mirror().on_history_failed(&e.to_string()),
                     };
-                    shared.record_events(&applied);
+                    shared.share_events(&applied);
                 }
             })
             .map_err(|e| SessionError::Zenoh {
@@ -597,6 +618,9 @@ impl EdgeLink {
         if let Some(record) = &self.shared.record {
             record.job(RecordJob::Targets(set.clone()));
         }
+        if let Some(watcher) = &self.shared.watcher {
+            watcher.targets(set);
+        }
         let ack = self.acked(
             &keys::targets(&self.robot),
             bytes,
@@ -667,6 +691,9 @@ impl EdgeLink {
         self.record_raw(SNAPSHOT_TOPIC, "ReducedCloud", cloud.stamp_ns, &bytes);
         if let Some(record) = &self.shared.record {
             record.job(RecordJob::Cloud(Box::new(cloud.clone())));
+        }
+        if let Some(watcher) = &self.shared.watcher {
+            watcher.cloud(&cloud);
         }
         Ok(cloud)
     }
@@ -876,6 +903,9 @@ fn on_state(shared: &CallbackState, sample: &Sample) {
             record.job(tcp);
         }
     }
+    if let Some(watcher) = &shared.watcher {
+        watcher.state(&state);
+    }
     let wake = {
         let mut mirror = shared.mirror();
         mirror.on_state(state, now);
@@ -908,7 +938,7 @@ fn on_event(shared: &CallbackState, sample: &Sample) {
         let applied = mirror.on_event(event);
         (applied, mirror.events.history_due())
     };
-    shared.record_events(&applied);
+    shared.share_events(&applied);
     if wake {
         shared.wake_history();
     }
@@ -927,6 +957,9 @@ fn on_cloud(shared: &CallbackState, bytes: &[u8], topic: &'static str) {
         .mirror()
         .camera
         .on_cloud(bytes.len(), cloud.source_frame_bytes, cloud.stamp_ns);
+    if let Some(watcher) = &shared.watcher {
+        watcher.cloud(&cloud);
+    }
     if let Some(record) = &shared.record {
         record.raw(topic, "ReducedCloud", cloud.stamp_ns, bytes.to_vec());
         record.job(RecordJob::Cloud(Box::new(cloud)));

@@ -3,4 +3,5 @@
 
 pub mod mirror;
 pub mod pointing;
+pub mod scene;
 pub mod snapshot;
