@@ -263,6 +263,43 @@ pub fn paper_run(name: &str, scenario: &str, edge_config: Option<&str>) -> Resul
     })
 }
 
+/// A robot cell for system tests that talk over Zenoh: the edge listening on
+/// `endpoint` (TCP on loopback) and the simulator in real time on `scene`,
+/// connected to it, with camera and ground truth; both live as long as the
+/// returned processes.
+pub fn zenoh_cell(
+    dir: &Path,
+    robot_id: &str,
+    endpoint: &str,
+    scene: &Path,
+) -> Result<(Process, Process)> {
+    let fri = free_udp_port()?;
+    let edge = Process::spawn(
+        "edge",
+        Command::new(binary("edge")?)
+            .arg("--config")
+            .arg(config_dir().join("edge.toml"))
+            .args(["--robot-id", robot_id, "--listen", endpoint])
+            .arg("--fri-port")
+            .arg(fri.to_string())
+            .args(["--timeout", "300"])
+            .stdout(Stdio::null()),
+    )?;
+    let sim = Process::spawn(
+        "sim",
+        Command::new(binary("sim")?)
+            .arg("--config")
+            .arg(period_tolerant_sim_config_in(dir)?)
+            .arg("--scenario")
+            .arg(scene)
+            .args(["--duration", "300", "--fri-client"])
+            .arg(format!("127.0.0.1:{fri}"))
+            .args(["--robot-id", robot_id, "--connect", endpoint])
+            .stdout(Stdio::null()),
+    )?;
+    Ok((edge, sim))
+}
+
 /// A number from the summary; `None` when absent or null.
 pub fn figure(summary: &Value, key: &str) -> Option<f64> {
     summary.get(key).and_then(Value::as_f64)

@@ -5,15 +5,12 @@
 //! gives messages that decode to the arm, the TCP, the cloud, the targets and the
 //! edge's series; the URDF is served as an asset.
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail, ensure};
 use serde_json::Value;
-use system_tests::{
-    Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
-    scratch, workspace,
-};
+use system_tests::{Process, binary, config_dir, free_tcp_port, scratch, workspace, zenoh_cell};
 
 /// Topic, message encoding and schema name, as the layout in
 /// `config/foxglove/station.json` subscribes to them.
@@ -61,38 +58,15 @@ fn an_independent_client_sees_every_channel_of_the_live_view() -> Result<()> {
         eprintln!("DEBRIS_PYTHON is not set: the Foxglove client is not run");
         return Ok(());
     };
-    let (sim, edge, station) = (binary("sim")?, binary("edge")?, binary("station")?);
     let dir = scratch("foxglove-live")?;
     let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port()?);
     let robot_id = format!("foxglove-{}", std::process::id());
-    let fri = free_udp_port()?;
-    let _edge = Process::spawn(
-        "edge",
-        Command::new(edge)
-            .arg("--config")
-            .arg(config_dir().join("edge.toml"))
-            .args(["--robot-id", &robot_id, "--listen", &endpoint])
-            .arg("--fri-port")
-            .arg(fri.to_string())
-            .args(["--timeout", "300"])
-            .stdout(Stdio::null()),
-    )?;
-    let _sim = Process::spawn(
-        "sim",
-        Command::new(sim)
-            .arg("--config")
-            .arg(period_tolerant_sim_config_in(&dir)?)
-            .arg("--scenario")
-            .arg(config_dir().join("scenarios/paper-2kg.toml"))
-            .args(["--duration", "300", "--fri-client"])
-            .arg(format!("127.0.0.1:{fri}"))
-            .args(["--robot-id", &robot_id, "--connect", &endpoint])
-            .stdout(Stdio::null()),
-    )?;
+    let scene = config_dir().join("scenarios/paper-2kg.toml");
+    let _cell = zenoh_cell(&dir, &robot_id, &endpoint, &scene)?;
     let log = dir.join("station.log");
     let _station = Process::spawn(
         "station",
-        Command::new(station)
+        Command::new(binary("station")?)
             .arg("run")
             .arg("--config")
             .arg(config_dir().join("station.toml"))

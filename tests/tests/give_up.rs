@@ -4,15 +4,14 @@
 //! shows it gave up and why, with the edge's event of it; the station's recording
 //! holds the report at every change, and its summary the same reason.
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail, ensure};
 use common::wire::{self, SequencePhase, SequenceReport};
 use serde_json::Value;
 use system_tests::{
-    Process, binary, config_copy_in, config_dir, free_tcp_port, free_udp_port,
-    period_tolerant_sim_config_in, scratch,
+    Process, binary, config_copy_in, config_dir, free_tcp_port, scratch, zenoh_cell,
 };
 
 const EMPTY_SCENE: &str = r#"
@@ -70,41 +69,17 @@ fn recorded_reports(path: &std::path::Path) -> Result<Vec<SequenceReport>> {
 
 #[test]
 fn a_give_up_is_in_station_status_the_recording_and_the_summary() -> Result<()> {
-    let (sim, edge, station) = (binary("sim")?, binary("edge")?, binary("station")?);
     let dir = scratch("give-up")?;
     let endpoint = format!("tcp/127.0.0.1:{}", free_tcp_port()?);
     let robot_id = format!("give-up-{}", std::process::id());
-    let fri = free_udp_port()?;
     let scene = dir.join("empty-wall.toml");
     std::fs::write(&scene, EMPTY_SCENE)?;
-    let _edge = Process::spawn(
-        "edge",
-        Command::new(edge)
-            .arg("--config")
-            .arg(config_dir().join("edge.toml"))
-            .args(["--robot-id", &robot_id, "--listen", &endpoint])
-            .arg("--fri-port")
-            .arg(fri.to_string())
-            .args(["--timeout", "300"])
-            .stdout(Stdio::null()),
-    )?;
-    let _sim = Process::spawn(
-        "sim",
-        Command::new(sim)
-            .arg("--config")
-            .arg(period_tolerant_sim_config_in(&dir)?)
-            .arg("--scenario")
-            .arg(&scene)
-            .args(["--duration", "300", "--fri-client"])
-            .arg(format!("127.0.0.1:{fri}"))
-            .args(["--robot-id", &robot_id, "--connect", &endpoint])
-            .stdout(Stdio::null()),
-    )?;
+    let _cell = zenoh_cell(&dir, &robot_id, &endpoint, &scene)?;
     let summary = dir.join("station-summary.json");
     let recording = dir.join("station.mcap");
     let mut station = Process::spawn(
         "station",
-        Command::new(station)
+        Command::new(binary("station")?)
             .arg("run")
             .arg("--config")
             .arg(quick_station_config(&dir)?)
