@@ -1,25 +1,24 @@
-//! A global allocator that counts allocations made while the current thread is
-//! inside [`count_allocations`]: the edge binary installs it so the run summary can
-//! report how many allocations the control step made (it should be none), and the
-//! allocation tests of the hot-path code use it the same way.
+//! A global allocator that counts the allocations a thread makes while it is inside
+//! [`count_allocations`]: the edge binary installs it so the run summary can report
+//! how many allocations the control step made (it should be none), and the
+//! allocation tests of the hot-path code use it the same way. The count is the
+//! thread's own, so tests running side by side never see each other's.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
-
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
 
 thread_local! {
     static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
 }
 
-/// The system allocator plus a counter; install with `#[global_allocator]`.
+/// The system allocator plus a per-thread counter; install with `#[global_allocator]`.
 pub struct CountingAllocator;
 
 fn note() {
     // `try_with`: the allocator also runs while thread-locals are torn down.
     if COUNTING.try_with(Cell::get).unwrap_or(false) {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
     }
 }
 
@@ -46,26 +45,19 @@ unsafe impl GlobalAlloc for CountingAllocator {
     }
 }
 
-/// Runs `f` with this thread's allocations counted.
-pub fn count_allocations<R>(f: impl FnOnce() -> R) -> R {
-    COUNTING.with(|c| c.set(true));
+/// Runs `f` and returns its result with the number of allocations this thread
+/// made inside it (always 0 when [`CountingAllocator`] is not installed).
+pub fn count_allocations<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    let before = COUNT.with(Cell::get);
+    let outer = COUNTING.with(|c| c.replace(true));
     let result = f();
-    COUNTING.with(|c| c.set(false));
-    result
-}
-
-/// Allocations counted so far, all threads.
-pub fn allocations() -> u64 {
-    ALLOCATIONS.load(Ordering::Relaxed)
+    COUNTING.with(|c| c.set(outer));
+    (result, COUNT.with(Cell::get) - before)
 }
 
 /// Whether [`CountingAllocator`] is the global allocator: a probe allocation
-/// inside [`count_allocations`] must move the counter.
+/// inside [`count_allocations`] must be counted.
 pub fn counter_installed() -> bool {
-    let before = allocations();
-    count_allocations(|| drop(std::hint::black_box(Box::new(0u64))));
-    let after = allocations();
-    // The probe itself is not an allocation of the step: take it back out.
-    ALLOCATIONS.fetch_sub(after - before, Ordering::Relaxed);
-    after > before
+    let ((), probed) = count_allocations(|| drop(std::hint::black_box(Box::new(0u64))));
+    probed > 0
 }

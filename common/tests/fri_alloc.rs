@@ -1,6 +1,6 @@
 //! The hot-path codec allocates nothing: decode, build and encode one control step.
 
-use common::alloc_count::{CountingAllocator, allocations, count_allocations, counter_installed};
+use common::alloc_count::{CountingAllocator, count_allocations, counter_installed};
 use common::fri::{ClientCommand, MAX_DATAGRAM_LEN, MonitoringMessage};
 
 #[global_allocator]
@@ -15,9 +15,8 @@ fn control_step_codec_does_not_allocate() {
         "the counting allocator must be installed"
     );
     let mut out = [0u8; MAX_DATAGRAM_LEN];
-    let before = allocations();
     let mut sent = 0;
-    count_allocations(|| {
+    let ((), allocated) = count_allocations(|| {
         for sequence in 0..100u32 {
             let monitoring = MonitoringMessage::decode(MON_27).expect("decodes");
             let q = *monitoring.measured_joint_position().expect("measured q");
@@ -27,7 +26,6 @@ fn control_step_codec_does_not_allocate() {
             sent += command.encode(&mut out).expect("encodes");
         }
     });
-    let after = allocations();
-    assert_eq!(after - before, 0);
+    assert_eq!(allocated, 0);
     assert_eq!(sent, 100 * 151);
 }

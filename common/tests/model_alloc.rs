@@ -1,7 +1,7 @@
 //! Evaluating the model must not touch the heap: the edge calls it from its
 //! real-time thread. A counting global allocator watches every model query.
 
-use common::alloc_count::{CountingAllocator, allocations, count_allocations, counter_installed};
+use common::alloc_count::{CountingAllocator, count_allocations, counter_installed};
 use common::model::{
     Frame, JointVector, RobotModel, Terms, cartesian_inertia, jacobian_transpose_pinv,
 };
@@ -15,9 +15,7 @@ fn allocations_during(f: impl FnOnce()) -> u64 {
         counter_installed(),
         "the counting allocator must be installed"
     );
-    let before = allocations();
-    count_allocations(f);
-    allocations() - before
+    count_allocations(f).1
 }
 
 #[test]

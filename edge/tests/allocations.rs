@@ -3,7 +3,7 @@
 
 mod support;
 
-use common::alloc_count::{CountingAllocator, allocations, count_allocations, counter_installed};
+use common::alloc_count::{CountingAllocator, count_allocations, counter_installed};
 use edge::core::cycle::CycleOutput;
 use edge::core::events::FsmState;
 use edge::core::params::Params;
@@ -37,13 +37,12 @@ fn step_allocates_nothing_after_warm_up() {
     for _ in 0..200 {
         cycle(&mut edge, &mut q, &mut t_ns);
     }
-    let before = allocations();
-    count_allocations(|| {
+    let ((), allocated) = count_allocations(|| {
         for _ in 0..20_000 {
             cycle(&mut edge, &mut q, &mut t_ns);
         }
     });
-    assert_eq!(allocations() - before, 0, "allocations inside 20 000 steps");
+    assert_eq!(allocated, 0, "allocations inside 20 000 steps");
     assert!(task_cycles > 1000, "the task ran only {task_cycles} cycles");
 }
 
@@ -75,8 +74,7 @@ fn a_config_applied_between_steps_takes_effect_without_allocating() {
         reference.step(&support::input(t_ns, &q), &mut out_ref, &mut events);
     }
     assert_eq!(out.tau_command, out_ref.tau_command, "the twins agree");
-    let before = allocations();
-    let first_step_difference = count_allocations(|| {
+    let (first_step_difference, allocated) = count_allocations(|| {
         tuned.apply_config(&tuned_config);
         let mut first = None;
         for _ in 0..100 {
@@ -87,14 +85,33 @@ fn a_config_applied_between_steps_takes_effect_without_allocating() {
         }
         first
     });
-    assert_eq!(
-        allocations() - before,
-        0,
-        "allocations applying and stepping"
-    );
+    assert_eq!(allocated, 0, "allocations applying and stepping");
     let pull = first_step_difference.expect("stepped");
     assert!(
         pull > 0.1,
         "from the next step on, the stiffer nullspace pulls harder toward the home posture: {pull} Nm"
+    );
+}
+
+#[test]
+fn fri_loop_in_memory_steps_without_allocating() {
+    assert!(
+        counter_installed(),
+        "the counting allocator is not the global allocator"
+    );
+    let mut fri = support::MemoryLoop::start(support::started_edge());
+    let cycles = 2000u64;
+    for i in 1..=cycles {
+        fri.send(
+            1_000_000_000 + i * 1_000_000,
+            common::fri::SessionState::CommandingActive,
+        );
+        fri.answer();
+    }
+    let report = fri.finish();
+    assert_eq!(report.counters.answers, cycles);
+    assert_eq!(
+        report.allocations_in_step, 0,
+        "allocations in the loop's steps"
     );
 }

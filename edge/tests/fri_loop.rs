@@ -1,6 +1,8 @@
 //! The FRI loop against a stand-in controller on loopback: garbage is counted and
 //! never answered, sequence gaps count as missed cycles, and a SIGKILLed edge
-//! leaves a flight log that reads (and replays) up to its last second.
+//! leaves a flight log that reads (and replays) up to its last second. The same
+//! loop in memory: every answer reflects its datagram's counter with torques
+//! within the iiwa's limits.
 
 mod support;
 
@@ -13,11 +15,12 @@ use common::cli::CommonArgs;
 use common::flight_log as proto;
 use common::fri::{MAX_DATAGRAM_LEN, SessionState};
 use edge::app::run::{RunArgs, settings};
+use edge::core::config::IIWA14_TORQUE_LIMITS;
 use edge::core::config::registry::Value;
 use edge::runtime::Running;
 use edge::runtime::recorder::Topic;
 use prost::Message;
-use support::FakeController;
+use support::{FakeController, MemoryLoop};
 
 const WAIT: Duration = Duration::from_secs(10);
 
@@ -69,19 +72,7 @@ fn malformed_datagrams_are_counted_dropped_and_never_answered() {
         .message(1_000_000_000, SessionState::CommandingActive)
         .encode(&mut valid)
         .expect("encode");
-    let mut bad_crc = valid[..len].to_vec();
-    bad_crc[len - 1] ^= 0xff;
-    let mut wrong_length = valid[..len].to_vec();
-    wrong_length[0] = wrong_length[0].wrapping_add(1);
-    let garbage: Vec<Vec<u8>> = vec![
-        Vec::new(),
-        vec![0x42; 3],
-        (0..200u8).collect(),
-        bad_crc,
-        wrong_length,
-        valid[..len - 5].to_vec(),
-        vec![0xff; MAX_DATAGRAM_LEN],
-    ];
+    let garbage = support::garbage(&valid[..len]);
     for datagram in &garbage {
         controller.send_raw(datagram);
     }
@@ -279,4 +270,59 @@ fn a_parameter_change_persists_is_recorded_and_replays_exactly() {
     edge::runtime::overlay::load(&mut restarted, &overlay).expect("the overlay loads");
     assert_eq!(restarted.version(), 4);
     assert_eq!(restarted.config().controller.nullspace.stiffness, 40.0);
+}
+
+#[test]
+fn fri_loop_in_memory_answers_each_datagram_with_its_counter_and_bounded_torques() {
+    let mut fri = MemoryLoop::start(support::started_edge());
+    let cycles = 500u64;
+    let mut torqued = 0;
+    for i in 1..=cycles {
+        fri.send(
+            1_000_000_000 + i * 1_000_000,
+            SessionState::CommandingActive,
+        );
+        let answer = fri.answer();
+        assert_eq!(answer.header.reflected_sequence_counter, fri.sequence);
+        assert!(answer.joint_position().is_some(), "no position commanded");
+        let tau = answer.joint_torque().expect("a torque while commanding");
+        for (j, (t, limit)) in tau.iter().zip(IIWA14_TORQUE_LIMITS).enumerate() {
+            assert!(
+                t.is_finite() && t.abs() <= limit,
+                "cycle {i}: joint {j} torque {t} Nm beyond ±{limit} Nm"
+            );
+        }
+        if tau.iter().any(|t| *t != 0.0) {
+            torqued += 1;
+        }
+    }
+    assert!(torqued > 0, "the controller never commanded a torque");
+    let report = fri.finish();
+    assert_eq!(report.counters.cycles, cycles);
+    assert_eq!(report.counters.answers, cycles);
+    assert_eq!(report.counters.malformed, 0);
+    assert_eq!(report.counters.missed_cycles, 0);
+}
+
+#[test]
+fn fri_loop_in_memory_counts_garbage_as_malformed_and_never_answers_it() {
+    let mut fri = MemoryLoop::start(support::started_edge());
+    let mut valid = [0u8; MAX_DATAGRAM_LEN];
+    let len = support::monitoring(1, 1_000_000_000, SessionState::CommandingActive)
+        .encode(&mut valid)
+        .expect("encode");
+    let garbage = support::garbage(&valid[..len]);
+    for datagram in &garbage {
+        fri.send_raw(datagram);
+    }
+    // In order, in memory: the first answer is to the first datagram answered.
+    fri.send(1_001_000_000, SessionState::Idle);
+    fri.send(1_002_000_000, SessionState::MonitoringReady);
+    let answer = fri.answer();
+    assert_eq!(answer.header.reflected_sequence_counter, fri.sequence);
+    assert!(answer.command_data.is_none(), "commanded while monitoring");
+    let report = fri.finish();
+    assert_eq!(report.counters.malformed, garbage.len() as u64);
+    assert_eq!(report.counters.cycles, 2);
+    assert_eq!(report.counters.answers, 1);
 }

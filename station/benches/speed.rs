@@ -12,11 +12,12 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
+use common::clock::MonotonicClock;
 use common::cloud::read_ply;
 use common::cloud::write_ply;
 use sim::scene::camera::Smoke;
 use station::app::perceive::cloud_of;
-use station::perception::{MonotonicClock, PerceptionConfig, Request, Timing, perceive};
+use station::perception::{PerceptionConfig, Request, Timing, perceive};
 use support::*;
 
 fn main() -> anyhow::Result<()> {
@@ -62,7 +63,7 @@ fn main() -> anyhow::Result<()> {
     let mut targets = 0;
     for _ in 0..runs.max(1) + 3 {
         let t0 = Instant::now();
-        let out = perceive(view, &request, &mut MonotonicClock::new())?;
+        let out = perceive(view, &request, &MonotonicClock::new())?;
         times.push(t0.elapsed().as_secs_f64() * 1e3);
         stages.push(out.timing_ms);
         targets = out.targets.len();

@@ -271,11 +271,11 @@ enum HandArg {
 
 fn main() -> anyhow::Result<ExitCode> {
     match Cli::parse().command {
-        Command::Status(args) => status(&args),
-        Command::Params(args) => params(&args),
-        Command::Run(args) => run(&args),
+        Command::Status(args) => on_runtime(status(&args)),
+        Command::Params(args) => on_runtime(params(&args)),
+        Command::Run(args) => on_runtime(run(&args)),
         Command::Perceive(args) => perceive(&args).map(|()| ExitCode::SUCCESS),
-        Command::Target(args) => target(&args),
+        Command::Target(args) => on_runtime(target(&args)),
         Command::Plot(args) => {
             let report = plot::plot(&args.log, &args.out).context("station plot failed")?;
             print!("{}", plot::describe(&report));
@@ -284,13 +284,30 @@ fn main() -> anyhow::Result<ExitCode> {
     }
 }
 
+/// The commands that talk to an edge run on a multi-thread runtime. Its end does
+/// not wait for a read of stdin that cannot be cancelled (`--confirm`).
+fn on_runtime(
+    command: impl std::future::Future<Output = anyhow::Result<ExitCode>>,
+) -> anyhow::Result<ExitCode> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .thread_name("station")
+        .enable_all()
+        .build()
+        .context("starting the station's runtime")?;
+    let result = runtime.block_on(command);
+    runtime.shutdown_timeout(Duration::from_millis(500));
+    result
+}
+
 fn seconds(s: f64, flag: &str) -> anyhow::Result<Duration> {
     Duration::try_from_secs_f64(s).map_err(|_| anyhow::anyhow!("{flag} {s}: not a duration"))
 }
 
-fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {
+async fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {
     let timeout = seconds(args.timeout_s, "--timeout-s")?;
-    let snap = live::status(&args.common, timeout).context("station status failed")?;
+    let snap = live::status(&args.common, timeout)
+        .await
+        .context("station status failed")?;
     if args.json {
         println!("{}", serde_json::to_string(&snap)?);
     } else {
@@ -302,9 +319,11 @@ fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {
 /// Exit code of a refused `params set`: nothing was applied.
 const REFUSED: u8 = 2;
 
-fn params(args: &ParamsArgs) -> anyhow::Result<ExitCode> {
+async fn params(args: &ParamsArgs) -> anyhow::Result<ExitCode> {
     let Some(ParamsAction::Set(set)) = &args.action else {
-        let ack = live::params_get(&args.common).context("station params failed")?;
+        let ack = live::params_get(&args.common)
+            .await
+            .context("station params failed")?;
         if args.json {
             println!("{}", live::params_json(&ack));
         } else {
@@ -313,6 +332,7 @@ fn params(args: &ParamsArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     };
     let ack = live::params_set(&set.common, &set.assignments, set.if_version)
+        .await
         .context("station params set failed")?;
     if !ack.accepted {
         if set.json {
@@ -330,7 +350,7 @@ fn params(args: &ParamsArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
+async fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let opts = RunOptions {
         start: if args.auto_start {
             StartMode::Auto
@@ -350,7 +370,9 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         designation: args.near.designation()?,
         foxglove: args.foxglove,
     };
-    let summary = live::run(&args.common, &opts).context("station run failed")?;
+    let summary = live::run(&args.common, &opts)
+        .await
+        .context("station run failed")?;
     if summary.timed_out {
         eprintln!("station run: no outcome within the timeout");
         return Ok(ExitCode::FAILURE);
@@ -362,11 +384,12 @@ fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     })
 }
 
-fn target(args: &TargetArgs) -> anyhow::Result<ExitCode> {
+async fn target(args: &TargetArgs) -> anyhow::Result<ExitCode> {
     let Some(designation) = args.near.designation()? else {
         anyhow::bail!("station target needs --near x,y,z");
     };
     let sent = live::designate(&args.common, &designation, args.frames, args.start)
+        .await
         .context("station target failed")?;
     println!("{}", sent.line);
     let answers =

@@ -45,6 +45,15 @@ fn args(robot_id: &str, listen: Vec<String>, connect: Vec<String>) -> CommonArgs
     }
 }
 
+/// The station's tasks run on this; the test's own waits stay plain.
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("a runtime")
+}
+
 fn wait_until(what: &str, mut done: impl FnMut() -> bool) {
     let deadline = Instant::now() + TIMEOUT;
     while !done() {
@@ -524,7 +533,14 @@ fn a_gap_in_the_events_is_recovered_from_the_history_in_order() {
         supervise: true,
         ..Options::default()
     };
-    let station = EdgeLink::connect(&edge.station_args(), link_config(2.0), &options).unwrap();
+    let rt = runtime();
+    let station = rt
+        .block_on(EdgeLink::connect(
+            &edge.station_args(),
+            link_config(2.0),
+            &options,
+        ))
+        .unwrap();
     // Connected: the station has asked for what it missed, and hears events.
     wait_until("the history query on connecting", || {
         !edge.log.lock().unwrap().history_queries.is_empty()
@@ -562,25 +578,35 @@ fn a_gap_in_the_events_is_recovered_from_the_history_in_order() {
     wait_until("a heartbeat echo", || {
         station.mirror().link_figures(0).rtt_p50_ms.is_some()
     });
-    station.close().unwrap();
+    rt.block_on(station.close()).unwrap();
 }
 
 #[test]
 fn a_request_without_an_answer_is_retried_with_the_same_id() {
     let edge = FakeEdge::start(&robot_id("retry"), true);
-    let station =
-        EdgeLink::connect(&edge.station_args(), link_config(0.5), &Options::default()).unwrap();
+    let rt = runtime();
+    let station = rt
+        .block_on(EdgeLink::connect(
+            &edge.station_args(),
+            link_config(0.5),
+            &Options::default(),
+        ))
+        .unwrap();
     wait_until("the edge", || station.snapshot().edge_alive);
-    let ack = station.command(TaskCommandKind::Pause).unwrap();
+    let ack = rt
+        .block_on(station.command(TaskCommandKind::Pause))
+        .unwrap();
     assert!(ack.accepted);
     let ids = edge.log.lock().unwrap().command_ids.clone();
     assert_eq!(ids.len(), 2, "{ids:?}");
     assert_eq!(ids[0], ids[1]);
     assert_eq!(ack.request_id, ids[0]);
-    let next = station.command(TaskCommandKind::Resume).unwrap();
+    let next = rt
+        .block_on(station.command(TaskCommandKind::Resume))
+        .unwrap();
     assert_ne!(
         next.request_id, ack.request_id,
         "a new request gets a new id"
     );
-    station.close().unwrap();
+    rt.block_on(station.close()).unwrap();
 }

@@ -2,6 +2,7 @@
 //! simulator's full depth frame and on the snapshot the edge makes of the same
 //! frame for the link give the same targets.
 
+use common::clock::ManualClock;
 use common::geometry::Hand;
 use common::geometry::TargetSet;
 use edge::core::config::EdgeConfig;
@@ -12,7 +13,7 @@ use sim::fri::simulation::Simulation;
 use sim::scene::scenario::{Scenario, SmokeKey};
 use station::app::config::StationConfig;
 use station::ops::Perceiver;
-use station::perception::{self, Cloud, FrozenClock, Grid, Request};
+use station::perception::{self, Cloud, Grid, Request};
 use system_tests::config_dir;
 use system_tests::eval::world::{Ranges, world};
 
@@ -55,7 +56,7 @@ fn both(f: &Fixture, scenario: Scenario, grasp_height: f64) -> (TargetSet, Targe
             }),
         },
         &request,
-        &mut FrozenClock,
+        &ManualClock::default(),
     )
     .map(|p| p.target_set(frame.stamp_ns))
     .unwrap_or_else(|e| panic!("full frame: {e}"));

@@ -18,7 +18,6 @@ use crate::runtime::channels::Status;
 use crate::runtime::{ConfigTexts, RunReport, RunSettings, Running, RuntimeError};
 use common::link::{Role, peer_config};
 use common::wire::keys::RobotId;
-use zenoh::Wait;
 
 /// [`NodeSettings`] before the robot id is known to be valid.
 struct NodeSettingsDraft {
@@ -171,13 +170,10 @@ fn open_link(
         params_file: settings.params_file,
     };
     let config = peer_config(common, Role::Hub).map_err(|e| RunError::Link(e.to_string()))?;
-    let session = zenoh::open(config)
-        .wait()
-        .map_err(|e| RunError::Link(format!("cannot open the session: {e}")))?;
     let events = running
         .take_events()
         .ok_or_else(|| RunError::Link("the events were already taken".into()))?;
-    LinkNode::start(session, settings, running.controls(), events)
+    LinkNode::start(config, settings, running.controls(), events)
         .map_err(|e| RunError::Link(e.to_string()))
 }
 
@@ -226,11 +222,11 @@ pub fn run(
     }
     running.wait(args.once, timeout, on_state);
     let report = running.finish()?;
-    if let Some(node) = node {
+    let link = node.map(|node| {
         // The station hears the outcome in the last states before the link closes.
         std::thread::sleep(LINGER);
-        node.stop();
-    }
+        node.stop()
+    });
     if let Some(path) = &args.summary_json {
         let json = serde_json::to_string_pretty(&report.summary)
             .expect("the summary has only plain fields");
@@ -239,5 +235,8 @@ pub fn run(
             source,
         })?;
     }
+    // The summary is written whatever became of the link.
+    link.transpose()
+        .map_err(|e| RunError::Link(e.to_string()))?;
     Ok(report)
 }

@@ -1,20 +1,22 @@
 //! The edge's Zenoh node: publishes state and events, serves commands, targets,
 //! parameters, the event history and the station's newest sequence report, judges the station link from its
-//! heartbeats, and forwards the camera within a byte budget. Two threads, off the
-//! RT thread: it reaches the controller only through [`Controls`], which never
-//! blocks the RT thread, so the robot's safety never depends on the link.
+//! heartbeats, and forwards the camera within a byte budget. Two tasks on a
+//! tokio runtime of its own, off the RT thread: it reaches the controller only
+//! through [`Controls`], which never blocks the RT thread, and hears its events
+//! through a channel the sink thread fills, so the robot's safety never depends
+//! on the link.
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
-use std::sync::mpsc::Receiver;
-use std::thread::JoinHandle;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use common::cloud;
 use common::monitor::LinkState;
 use common::wire::{self, DepthFrame, keys};
-use zenoh::Wait;
+use tokio::sync::watch;
+use tokio::task::JoinSet;
+use tokio::time::{Interval, MissedTickBehavior};
 use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
@@ -25,20 +27,35 @@ use super::camera::CameraLink;
 use super::service::{LinkService, Persist, Service};
 use crate::core::config::link::LinkConfig;
 use crate::core::params::Params;
-use crate::runtime::{Controls, ForwardedEvent};
+use crate::runtime::{Controls, EventReceiver};
 
-/// How often the node looks at its queues: bounds the answer time of a request
-/// and the delay of an event, well under the heartbeat period.
-const POLL: Duration = Duration::from_millis(2);
+/// How often the link monitor re-judges the link. Its verdicts turn on silences
+/// of a few heartbeat periods (100 ms at the station's 10 Hz), so a tenth of
+/// that period adds no noticeable delay to a change reaching the controller.
+const LINK_WATCH: Duration = Duration::from_millis(10);
+
+/// How often the camera task looks again at what waits on time alone: a
+/// snapshot whose fusion window ran out, a frame the byte budget held back.
+/// Small against the 33 ms between frames.
+const CAMERA_RETRY: Duration = Duration::from_millis(5);
+
+/// How long stopping waits for the runtime's threads once the tasks are done.
+const RUNTIME_SHUTDOWN: Duration = Duration::from_secs(1);
 
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
+    #[error("cannot start the link's runtime: {0}")]
+    Runtime(std::io::Error),
+    #[error("cannot open the session: {0}")]
+    Open(String),
     #[error("declaring {what} on Zenoh: {reason}")]
     Declare { what: String, reason: String },
-    #[error("cannot start the {0} thread: {1}")]
-    Spawn(&'static str, std::io::Error),
     #[error("the link's camera settings: {0}")]
     Camera(String),
+    #[error("a link task failed: {0}")]
+    Task(tokio::task::JoinError),
+    #[error("closing the session: {0}")]
+    Close(String),
 }
 
 fn declare<T>(what: &str, r: zenoh::Result<T>) -> Result<T, NodeError> {
@@ -46,6 +63,37 @@ fn declare<T>(what: &str, r: zenoh::Result<T>) -> Result<T, NodeError> {
         what: what.to_owned(),
         reason: e.to_string(),
     })
+}
+
+async fn queryable(
+    session: &zenoh::Session,
+    key: String,
+) -> Result<Queryable<FifoChannelHandler<Query>>, NodeError> {
+    let declared = session.declare_queryable(key.clone()).await;
+    declare(&key, declared)
+}
+
+/// Replies to `query`; a station gone by then misses only its answer.
+async fn reply(query: &Query, answer: Result<Vec<u8>, String>) {
+    let _ = match answer {
+        Ok(bytes) => query.reply(query.key_expr().clone(), bytes).await,
+        Err(e) => query.reply_err(e).await,
+    };
+}
+
+fn payload(query: &Query) -> Vec<u8> {
+    query
+        .payload()
+        .map(|p| p.to_bytes().into_owned())
+        .unwrap_or_default()
+}
+
+/// An interval whose late ticks are skipped, not bunched: only the newest state
+/// or judgement is worth sending.
+fn every(period: Duration) -> Interval {
+    let mut interval = tokio::time::interval(period);
+    interval.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    interval
 }
 
 /// What the node reports of itself (for the run's end and for tests).
@@ -67,67 +115,101 @@ pub struct NodeSettings {
     pub params_file: Option<PathBuf>,
 }
 
-/// A running node; [`LinkNode::stop`] ends both threads.
+/// A running node; [`LinkNode::stop`] ends its tasks and its runtime.
 pub struct LinkNode {
-    stop: Arc<AtomicBool>,
-    threads: Vec<JoinHandle<()>>,
+    runtime: tokio::runtime::Runtime,
+    session: zenoh::Session,
+    shutdown: watch::Sender<bool>,
+    tasks: JoinSet<()>,
     pub counters: Arc<NodeCounters>,
 }
 
 impl LinkNode {
+    /// Opens the session with `config` and starts the link and camera tasks.
     pub fn start(
-        session: zenoh::Session,
+        config: zenoh::Config,
         settings: NodeSettings,
         controls: Controls,
-        events: Receiver<ForwardedEvent>,
+        events: EventReceiver,
     ) -> Result<LinkNode, NodeError> {
-        let stop = Arc::new(AtomicBool::new(false));
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("edge-link")
+            .enable_all()
+            .build()
+            .map_err(NodeError::Runtime)?;
         let counters = Arc::new(NodeCounters::default());
-        let quality = Arc::new(AtomicU8::new(LinkState::Lost as u8));
-        let camera = CameraThread::new(&session, &settings, quality.clone(), counters.clone())?;
-        let main = MainThread::new(
-            session,
-            settings,
-            controls,
-            events,
-            quality,
-            counters.clone(),
-        )?;
-        let s = stop.clone();
-        let main = std::thread::Builder::new()
-            .name("edge-link".into())
-            .spawn(move || main.run(&s))
-            .map_err(|e| NodeError::Spawn("link", e))?;
-        let s = stop.clone();
-        let camera = std::thread::Builder::new()
-            .name("edge-camera".into())
-            .spawn(move || camera.run(&s))
-            .map_err(|e| NodeError::Spawn("camera", e))?;
+        let (session, main, camera) = runtime.block_on(async {
+            let session = zenoh::open(config)
+                .await
+                .map_err(|e| NodeError::Open(e.to_string()))?;
+            let (quality_tx, quality_rx) = watch::channel(LinkState::Lost);
+            let camera =
+                CameraTask::declare(&session, &settings, quality_rx, counters.clone()).await?;
+            let main = MainTask::declare(
+                &session,
+                settings,
+                controls,
+                events,
+                quality_tx,
+                counters.clone(),
+            )
+            .await?;
+            Ok::<_, NodeError>((session, main, camera))
+        })?;
+        let (shutdown, _) = watch::channel(false);
+        let mut tasks = JoinSet::new();
+        tasks.spawn_on(main.run(shutdown.subscribe()), runtime.handle());
+        tasks.spawn_on(camera.run(shutdown.subscribe()), runtime.handle());
         Ok(LinkNode {
-            stop,
-            threads: vec![main, camera],
+            runtime,
+            session,
+            shutdown,
+            tasks,
             counters,
         })
     }
 
-    /// Ends both threads; the events the controller emitted until now are
-    /// published first.
-    pub fn stop(self) {
-        self.stop.store(true, Ordering::Relaxed);
-        for t in self.threads {
-            let _ = t.join();
-        }
+    /// Ends the tasks, the events the controller emitted until now published
+    /// first, then closes the session and the runtime.
+    pub fn stop(self) -> Result<(), NodeError> {
+        let LinkNode {
+            runtime,
+            session,
+            shutdown,
+            mut tasks,
+            ..
+        } = self;
+        shutdown.send_replace(true);
+        let stopped = runtime.block_on(async {
+            let mut failed = None;
+            while let Some(joined) = tasks.join_next().await {
+                if let Err(e) = joined {
+                    failed.get_or_insert(NodeError::Task(e));
+                }
+            }
+            let closed = session
+                .close()
+                .await
+                .map_err(|e| NodeError::Close(e.to_string()));
+            failed.map_or(closed, Err)
+        });
+        runtime.shutdown_timeout(RUNTIME_SHUTDOWN);
+        stopped
     }
 }
 
-struct MainThread {
-    session: zenoh::Session,
-    state_rate_hz: f64,
+/// State, events, requests and the link monitor.
+struct MainTask {
+    state_period: Duration,
     service: LinkService,
     controls: Controls,
-    events_in: Receiver<ForwardedEvent>,
-    quality: Arc<AtomicU8>,
+    events_in: EventReceiver,
+    quality: watch::Sender<LinkState>,
     counters: Arc<NodeCounters>,
+    /// The service's malformed messages already added to the shared counter,
+    /// which the camera task adds its own to.
+    malformed_counted: u64,
     state_pub: Publisher<'static>,
     event_pub: Publisher<'static>,
     command_q: Queryable<FifoChannelHandler<Query>>,
@@ -143,13 +225,13 @@ struct MainThread {
     started: Instant,
 }
 
-impl MainThread {
-    fn new(
-        session: zenoh::Session,
+impl MainTask {
+    async fn declare(
+        session: &zenoh::Session,
         settings: NodeSettings,
         controls: Controls,
-        events_in: Receiver<ForwardedEvent>,
-        quality: Arc<AtomicU8>,
+        events_in: EventReceiver,
+        quality: watch::Sender<LinkState>,
         counters: Arc<NodeCounters>,
     ) -> Result<Self, NodeError> {
         let r = &settings.robot;
@@ -160,7 +242,7 @@ impl MainThread {
                 .priority(Priority::InteractiveHigh)
                 .congestion_control(CongestionControl::Drop)
                 .express(true)
-                .wait(),
+                .await,
         )?;
         let event_pub = declare(
             "the event publisher",
@@ -168,21 +250,20 @@ impl MainThread {
                 .declare_publisher(keys::events(r))
                 .priority(Priority::DataHigh)
                 .congestion_control(CongestionControl::Block)
-                .wait(),
+                .await,
         )?;
-        let queryable = |key: String| declare(&key.clone(), session.declare_queryable(key).wait());
-        let command_q = queryable(keys::command(r))?;
-        let targets_q = queryable(keys::targets(r))?;
-        let params_q = queryable(keys::params(r))?;
-        let history_q = queryable(keys::event_history(r))?;
-        let sequence_q = queryable(keys::station_sequence(r))?;
+        let command_q = queryable(session, keys::command(r)).await?;
+        let targets_q = queryable(session, keys::targets(r)).await?;
+        let params_q = queryable(session, keys::params(r)).await?;
+        let history_q = queryable(session, keys::event_history(r)).await?;
+        let sequence_q = queryable(session, keys::station_sequence(r)).await?;
         let sequence_reports = declare(
             "the sequence subscriber",
-            session.declare_subscriber(keys::station_sequence(r)).wait(),
+            session.declare_subscriber(keys::station_sequence(r)).await,
         )?;
         let heartbeats = declare(
             "the heartbeat subscriber",
-            session.declare_subscriber(keys::heartbeat(r)).wait(),
+            session.declare_subscriber(keys::heartbeat(r)).await,
         )?;
         let station_alive = declare(
             "the station liveliness subscriber",
@@ -190,28 +271,28 @@ impl MainThread {
                 .liveliness()
                 .declare_subscriber(keys::station_alive(r))
                 .history(true)
-                .wait(),
+                .await,
         )?;
         let token = declare(
             "the edge liveliness token",
             session
                 .liveliness()
                 .declare_token(keys::edge_alive(r))
-                .wait(),
+                .await,
         )?;
         let persist: Option<Persist> = settings.params_file.map(|path| -> Persist {
             Box::new(move |params: &Params| {
                 crate::runtime::overlay::save(params, &path).map_err(|e| e.to_string())
             })
         });
-        Ok(MainThread {
+        Ok(MainTask {
             service: LinkService::new(&settings.link, settings.params, persist, 0),
-            state_rate_hz: settings.link.state_rate_hz,
-            session,
+            state_period: Duration::from_secs_f64(1.0 / settings.link.state_rate_hz),
             controls,
             events_in,
             quality,
             counters,
+            malformed_counted: 0,
             state_pub,
             event_pub,
             command_q,
@@ -231,40 +312,67 @@ impl MainThread {
         self.started.elapsed().as_nanos() as u64
     }
 
-    fn run(mut self, stop: &AtomicBool) {
-        let period = Duration::from_secs_f64(1.0 / self.state_rate_hz);
-        let mut next_state = Instant::now();
+    /// Until `shutdown`: each arrival is handled as it comes, and what it made
+    /// the service say is published before the next. A queue whose sender has
+    /// gone (the session closed, the run over) only drops out of the select.
+    async fn run(mut self, mut shutdown: watch::Receiver<bool>) {
+        let mut state_tick = every(self.state_period);
+        let mut watch_tick = every(LINK_WATCH);
         loop {
-            let stopping = stop.load(Ordering::Relaxed);
-            self.forward_events();
-            if stopping {
-                break;
-            }
-            self.watch_link();
-            self.serve();
-            self.publish_events();
-            if Instant::now() >= next_state {
-                self.publish_state();
-                next_state += period;
-                if next_state < Instant::now() {
-                    next_state = Instant::now() + period;
+            tokio::select! {
+                _ = shutdown.changed() => break,
+                Some((_, t_ns, event)) = self.events_in.recv() => {
+                    self.service.controller_event(t_ns, &event);
                 }
+                Ok(sample) = self.station_alive.recv_async() => {
+                    self.service.station_liveliness(sample.kind() == SampleKind::Put);
+                }
+                Ok(sample) = self.heartbeats.recv_async() => {
+                    let now = self.now_ns();
+                    self.service.heartbeat(&sample.payload().to_bytes(), now);
+                }
+                Ok(sample) = self.sequence_reports.recv_async() => {
+                    let t_ns = self.controls.status().t_ns;
+                    self.service.sequence_report(&sample.payload().to_bytes(), t_ns);
+                }
+                Ok(query) = self.command_q.recv_async() => {
+                    self.request(Service::Command, &query).await;
+                }
+                Ok(query) = self.targets_q.recv_async() => {
+                    self.request(Service::Targets, &query).await;
+                }
+                Ok(query) = self.params_q.recv_async() => {
+                    self.request(Service::Params, &query).await;
+                }
+                Ok(query) = self.history_q.recv_async() => {
+                    let after = query
+                        .parameters()
+                        .get("after")
+                        .and_then(|v| v.parse::<u64>().ok())
+                        .unwrap_or(0);
+                    let history = self.service.history(after);
+                    reply(&query, Ok(history)).await;
+                }
+                Ok(query) = self.sequence_q.recv_async() => {
+                    let report = self.service.sequence();
+                    let answer =
+                        report.ok_or_else(|| "no station has reported a sequence".to_owned());
+                    reply(&query, answer).await;
+                }
+                _ = watch_tick.tick() => self.watch_link(),
+                _ = state_tick.tick() => self.publish_state().await,
             }
-            std::thread::sleep(POLL);
+            self.publish_events().await;
         }
-        let _ = self.session.close().wait();
-    }
-
-    fn forward_events(&mut self) {
         while let Ok((_, t_ns, event)) = self.events_in.try_recv() {
             self.service.controller_event(t_ns, &event);
         }
-        self.publish_events();
+        self.publish_events().await;
     }
 
-    fn publish_events(&mut self) {
+    async fn publish_events(&mut self) {
         for bytes in self.service.take_events() {
-            if self.event_pub.put(bytes).wait().is_ok() {
+            if self.event_pub.put(bytes).await.is_ok() {
                 self.counters.events_sent.fetch_add(1, Ordering::Relaxed);
             }
         }
@@ -272,85 +380,49 @@ impl MainThread {
 
     fn watch_link(&mut self) {
         let now = self.now_ns();
-        while let Ok(Some(sample)) = self.station_alive.try_recv() {
-            self.service
-                .station_liveliness(sample.kind() == SampleKind::Put);
-        }
-        while let Ok(Some(sample)) = self.heartbeats.try_recv() {
-            self.service.heartbeat(&sample.payload().to_bytes(), now);
-        }
-        while let Ok(Some(sample)) = self.sequence_reports.try_recv() {
-            let t_ns = self.controls.status().t_ns;
-            self.service
-                .sequence_report(&sample.payload().to_bytes(), t_ns);
-        }
         if let Some(state) = self.service.tick(now, &self.controls) {
-            self.quality.store(state as u8, Ordering::Relaxed);
+            self.quality.send_replace(state);
         }
+        let malformed = self.service.malformed();
         self.counters
             .malformed
-            .store(self.service.malformed(), Ordering::Relaxed);
+            .fetch_add(malformed - self.malformed_counted, Ordering::Relaxed);
+        self.malformed_counted = malformed;
     }
 
-    fn publish_state(&mut self) {
+    async fn publish_state(&mut self) {
         let now = self.now_ns();
         let Some(bytes) = self.service.state(&self.controls.status(), now) else {
             return;
         };
-        if self.state_pub.put(bytes).wait().is_ok() {
+        if self.state_pub.put(bytes).await.is_ok() {
             self.counters.states_sent.fetch_add(1, Ordering::Relaxed);
         }
     }
 
-    fn serve(&mut self) {
-        let queues = [
-            (Service::Command, &self.command_q),
-            (Service::Targets, &self.targets_q),
-            (Service::Params, &self.params_q),
-        ];
-        for (service, queue) in queues {
-            while let Ok(Some(q)) = queue.try_recv() {
-                let payload = q
-                    .payload()
-                    .map(|p| p.to_bytes().into_owned())
-                    .unwrap_or_default();
-                let _ = match self.service.request(service, &payload, &self.controls) {
-                    Ok(ack) => q.reply(q.key_expr().clone(), ack).wait(),
-                    Err(e) => q.reply_err(e).wait(),
-                };
-            }
-        }
-        while let Ok(Some(q)) = self.history_q.try_recv() {
-            let after = q
-                .parameters()
-                .get("after")
-                .and_then(|v| v.parse::<u64>().ok())
-                .unwrap_or(0);
-            let _ = q
-                .reply(q.key_expr().clone(), self.service.history(after))
-                .wait();
-        }
-        while let Ok(Some(q)) = self.sequence_q.try_recv() {
-            let _ = match self.service.sequence() {
-                Some(report) => q.reply(q.key_expr().clone(), report).wait(),
-                None => q.reply_err("no station has reported a sequence").wait(),
-            };
-        }
+    async fn request(&mut self, service: Service, query: &Query) {
+        let answer = self
+            .service
+            .request(service, &payload(query), &self.controls);
+        reply(query, answer).await;
     }
 }
 
-/// Reduces camera frames on its own thread: a frame takes milliseconds, which the
-/// state stream must not wait for.
-struct CameraThread {
+/// Reduces camera frames: a frame takes milliseconds of CPU, which the state
+/// stream must not wait for, so the reduction runs where it blocks no other
+/// task ([`tokio::task::block_in_place`]).
+struct CameraTask {
     frames: Subscriber<RingChannelHandler<Sample>>,
     snapshot_q: Queryable<FifoChannelHandler<Query>>,
     cloud_pub: Publisher<'static>,
     camera: CameraLink,
+    /// The newest frame has not been offered to the stream yet.
+    fresh: bool,
     /// Snapshot queries waiting for the frames they ask to fuse.
     waiting: Vec<SnapshotQuery>,
     /// How long a snapshot waits for the frames it asks for: the fusion window.
     max_wait: Duration,
-    quality: Arc<AtomicU8>,
+    quality: watch::Receiver<LinkState>,
     counters: Arc<NodeCounters>,
     started: Instant,
 }
@@ -363,27 +435,27 @@ struct SnapshotQuery {
     since: Instant,
 }
 
-impl CameraThread {
-    fn new(
+impl CameraTask {
+    async fn declare(
         session: &zenoh::Session,
         settings: &NodeSettings,
-        quality: Arc<AtomicU8>,
+        quality: watch::Receiver<LinkState>,
         counters: Arc<NodeCounters>,
     ) -> Result<Self, NodeError> {
         let r = &settings.robot;
         let camera =
             CameraLink::new(&settings.link.camera).map_err(|e| NodeError::Camera(e.to_string()))?;
-        Ok(CameraThread {
+        Ok(CameraTask {
             frames: declare(
                 "the camera subscriber",
                 session
                     .declare_subscriber(keys::camera_depth(r))
                     .with(RingChannel::new(1))
-                    .wait(),
+                    .await,
             )?,
             snapshot_q: declare(
                 "the snapshot queryable",
-                session.declare_queryable(keys::camera_snapshot(r)).wait(),
+                session.declare_queryable(keys::camera_snapshot(r)).await,
             )?,
             cloud_pub: declare(
                 "the reduced-cloud publisher",
@@ -391,9 +463,10 @@ impl CameraThread {
                     .declare_publisher(keys::camera_reduced(r))
                     .priority(Priority::DataLow)
                     .congestion_control(CongestionControl::Drop)
-                    .wait(),
+                    .await,
             )?,
             camera,
+            fresh: false,
             waiting: Vec::new(),
             max_wait: Duration::from_secs_f64(settings.link.camera.fusion.window_s),
             quality,
@@ -402,78 +475,99 @@ impl CameraThread {
         })
     }
 
-    fn run(mut self, stop: &AtomicBool) {
-        let mut fresh = false;
-        while !stop.load(Ordering::Relaxed) {
-            let now = self.started.elapsed().as_nanos() as u64;
-            let state = match self.quality.load(Ordering::Relaxed) {
-                q if q == LinkState::Up as u8 => LinkState::Up,
-                q if q == LinkState::Degraded as u8 => LinkState::Degraded,
-                _ => LinkState::Lost,
-            };
-            self.camera.set_link(now, state);
-            if let Ok(Some(sample)) = self.frames.try_recv() {
-                match wire::decode::<DepthFrame>(&sample.payload().to_bytes())
-                    .and_then(|m| cloud::DepthFrame::try_from(&m))
-                {
-                    Ok(frame) => {
-                        self.counters.frames_in.fetch_add(1, Ordering::Relaxed);
-                        self.camera.push_frame(frame);
-                        fresh = true;
-                    }
-                    Err(_) => {
-                        self.counters.malformed.fetch_add(1, Ordering::Relaxed);
-                    }
+    fn now_ns(&self) -> u64 {
+        self.started.elapsed().as_nanos() as u64
+    }
+
+    async fn run(mut self, mut shutdown: watch::Receiver<bool>) {
+        let state = *self.quality.borrow_and_update();
+        self.camera.set_link(self.now_ns(), state);
+        let mut retry = every(CAMERA_RETRY);
+        loop {
+            tokio::select! {
+                _ = shutdown.changed() => break,
+                Ok(sample) = self.frames.recv_async() => {
+                    tokio::task::block_in_place(|| self.frame(&sample));
                 }
-            }
-            while let Ok(Some(query)) = self.snapshot_q.try_recv() {
-                let frames = query
-                    .parameters()
-                    .get("frames")
-                    .and_then(|v| v.parse::<u32>().ok())
-                    .unwrap_or(1)
-                    .clamp(1, self.camera.max_frames());
-                self.waiting.push(SnapshotQuery {
-                    query,
-                    frames,
-                    since: Instant::now(),
-                });
-            }
-            self.answer_snapshots();
-            if fresh && self.camera.ready(now) {
-                fresh = false;
-                if let Some((bytes, raw)) = self.camera.stream(now)
-                    && self.cloud_pub.put(bytes.clone()).wait().is_ok()
-                {
-                    self.counters.clouds_sent.fetch_add(1, Ordering::Relaxed);
-                    self.counters
-                        .cloud_bytes
-                        .fetch_add(bytes.len() as u64, Ordering::Relaxed);
-                    self.counters
-                        .raw_frame_bytes
-                        .fetch_add(raw, Ordering::Relaxed);
+                Ok(query) = self.snapshot_q.recv_async() => self.enqueue(query),
+                Ok(()) = self.quality.changed() => {
+                    let state = *self.quality.borrow_and_update();
+                    self.camera.set_link(self.now_ns(), state);
                 }
+                _ = retry.tick(), if self.fresh || !self.waiting.is_empty() => {}
             }
-            std::thread::sleep(POLL);
+            self.answer_snapshots().await;
+            self.stream().await;
+        }
+    }
+
+    fn frame(&mut self, sample: &Sample) {
+        match wire::decode::<DepthFrame>(&sample.payload().to_bytes())
+            .and_then(|m| cloud::DepthFrame::try_from(&m))
+        {
+            Ok(frame) => {
+                self.counters.frames_in.fetch_add(1, Ordering::Relaxed);
+                self.camera.push_frame(frame);
+                self.fresh = true;
+            }
+            Err(_) => {
+                self.counters.malformed.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    fn enqueue(&mut self, query: Query) {
+        let frames = query
+            .parameters()
+            .get("frames")
+            .and_then(|v| v.parse::<u32>().ok())
+            .unwrap_or(1)
+            .clamp(1, self.camera.max_frames());
+        self.waiting.push(SnapshotQuery {
+            query,
+            frames,
+            since: Instant::now(),
+        });
+    }
+
+    /// Offers the newest frame to the stream once the budget may send one.
+    async fn stream(&mut self) {
+        let now = self.now_ns();
+        if !self.fresh || !self.camera.ready(now) {
+            return;
+        }
+        self.fresh = false;
+        let Some((bytes, raw)) = tokio::task::block_in_place(|| self.camera.stream(now)) else {
+            return;
+        };
+        let len = bytes.len() as u64;
+        if self.cloud_pub.put(bytes).await.is_ok() {
+            self.counters.clouds_sent.fetch_add(1, Ordering::Relaxed);
+            self.counters.cloud_bytes.fetch_add(len, Ordering::Relaxed);
+            self.counters
+                .raw_frame_bytes
+                .fetch_add(raw, Ordering::Relaxed);
         }
     }
 
     /// Answers each waiting snapshot once the window holds the frames it asks
     /// for, or with what it holds once it has waited the window out.
-    fn answer_snapshots(&mut self) {
+    async fn answer_snapshots(&mut self) {
         let camera = &self.camera;
         let max_wait = self.max_wait;
-        self.waiting.retain(|w| {
-            let complete = camera.available(w.frames) >= w.frames as usize;
-            if !complete && w.since.elapsed() < max_wait {
-                return true;
-            }
-            let q = &w.query;
-            let _ = match camera.snapshot(w.frames) {
-                Some(cloud) => q.reply(q.key_expr().clone(), wire::encode(&cloud)).wait(),
-                None => q.reply_err("no camera frame yet").wait(),
-            };
-            false
+        let (due, waiting): (Vec<_>, Vec<_>) = self.waiting.drain(..).partition(|w| {
+            camera.available(w.frames) >= w.frames as usize || w.since.elapsed() >= max_wait
         });
+        self.waiting = waiting;
+        for w in due {
+            let cloud = tokio::task::block_in_place(|| {
+                self.camera.snapshot(w.frames).map(|c| wire::encode(&c))
+            });
+            reply(
+                &w.query,
+                cloud.ok_or_else(|| "no camera frame yet".to_owned()),
+            )
+            .await;
+        }
     }
 }

@@ -1,16 +1,15 @@
 //! The FRI client: [`FriClient`], sans-IO, steps the controller on every
 //! monitoring datagram with the robot's time and encodes the answer in TORQUE
 //! mode (torque only while the session is COMMANDING_WAIT or COMMANDING_ACTIVE);
-//! [`FriLoop`], the RT thread's UDP shell around it, owns the socket and judges
-//! the answer's latency by the wall clock.
+//! [`FriLoop`], the RT thread's shell around it, receives and answers through a
+//! [`FriTransport`] (the UDP socket, or memory in tests) and judges the answer's
+//! latency by the wall clock.
 //!
-//! The loop blocks only in `recv_from` (with a timeout, so it notices a stop
-//! request) and neither allocates after [`FriClient::new`]: the rings, buffers
-//! and histograms are all sized up front, and targets and configurations arrive
-//! boxed and leave boxed.
+//! The loop blocks only in the transport's receive (with a timeout, so it
+//! notices a stop request) and neither allocates after [`FriClient::new`]: the
+//! rings, buffers and histograms are all sized up front, and targets and
+//! configurations arrive boxed and leave boxed.
 
-use std::io;
-use std::net::UdpSocket;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -26,10 +25,9 @@ use crate::core::events::{Event, EventSink};
 use crate::runtime::channels::{CycleLog, Inbound, LogItem, StatusCell};
 use crate::runtime::histogram::Histogram;
 use crate::runtime::summary::LoopCounters;
-use common::alloc_count::{allocations, count_allocations};
+use crate::runtime::transport::FriTransport;
+use common::alloc_count::count_allocations;
 
-/// How long one `recv_from` waits before the loop checks for a stop request.
-const RECV_TIMEOUT: Duration = Duration::from_millis(50);
 /// Answer deadline when the controller does not state its send period.
 const DEFAULT_PERIOD: Duration = Duration::from_millis(1);
 /// Sunrise IO the SoftHand's closure is commanded on (0 open .. 1 closed); the
@@ -179,16 +177,16 @@ impl FriClient {
         self.apply_inbound(input.robot_time_ns);
 
         let started = Instant::now();
-        let before = allocations();
         let mut sink = LogSink {
             log: &mut self.channels.log,
             dropped: &mut self.counters.dropped_records,
             cycle: self.cycle,
             t_ns: input.robot_time_ns,
         };
-        count_allocations(|| self.edge.step(&input, &mut self.output, &mut sink));
+        let ((), allocated) =
+            count_allocations(|| self.edge.step(&input, &mut self.output, &mut sink));
         let step_ns = started.elapsed().as_nanos() as u64;
-        self.allocations_in_step += allocations() - before;
+        self.allocations_in_step += allocated;
         self.step_time.record(step_ns);
 
         let answer_len = self.encode_answer(&message, &input);
@@ -394,30 +392,24 @@ impl FriClient {
     }
 }
 
-/// The RT thread: the UDP socket around a [`FriClient`].
-pub struct FriLoop {
-    socket: UdpSocket,
+/// The RT thread: a [`FriTransport`] around a [`FriClient`].
+pub struct FriLoop<T> {
+    transport: T,
     client: FriClient,
     stop: Arc<AtomicBool>,
     receive: [u8; MAX_DATAGRAM_LEN],
 }
 
-impl FriLoop {
-    /// Takes over a bound socket; everything the loop needs is allocated here.
-    pub fn new(
-        socket: UdpSocket,
-        edge: Cycle,
-        channels: LoopChannels,
-        stop: Arc<AtomicBool>,
-    ) -> io::Result<Self> {
-        socket.set_read_timeout(Some(RECV_TIMEOUT))?;
-        let port = socket.local_addr()?.port();
-        Ok(FriLoop {
-            socket,
+impl<T: FriTransport> FriLoop<T> {
+    /// Takes over a transport; everything the loop needs is allocated here.
+    pub fn new(transport: T, edge: Cycle, channels: LoopChannels, stop: Arc<AtomicBool>) -> Self {
+        let port = transport.port();
+        FriLoop {
+            transport,
             client: FriClient::new(edge, channels, port),
             stop,
             receive: [0; MAX_DATAGRAM_LEN],
-        })
+        }
     }
 
     pub fn port(&self) -> u16 {
@@ -427,27 +419,20 @@ impl FriLoop {
     /// Runs until the stop flag is set.
     pub fn run(mut self) -> LoopReport {
         while !self.stop.load(Ordering::Relaxed) {
-            match self.socket.recv_from(&mut self.receive) {
-                Ok((len, from)) => {
-                    let arrived = Instant::now();
-                    let Some(stepped) = self.client.receive(&self.receive[..len]) else {
-                        continue;
-                    };
-                    if stepped.answer_len == 0 {
-                        continue;
-                    }
-                    if self
-                        .socket
-                        .send_to(self.client.answer(&stepped), from)
-                        .is_ok()
-                    {
-                        self.client.answered(arrived.elapsed(), stepped.period);
-                    }
-                }
-                // Timeouts are the idle case; other errors (an ICMP "port
-                // unreachable" from a previous answer) say nothing about the next
-                // datagram.
-                Err(_) => continue,
+            // Errors (an ICMP "port unreachable" from a previous answer) say
+            // nothing about the next datagram; `None` is the idle case.
+            let Ok(Some(len)) = self.transport.receive(&mut self.receive) else {
+                continue;
+            };
+            let arrived = Instant::now();
+            let Some(stepped) = self.client.receive(&self.receive[..len]) else {
+                continue;
+            };
+            if stepped.answer_len == 0 {
+                continue;
+            }
+            if self.transport.answer(self.client.answer(&stepped)).is_ok() {
+                self.client.answered(arrived.elapsed(), stepped.period);
             }
         }
         self.client.finish()

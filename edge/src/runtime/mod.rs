@@ -10,6 +10,7 @@ pub mod recorder;
 pub mod replay;
 pub mod sink;
 pub mod summary;
+pub mod transport;
 
 use std::net::{Ipv4Addr, UdpSocket};
 use std::path::PathBuf;
@@ -33,6 +34,8 @@ use channels::{INBOUND_RING_CAPACITY, Inbound, LOG_RING_CAPACITY, Status, Status
 use common::flight_log as proto;
 use common::monitor::LinkState;
 use sink::{Sink, SinkReport};
+use tokio::sync::mpsc;
+use transport::UdpTransport;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RuntimeError {
@@ -121,10 +124,14 @@ pub type ForwardedEvent = (u64, u64, Event);
 /// (the flight log keeps them all).
 pub const EVENT_FORWARD_CAPACITY: usize = 4096;
 
+/// The link's end of the events the sink thread forwards: a tokio channel, so
+/// the link's task awaits it, which the sink thread fills without a runtime.
+pub type EventReceiver = mpsc::Receiver<ForwardedEvent>;
+
 pub struct Running {
     port: u16,
     controls: Controls,
-    events: Option<std::sync::mpsc::Receiver<ForwardedEvent>>,
+    events: Option<EventReceiver>,
     status: StatusCell,
     stop: Arc<AtomicBool>,
     sink_done: Arc<AtomicBool>,
@@ -148,7 +155,7 @@ struct Wiring {
     controls: Controls,
     status: StatusCell,
     sink: Sink,
-    events: std::sync::mpsc::Receiver<ForwardedEvent>,
+    events: EventReceiver,
     counter_installed: bool,
 }
 
@@ -178,7 +185,7 @@ impl Wiring {
         let (log_tx, log_rx) = rtrb::RingBuffer::new(LOG_RING_CAPACITY);
         let (inbound_tx, inbound_rx) = rtrb::RingBuffer::new(INBOUND_RING_CAPACITY);
         let status: StatusCell = Arc::new(AtomicCell::new(Status::default()));
-        let (events_tx, events_rx) = std::sync::mpsc::sync_channel(EVENT_FORWARD_CAPACITY);
+        let (events_tx, events_rx) = mpsc::channel(EVENT_FORWARD_CAPACITY);
         let sink = Sink::new(
             log_rx,
             recorder,
@@ -234,8 +241,8 @@ impl Running {
         let w = Wiring::new(settings)?;
         let stop = Arc::new(AtomicBool::new(false));
         let sink_done = Arc::new(AtomicBool::new(false));
-        let fri =
-            FriLoop::new(socket, w.edge, w.channels, stop.clone()).map_err(RuntimeError::Socket)?;
+        let transport = UdpTransport::new(socket).map_err(RuntimeError::Socket)?;
+        let fri = FriLoop::new(transport, w.edge, w.channels, stop.clone());
         let port = fri.port();
         let done = sink_done.clone();
         let sink = w.sink;
@@ -286,7 +293,7 @@ impl Running {
     }
 
     /// Every event from the start of the run on, once (for the Zenoh link).
-    pub fn take_events(&mut self) -> Option<std::sync::mpsc::Receiver<ForwardedEvent>> {
+    pub fn take_events(&mut self) -> Option<EventReceiver> {
         self.events.take()
     }
 
@@ -351,7 +358,7 @@ pub struct Lockstep {
     fri: FriClient,
     sink: Sink,
     controls: Controls,
-    events: std::sync::mpsc::Receiver<ForwardedEvent>,
+    events: EventReceiver,
     counter_installed: bool,
 }
 
@@ -383,7 +390,7 @@ impl Lockstep {
     /// returns the events since the last call (what the link publishes).
     pub fn drain(&mut self) -> impl Iterator<Item = ForwardedEvent> + '_ {
         self.sink.drain();
-        self.events.try_iter()
+        std::iter::from_fn(|| self.events.try_recv().ok())
     }
 
     pub fn controls(&self) -> &Controls {

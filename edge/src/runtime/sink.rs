@@ -33,7 +33,7 @@ pub struct Sink {
     /// The configuration in force, to record what each change changed.
     config: EdgeConfig,
     /// Events on to the Zenoh link.
-    events: std::sync::mpsc::SyncSender<crate::runtime::ForwardedEvent>,
+    events: tokio::sync::mpsc::Sender<crate::runtime::ForwardedEvent>,
 }
 
 impl Sink {
@@ -43,7 +43,7 @@ impl Sink {
         recorder: Option<FileRecorder>,
         summary: SummaryBuilder,
         config: EdgeConfig,
-        events: std::sync::mpsc::SyncSender<crate::runtime::ForwardedEvent>,
+        events: tokio::sync::mpsc::Sender<crate::runtime::ForwardedEvent>,
     ) -> Self {
         Sink {
             events,

@@ -72,6 +72,7 @@ impl ArmShapes {
 }
 
 /// The sticks' poses, bounds and collision shapes for one substep.
+#[derive(Default)]
 struct StickShapes {
     poses: Vec<Isometry3<f64>>,
     bounds: Vec<Bounds>,
@@ -179,7 +180,8 @@ pub struct World {
     pub arm: Arm,
     pub sticks: Vec<Stick>,
     pub hand: SoftHand,
-    geometry: Vec<(StickGeometry, Isometry3<f64>)>,
+    /// Kept between substeps so the contact pass allocates nothing.
+    shapes: StickShapes,
     contacts: Contacts,
     wall_x: f64,
     gravity: Vector3<f64>,
@@ -210,7 +212,11 @@ impl World {
             arm,
             sticks,
             hand,
-            geometry,
+            shapes: StickShapes {
+                poses: Vec::with_capacity(n),
+                bounds: Vec::with_capacity(n),
+                geometry,
+            },
             contacts: Contacts::new(contact),
             wall_x,
             gravity,
@@ -349,23 +355,24 @@ impl World {
         let cfg = self.contacts.config().clone();
         self.contacts.begin();
         self.collide_arm_with_site(&arm, &site, &cfg, dt);
-        // The geometry is taken out for the loop so the pairs can update the
+        // The shapes are taken out for the loop so the pairs can update the
         // world's accumulators.
-        let sticks = StickShapes {
-            poses: (0..self.sticks.len()).map(|i| self.stick_pose(i)).collect(),
-            bounds: (0..self.sticks.len())
-                .map(|i| Bounds {
-                    centre: Point3::from(self.stick_pose(i).translation.vector),
-                    radius: self.sticks[i].length / 2.0,
-                })
-                .collect(),
-            geometry: std::mem::take(&mut self.geometry),
-        };
+        let mut sticks = std::mem::take(&mut self.shapes);
+        sticks.poses.clear();
+        sticks.bounds.clear();
+        for (i, stick) in self.sticks.iter().enumerate() {
+            let pose = self.stick_pose(i);
+            sticks.bounds.push(Bounds {
+                centre: Point3::from(pose.translation.vector),
+                radius: stick.length / 2.0,
+            });
+            sticks.poses.push(pose);
+        }
         for i in 0..self.sticks.len() {
             self.collide_stick(i, &sticks, &arm, &site, &cfg, dt);
         }
         self.contacts.end();
-        self.geometry = sticks.geometry;
+        self.shapes = sticks;
     }
 
     fn collide_arm_with_site(

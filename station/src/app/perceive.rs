@@ -4,15 +4,14 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use common::clock::MonotonicClock;
 use common::cloud::{Cloud as PlyCloud, PlyError, read_ply};
 use common::config::ConfigError;
 use common::robot::{Handedness, RobotConfig};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
 use crate::app::config::StationConfig;
-use crate::perception::{
-    self, Cloud, GraspHeight, Grid, MonotonicClock, Perception, PerceptionError, Request,
-};
+use crate::perception::{self, Cloud, GraspHeight, Grid, Perception, PerceptionError, Request};
 use common::geometry::Hand;
 
 /// What the command was asked, with the command line's overrides of the config.
@@ -71,7 +70,7 @@ pub fn run(opts: &PerceiveOptions) -> Result<Perception, PerceiveError> {
         grasp_height: opts.grasp_height.unwrap_or(cfg.grasp_height),
         config: &cfg.perception,
     };
-    perception::perceive(cloud_of(&ply), &request, &mut MonotonicClock::new()).map_err(|source| {
+    perception::perceive(cloud_of(&ply), &request, &MonotonicClock::new()).map_err(|source| {
         PerceiveError::Perception {
             path: opts.cloud.clone(),
             source,

@@ -2,13 +2,11 @@
 //! and `station run` (perceive, publish targets, start, supervise, record).
 
 use std::collections::BTreeMap;
-use std::io::{BufRead as _, Write as _};
+use std::io::Write as _;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use common::cli::CommonArgs;
 use common::config::ConfigError;
@@ -16,19 +14,20 @@ use common::model::{ModelError, RobotModel};
 use common::robot::RobotConfig;
 use common::wire::{Ack, ParamInfo, ParamValue, TaskCommandKind};
 use serde::Serialize;
+use tokio::io::AsyncBufReadExt as _;
+use tokio::sync::{mpsc, watch};
+use tokio::time::{Instant, MissedTickBehavior};
 
 use crate::app::config::StationConfig;
 use crate::link::session::{EdgeLink, Options, RequestError, SessionError, Watcher, lock};
 use crate::model::mirror::{CameraFigures, LinkFigures};
 use crate::model::pointing::Designation;
 use crate::model::snapshot::{self, Snapshot};
-use crate::ops::{Perceiver, Request, Sequencer};
+use crate::ops::drive;
+use crate::ops::{Perceiver, Sequencer};
 use crate::ui::live::{LiveError, LiveView, Robot};
 use crate::ui::view::{self, Action};
 use common::geometry::Hand;
-
-/// Poll period of the waits below: fine against a 100 Hz state, cheap on a CPU.
-const POLL: Duration = Duration::from_millis(20);
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -62,74 +61,45 @@ fn load_config(common: &CommonArgs) -> Result<StationConfig, RunError> {
     Ok(StationConfig::load(&common.config_path("station.toml"))?)
 }
 
-/// Waits until the edge is heard (a state) or `deadline`.
-fn wait_for_state(edge: &EdgeLink, deadline: Instant) -> bool {
-    while Instant::now() < deadline {
-        if edge.mirror().state().is_some() {
-            return true;
-        }
-        std::thread::sleep(POLL);
-    }
-    false
-}
-
-/// Waits until the edge announces itself or is heard, at most `timeout`: a
-/// request before the session has found the edge would only time out.
-fn wait_for_edge(edge: &EdgeLink, timeout: Duration) {
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        let snap = edge.snapshot();
-        if snap.edge_alive || edge.mirror().state().is_some() {
-            return;
-        }
-        std::thread::sleep(POLL);
-    }
-}
-
 /// `station status`: one state from the edge and its parameter version. The
 /// round trip is that of the parameter read, so a look at the edge never
 /// disturbs the heartbeats its link monitor judges.
-pub fn status(common: &CommonArgs, timeout: Duration) -> Result<Snapshot, RunError> {
+pub async fn status(common: &CommonArgs, timeout: Duration) -> Result<Snapshot, RunError> {
     let cfg = load_config(common)?;
-    let edge = EdgeLink::connect(common, cfg.link, &Options::default())?;
-    if !wait_for_state(&edge, Instant::now() + timeout) {
+    let edge = EdgeLink::connect(common, cfg.link, &Options::default()).await?;
+    if !edge.heard(timeout).await {
         return Err(RunError::NoEdge {
             robot: edge.robot().to_string(),
             timeout_s: timeout.as_secs_f64(),
         });
     }
     // The state carries the version too; a slow parameter service costs only the RTT.
-    let _ = edge.params(Vec::new(), None);
-    let sequence = edge.station_sequence()?;
+    let _ = edge.params(Vec::new(), None).await;
+    let sequence = edge.station_sequence().await?;
     let snapshot = Snapshot {
         sequence: sequence.as_ref().map(snapshot::Sequence::from),
         ..edge.snapshot()
     };
-    edge.close()?;
+    edge.close().await?;
     Ok(snapshot)
 }
 
 /// `station params`: the edge's parameters and their version.
-pub fn params_get(common: &CommonArgs) -> Result<Ack, RunError> {
-    let cfg = load_config(common)?;
-    let edge = EdgeLink::connect(common, cfg.link, &Options::default())?;
-    wait_for_edge(&edge, cfg.link.request_timeout());
-    let ack = edge.params(Vec::new(), None)?;
-    edge.close()?;
-    Ok(ack)
+pub async fn params_get(common: &CommonArgs) -> Result<Ack, RunError> {
+    params_set(common, &[], None).await
 }
 
 /// `station params set`: all of `set` or nothing; the ack says which and why.
-pub fn params_set(
+pub async fn params_set(
     common: &CommonArgs,
     set: &[ParamValue],
     if_version: Option<u64>,
 ) -> Result<Ack, RunError> {
     let cfg = load_config(common)?;
-    let edge = EdgeLink::connect(common, cfg.link, &Options::default())?;
-    wait_for_edge(&edge, cfg.link.request_timeout());
-    let ack = edge.params(set.to_vec(), if_version)?;
-    edge.close()?;
+    let edge = EdgeLink::connect(common, cfg.link, &Options::default()).await?;
+    edge.found(cfg.link.request_timeout()).await;
+    let ack = edge.params(set.to_vec(), if_version).await?;
+    edge.close().await?;
     Ok(ack)
 }
 
@@ -146,7 +116,7 @@ pub struct Designated {
 /// `station target --near`: a fused view from the edge's camera, the target
 /// the designation gives on it, sent to the edge; with `start`, the task
 /// started on it (a `station run` then attaches and supervises it).
-pub fn designate(
+pub async fn designate(
     common: &CommonArgs,
     designation: &Designation,
     frames: u32,
@@ -154,27 +124,27 @@ pub fn designate(
 ) -> Result<Designated, RunError> {
     let cfg = load_config(common)?;
     let hand = Hand::from(&RobotConfig::load(&cfg.robot)?.tool);
-    let edge = EdgeLink::connect(common, cfg.link, &Options::default())?;
-    wait_for_edge(&edge, cfg.link.request_timeout());
+    let edge = EdgeLink::connect(common, cfg.link, &Options::default()).await?;
+    edge.found(cfg.link.request_timeout()).await;
     let perceiver = Perceiver {
         config: cfg.perception.clone(),
         camera: cfg.camera.isometry(),
         hand,
         grasp_height: cfg.grasp_height,
     };
-    let cloud = edge.camera_snapshot(frames)?;
+    let cloud = edge.camera_snapshot(frames).await?;
     let view = perceiver.perceive(&cloud);
     let (set, mut line) = designation.target_set(cloud.stamp_ns, view.as_ref().ok());
     if let Err(e) = &view {
         line.push_str(&format!(" (perception: {e})"));
     }
-    let targets = edge.send_targets(&set)?;
+    let targets = edge.send_targets(&set).await?;
     let start = if start && targets.accepted {
-        Some(edge.command(TaskCommandKind::Start)?)
+        Some(edge.command(TaskCommandKind::Start).await?)
     } else {
         None
     };
-    edge.close()?;
+    edge.close().await?;
     Ok(Designated {
         line,
         targets,
@@ -366,30 +336,21 @@ impl Summary {
     }
 }
 
-/// What the operator thread and the sequencer share.
+/// How long the run's tasks get to finish once it ends.
+const TASKS_END: Duration = Duration::from_secs(30);
+
+/// What the operator's side and the sequencer task share.
 struct Operation {
     edge: EdgeLink,
     /// Served for as long as the run lasts.
     _live: Option<Arc<LiveView>>,
     sequencer: Mutex<Sequencer>,
-    stop: AtomicBool,
+    /// Turns true once the run ends, for every task.
+    stop: watch::Sender<bool>,
     lines: Mutex<Vec<String>>,
 }
 
 impl Operation {
-    fn stopped(&self) -> bool {
-        self.stop.load(Ordering::Relaxed)
-    }
-
-    /// Sends a task command, showing it pending and then its answer.
-    fn command(&self, kind: TaskCommandKind) -> Result<Ack, String> {
-        let word = kind.word();
-        self.edge.mirror().begin_request(word);
-        let answer = self.edge.command(kind).map_err(|e| e.to_string());
-        self.edge.mirror().finish_request(word, &answer);
-        answer
-    }
-
     fn verdict_outcome(&self) -> Option<String> {
         lock(&self.sequencer)
             .verdict()
@@ -397,58 +358,74 @@ impl Operation {
     }
 }
 
-/// `station run`.
-pub fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> {
-    let shared = Arc::new(connect(common, opts)?);
+/// `station run`: the sequencer, the operator's commands and (with
+/// `--confirm`) the terminal's lines are tasks beside the operator's side.
+pub async fn run(common: &CommonArgs, opts: &RunOptions) -> Result<Summary, RunError> {
+    let shared = Arc::new(connect(common, opts).await?);
     if opts.start == StartMode::Key && !opts.tui {
         lock(&shared.lines).push(
             "start the task from a station with a terminal, or with --auto-start or --confirm"
                 .into(),
         );
     }
+    let mut tasks = tokio::task::JoinSet::new();
     if opts.start == StartMode::Confirm && !opts.tui {
+        tasks.spawn(confirm_from_stdin(shared.clone()));
+    }
+    {
         let shared = shared.clone();
-        // Detached: a blocked read of stdin must not hold up the exit.
-        std::thread::spawn(move || {
-            for line in std::io::stdin().lock().lines() {
-                if line.is_err() || shared.stopped() {
-                    return;
-                }
-                lock(&shared.sequencer).go();
+        tasks.spawn(async move {
+            let stop = shared.stop.subscribe();
+            drive::sequence(&shared.edge, &shared.sequencer, &shared.lines, stop).await;
+        });
+    }
+    let (commands_tx, mut commands_rx) = mpsc::unbounded_channel::<TaskCommandKind>();
+    {
+        let shared = shared.clone();
+        tasks.spawn(async move {
+            while let Some(kind) = commands_rx.recv().await {
+                let _ = drive::command(&shared.edge, kind).await;
             }
         });
     }
-    let sequencer = {
-        let shared = shared.clone();
-        std::thread::spawn(move || sequence(&shared))
-    };
-    let (commands_tx, commands_rx) = mpsc::channel::<TaskCommandKind>();
-    let commander = {
-        let shared = shared.clone();
-        std::thread::spawn(move || {
-            for kind in commands_rx {
-                let _ = shared.command(kind);
-            }
-        })
-    };
     let ending = if opts.tui {
-        operate_tui(&shared, opts, &commands_tx)
+        operate_tui(&shared, opts, commands_tx).await
     } else {
-        Ok(operate_plain(&shared, opts))
+        drop(commands_tx);
+        Ok(operate_plain(&shared, opts).await)
     };
-    shared.stop.store(true, Ordering::Relaxed);
-    drop(commands_tx);
-    let _ = commander.join();
-    let _ = sequencer.join();
+    shared.stop.send_replace(true);
+    // A request under way ends within its timeouts and retries; this bounds a
+    // wedged one.
+    let wait = async { while tasks.join_next().await.is_some() {} };
+    if tokio::time::timeout(TASKS_END, wait).await.is_err() {
+        tasks.abort_all();
+        while tasks.join_next().await.is_some() {}
+    }
     let summary = summarise(&shared, matches!(ending, Ok(Ending::TimedOut)));
     if let Some(path) = &opts.summary_json {
         write_json(path, &summary)?;
     }
     ending?;
     if let Ok(shared) = Arc::try_unwrap(shared) {
-        shared.edge.close()?;
+        shared.edge.close().await?;
     }
     Ok(summary)
+}
+
+/// `--confirm` without the live view: each line on stdin is a go.
+async fn confirm_from_stdin(shared: Arc<Operation>) {
+    let mut lines = tokio::io::BufReader::new(tokio::io::stdin()).lines();
+    let mut stop = shared.stop.subscribe();
+    loop {
+        tokio::select! {
+            _ = stop.changed() => return,
+            line = lines.next_line() => match line {
+                Ok(Some(_)) => lock(&shared.sequencer).go(),
+                Ok(None) | Err(_) => return,
+            },
+        }
+    }
 }
 
 /// How the operator's side of a run ended.
@@ -462,20 +439,20 @@ enum Ending {
 
 /// The session to the edge, supervising, and the sequencer on the config's
 /// perception.
-fn connect(common: &CommonArgs, opts: &RunOptions) -> Result<Operation, RunError> {
+async fn connect(common: &CommonArgs, opts: &RunOptions) -> Result<Operation, RunError> {
     let cfg = load_config(common)?;
     let robot = RobotConfig::load(&cfg.robot)?;
     let hand = Hand::from(&robot.tool);
-    let live = opts
-        .foxglove
-        .map(|addr| start_live_view(addr, &robot))
-        .transpose()?;
+    let live = match opts.foxglove {
+        Some(addr) => Some(Arc::new(start_live_view(addr, &robot).await?)),
+        None => None,
+    };
     let options = Options {
         supervise: true,
         record: opts.record.clone(),
         watcher: live.clone().map(|view| view as Arc<dyn Watcher>),
     };
-    let edge = EdgeLink::connect(common, cfg.link, &options)?;
+    let edge = EdgeLink::connect(common, cfg.link, &options).await?;
     let perceiver = Perceiver {
         config: cfg.perception.clone(),
         camera: cfg.camera.isometry(),
@@ -495,13 +472,13 @@ fn connect(common: &CommonArgs, opts: &RunOptions) -> Result<Operation, RunError
         edge,
         _live: live,
         sequencer: Mutex::new(sequencer),
-        stop: AtomicBool::new(false),
+        stop: watch::Sender::new(false),
         lines: Mutex::new(Vec::new()),
     })
 }
 
 /// Serves the live Foxglove view of `robot` at `addr` and says where.
-fn start_live_view(addr: SocketAddr, robot: &RobotConfig) -> Result<Arc<LiveView>, RunError> {
+async fn start_live_view(addr: SocketAddr, robot: &RobotConfig) -> Result<LiveView, RunError> {
     let urdf = std::fs::read_to_string(&robot.urdf).map_err(|source| RunError::Read {
         path: robot.urdf.clone(),
         source,
@@ -515,26 +492,28 @@ fn start_live_view(addr: SocketAddr, robot: &RobotConfig) -> Result<Arc<LiveView
             links,
             joints,
         },
-    )?;
+    )
+    .await?;
     println!(
         "station: Foxglove live view on ws://{}:{}",
         addr.ip(),
         view.port()
     );
-    Ok(Arc::new(view))
+    Ok(view)
 }
 
 /// The live terminal view until the run ends; keys become commands.
-fn operate_tui(
+async fn operate_tui(
     shared: &Operation,
     opts: &RunOptions,
-    commands: &mpsc::Sender<TaskCommandKind>,
+    commands: mpsc::UnboundedSender<TaskCommandKind>,
 ) -> Result<Ending, RunError> {
     let started = Instant::now();
     let mut ending = Ending::Finished;
+    let stop = shared.stop.subscribe();
     view::run_tui_while(
         || {
-            if shared.verdict_outcome().is_some() && opts.once || shared.stopped() {
+            if shared.verdict_outcome().is_some() && opts.once || *stop.borrow() {
                 return None;
             }
             if opts.timeout.is_some_and(|t| started.elapsed() >= t) {
@@ -567,40 +546,55 @@ fn operate_tui(
             let _ = commands.send(command);
         },
     )
+    .await
     .map_err(RunError::Terminal)?;
     Ok(ending)
 }
 
-/// Log lines and a status line each second on stdout until the run ends.
-fn operate_plain(shared: &Operation, opts: &RunOptions) -> Ending {
+/// Log lines as they come and a status line each second on stdout until the
+/// run ends (the verdict with `--once`, `--timeout`, Ctrl-C).
+async fn operate_plain(shared: &Operation, opts: &RunOptions) -> Ending {
     let started = Instant::now();
-    let interrupted = interrupt_flag();
-    let mut next_line = Instant::now();
-    let mut out = std::io::stdout().lock();
+    let deadline = opts.timeout.map(|t| started + t);
+    let mut changes = shared.edge.changes();
+    let mut status = tokio::time::interval(Duration::from_secs(1));
+    status.set_missed_tick_behavior(MissedTickBehavior::Delay);
+    let mut out = std::io::stdout();
+    let ctrl_c = tokio::signal::ctrl_c();
+    tokio::pin!(ctrl_c);
     loop {
         let mut lines = shared.edge.mirror().take_lines();
         lines.append(&mut lock(&shared.lines));
         for line in lines {
             let _ = writeln!(out, "{line}");
         }
-        if Instant::now() >= next_line {
-            let _ = writeln!(out, "{}", view::plain_line(&shared.edge.snapshot()));
-            next_line += Duration::from_secs(1);
-        }
         let _ = out.flush();
-        let done = opts.once && shared.verdict_outcome().is_some();
-        if done || shared.stopped() || interrupted.load(Ordering::Relaxed) {
+        if opts.once && shared.verdict_outcome().is_some() || *shared.stop.borrow() {
             return Ending::Finished;
         }
-        if opts.timeout.is_some_and(|t| started.elapsed() >= t) {
-            let _ = writeln!(
-                out,
-                "no outcome within {:.0} s",
-                started.elapsed().as_secs_f64()
-            );
-            return Ending::TimedOut;
+        tokio::select! {
+            _ = changes.changed() => {}
+            _ = status.tick() => {
+                let _ = writeln!(out, "{}", view::plain_line(&shared.edge.snapshot()));
+            }
+            // Ctrl-C ends the run with a finished recording.
+            _ = &mut ctrl_c => return Ending::Finished,
+            () = sleep_until_or_forever(deadline) => {
+                let _ = writeln!(
+                    out,
+                    "no outcome within {:.0} s",
+                    started.elapsed().as_secs_f64()
+                );
+                return Ending::TimedOut;
+            }
         }
-        std::thread::sleep(POLL);
+    }
+}
+
+async fn sleep_until_or_forever(deadline: Option<Instant>) {
+    match deadline {
+        Some(deadline) => tokio::time::sleep_until(deadline).await,
+        None => std::future::pending().await,
     }
 }
 
@@ -620,7 +614,7 @@ fn summarise(shared: &Operation, timed_out: bool) -> Summary {
         perceptions: sequencer.perceptions,
         reperceives: sequencer.reperceives_total,
         state_times_s: mirror.state_times(),
-        link: mirror.link_figures(shared.edge.clock().now_ns()),
+        link: mirror.link_figures(shared.edge.now_ns()),
         camera: mirror.camera.clone(),
     }
 }
@@ -631,55 +625,4 @@ fn write_json(path: &Path, summary: &Summary) -> Result<(), RunError> {
         path: path.to_owned(),
         source,
     })
-}
-
-/// Set by Ctrl-C, so the plain mode ends with a finished recording.
-fn interrupt_flag() -> Arc<AtomicBool> {
-    let flag = Arc::new(AtomicBool::new(false));
-    let set = flag.clone();
-    // Fails only if a handler is already installed, and then that one stands.
-    let _ = ctrlc::set_handler(move || set.store(true, Ordering::Relaxed));
-    flag
-}
-
-/// Runs the sequencer against the edge until it has a verdict or the run stops:
-/// its requests go out one at a time, with the session's timeouts and retries,
-/// and the lock on it is never held while one is under way.
-fn sequence(shared: &Operation) {
-    while !shared.stopped() {
-        let now = shared.edge.clock().now_ns();
-        let (request, report) = {
-            let mirror = shared.edge.mirror();
-            let mut sequencer = lock(&shared.sequencer);
-            let request = sequencer.poll(now, &mirror);
-            lock(&shared.lines).extend(sequencer.take_lines());
-            let robot_ns = mirror.state().map_or(0, |s| s.stamp_ns);
-            (request, sequencer.report(robot_ns))
-        };
-        // Over is not the end: an operator's designation starts it again.
-        shared.edge.report_sequence(report);
-        match request {
-            Some(Request::Snapshot { frames }) => {
-                let answer = shared
-                    .edge
-                    .camera_snapshot(frames)
-                    .map_err(|e| e.to_string());
-                let now = shared.edge.clock().now_ns();
-                lock(&shared.sequencer).on_snapshot(now, answer);
-            }
-            Some(Request::Targets(set)) => {
-                shared.edge.mirror().begin_request("targets");
-                let answer = shared.edge.send_targets(&set).map_err(|e| e.to_string());
-                shared.edge.mirror().finish_request("targets", &answer);
-                let now = shared.edge.clock().now_ns();
-                lock(&shared.sequencer).on_ack(now, answer);
-            }
-            Some(Request::Command(kind)) => {
-                let answer = shared.command(kind);
-                let now = shared.edge.clock().now_ns();
-                lock(&shared.sequencer).on_ack(now, answer);
-            }
-            None => std::thread::sleep(POLL),
-        }
-    }
 }

@@ -1,17 +1,20 @@
-//! The station's Zenoh side: one session to one edge. Subscriptions feed the
-//! sans-IO [`EdgeMirror`]; requests go to the edge's queryables with a timeout and
-//! retries that reuse the request id; a supervising station also declares its
-//! liveliness token and publishes its heartbeat. What arrives is handed to a
-//! recorder thread over a channel, so no Zenoh callback ever waits on the disk.
+//! The station's Zenoh side: one session to one edge, as tasks on the caller's
+//! tokio runtime. One task selects over the subscriptions and feeds the sans-IO
+//! [`EdgeMirror`]; one fetches the event history when the mirror finds a gap; a
+//! supervising station also declares its liveliness token and runs the heartbeat
+//! on an interval. Requests go to the edge's queryables with a timeout and
+//! retries that reuse the request id. What arrives is handed to a recorder thread
+//! over a channel, so nothing on the runtime ever waits on the disk.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use common::cli::CommonArgs;
+use common::clock::{Clock as _, MonotonicClock};
 use common::cloud::expand;
 use common::geometry::TargetSet;
 use common::link::{self, LinkError, Role};
@@ -22,12 +25,16 @@ use common::wire::{
     WireMessage,
 };
 use nalgebra::{Quaternion, UnitQuaternion};
+use tokio::sync::{Notify, watch};
+use tokio::task::JoinSet;
+use tokio::time::MissedTickBehavior;
+use zenoh::Session;
+use zenoh::handlers::FifoChannelHandler;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::ConsolidationMode;
 use zenoh::sample::{Sample, SampleKind};
-use zenoh::{Session, Wait};
 
 use crate::link::config::LinkConfig;
 use crate::link::record::{FLUSH_INTERVAL, RecordError, StationRecorder};
@@ -46,26 +53,12 @@ pub const SEQUENCE_TOPIC: &str = "/station/sequence";
 /// An unchanged sequence report goes to the edge again after this long.
 const SEQUENCE_REPEAT: Duration = Duration::from_secs(1);
 
-/// The station's monotonic clock: ns since the station started. Heartbeats
-/// carry it and the edge echoes it, so round trips need no synchronised clocks.
-#[derive(Debug, Clone, Copy)]
-pub struct StationClock(Instant);
+/// How long after a query's own timeout its answer is still awaited: the
+/// query ends on the edge's side first.
+const ANSWER_GRACE: Duration = Duration::from_millis(100);
 
-impl StationClock {
-    pub fn new() -> Self {
-        StationClock(Instant::now())
-    }
-
-    pub fn now_ns(&self) -> u64 {
-        self.0.elapsed().as_nanos() as u64
-    }
-}
-
-impl Default for StationClock {
-    fn default() -> Self {
-        Self::new()
-    }
-}
+/// The history task looks at least this often, at the heartbeat's pace.
+const HISTORY_CHECK: Duration = Duration::from_millis(100);
 
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
@@ -272,7 +265,7 @@ pub fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 }
 
 /// Sees what the station receives from the edge and what it sends, as it
-/// happens (the live Foxglove view). Called from Zenoh's callbacks and the
+/// happens (the live Foxglove view). Called from the receive task and the
 /// request path: it must return at once.
 pub trait Watcher: Send + Sync {
     fn state(&self, state: &EdgeState);
@@ -295,21 +288,27 @@ pub struct Options {
     pub watcher: Option<Arc<dyn Watcher>>,
 }
 
-/// What the callbacks share.
-struct CallbackState {
+/// What the session's tasks share with the requests.
+struct Inbound {
     mirror: Mutex<EdgeMirror>,
-    clock: StationClock,
+    clock: MonotonicClock,
     record: Option<RecordSink>,
     watcher: Option<Arc<dyn Watcher>>,
-    /// Wakes the history worker.
-    history: Mutex<Sender<()>>,
+    /// Wakes the history task.
+    history: Notify,
+    /// Counts what changed the mirror, so waiters wake on news instead of polling.
+    changes: watch::Sender<u64>,
     /// The sequencer's newest report and when it last went to the edge.
     sequence: Mutex<Option<(SequenceReport, Instant)>>,
 }
 
-impl CallbackState {
+impl Inbound {
     fn mirror(&self) -> MutexGuard<'_, EdgeMirror> {
         lock(&self.mirror)
+    }
+
+    fn changed(&self) {
+        self.changes.send_modify(|n| *n = n.wrapping_add(1));
     }
 
     /// Events applied in sequence order, to the recorder and the watcher.
@@ -327,34 +326,39 @@ impl CallbackState {
                 watcher.event(&a.event);
             }
         }
-    }
-
-    fn wake_history(&self) {
-        let _ = lock(&self.history).send(());
+        if !applied.is_empty() {
+            self.changed();
+        }
     }
 }
 
-/// A session with one edge.
+/// The subscriptions the receive task selects over.
+struct Subscriptions {
+    state: Subscriber<FifoChannelHandler<Sample>>,
+    events: Subscriber<FifoChannelHandler<Sample>>,
+    camera: Subscriber<FifoChannelHandler<Sample>>,
+    alive: Subscriber<FifoChannelHandler<Sample>>,
+}
+
+/// A session with one edge. Its tasks run on the caller's tokio runtime.
 pub struct EdgeLink {
     session: Session,
     robot: RobotId,
     link: LinkConfig,
-    shared: Arc<CallbackState>,
+    shared: Arc<Inbound>,
     ids: RequestIds,
-    stop: Arc<AtomicBool>,
-    threads: Vec<JoinHandle<()>>,
+    stop: watch::Sender<bool>,
+    tasks: JoinSet<()>,
     recorder: Option<RecorderThread>,
     recorder_stats: Arc<Mutex<snapshot::Recorder>>,
-    _subscribers: Vec<Subscriber<()>>,
-    _token: Option<LivelinessToken>,
+    token: Option<LivelinessToken>,
     sequence_pub: Option<Publisher<'static>>,
-    closed: bool,
 }
 
 impl EdgeLink {
     /// Opens the session (a spoke: it connects to the edge by default) and
     /// subscribes to the edge's state, events, camera and liveliness.
-    pub fn connect(
+    pub async fn connect(
         args: &CommonArgs,
         link: LinkConfig,
         options: &Options,
@@ -362,17 +366,16 @@ impl EdgeLink {
         let robot = RobotId::new(&args.robot_id)?;
         let config = link::peer_config(args, Role::Spoke)?;
         let session = zenoh::open(config)
-            .wait()
+            .await
             .map_err(zenoh_error("opening the session"))?;
-        let clock = StationClock::new();
+        let clock = MonotonicClock::new();
         let recorder_stats = Arc::new(Mutex::new(snapshot::Recorder::default()));
         let recorder = options
             .record
             .as_deref()
             .map(|path| spawn_recorder(path, recorder_stats.clone()))
             .transpose()?;
-        let (history_tx, history_rx) = mpsc::channel();
-        let shared = Arc::new(CallbackState {
+        let shared = Arc::new(Inbound {
             mirror: Mutex::new(EdgeMirror::new(
                 &args.robot_id,
                 link.monitor,
@@ -381,7 +384,8 @@ impl EdgeLink {
             clock,
             record: recorder.as_ref().map(|r| r.sink.clone()),
             watcher: options.watcher.clone(),
-            history: Mutex::new(history_tx),
+            history: Notify::new(),
+            changes: watch::Sender::new(0),
             sequence: Mutex::new(None),
         });
         let mut edge = EdgeLink {
@@ -390,19 +394,24 @@ impl EdgeLink {
             link,
             shared,
             ids: RequestIds::new(),
-            stop: Arc::new(AtomicBool::new(false)),
-            threads: Vec::new(),
+            stop: watch::Sender::new(false),
+            tasks: JoinSet::new(),
             recorder,
             recorder_stats,
-            _subscribers: Vec::new(),
-            _token: None,
+            token: None,
             sequence_pub: None,
-            closed: false,
         };
-        edge.subscribe()?;
-        edge.spawn_history_worker(history_rx)?;
+        let subscriptions = edge.subscribe().await?;
+        let (shared, stop) = (edge.shared.clone(), edge.stop.subscribe());
+        edge.tasks.spawn(receive(shared, subscriptions, stop));
+        let (shared, stop) = (edge.shared.clone(), edge.stop.subscribe());
+        let history = History {
+            requester: edge.requester(),
+            key: keys::event_history(&edge.robot),
+        };
+        edge.tasks.spawn(history.run(shared, stop));
         if options.supervise {
-            edge.supervise()?;
+            edge.supervise().await?;
         }
         Ok(edge)
     }
@@ -411,13 +420,19 @@ impl EdgeLink {
         &self.robot
     }
 
-    pub fn clock(&self) -> StationClock {
-        self.shared.clock
+    /// Station time, ns since the session opened.
+    pub fn now_ns(&self) -> u64 {
+        self.shared.clock.now_ns()
     }
 
-    /// The mirror state, briefly: callbacks wait while it is held.
+    /// The mirror state, briefly: the receive task waits while it is held.
     pub fn mirror(&self) -> MutexGuard<'_, EdgeMirror> {
         self.shared.mirror()
+    }
+
+    /// Moves whenever what the edge sent changed the mirror.
+    pub fn changes(&self) -> watch::Receiver<u64> {
+        self.shared.changes.subscribe()
     }
 
     /// The view at this moment, with the recorder's progress.
@@ -436,104 +451,74 @@ impl EdgeLink {
         }
     }
 
-    fn subscribe(&mut self) -> Result<(), SessionError> {
-        let shared = self.shared.clone();
-        let state = self
-            .session
-            .declare_subscriber(keys::state(&self.robot))
-            .callback(move |sample: Sample| on_state(&shared, &sample))
-            .wait()
-            .map_err(zenoh_error("subscribing to the state"))?;
-        let shared = self.shared.clone();
-        let events = self
-            .session
-            .declare_subscriber(keys::events(&self.robot))
-            .callback(move |sample: Sample| on_event(&shared, &sample))
-            .wait()
-            .map_err(zenoh_error("subscribing to the events"))?;
-        let shared = self.shared.clone();
-        let camera = self
-            .session
-            .declare_subscriber(keys::camera_reduced(&self.robot))
-            .callback(move |sample: Sample| {
-                let bytes = sample.payload().to_bytes();
-                on_cloud(&shared, &bytes, CAMERA_TOPIC);
-            })
-            .wait()
-            .map_err(zenoh_error("subscribing to the camera"))?;
-        let shared = self.shared.clone();
-        let alive = self
-            .session
-            .liveliness()
-            .declare_subscriber(keys::edge_alive(&self.robot))
-            .history(true)
-            .callback(move |sample: Sample| {
-                let alive = sample.kind() == SampleKind::Put;
-                shared.mirror().on_liveliness(alive, shared.clock.now_ns());
-                if alive {
-                    shared.wake_history();
-                }
-            })
-            .wait()
-            .map_err(zenoh_error("watching the edge's liveliness"))?;
-        self._subscribers.extend([state, events, camera, alive]);
-        Ok(())
+    /// Waits until the edge is heard (a state), at most `timeout`.
+    pub async fn heard(&self, timeout: Duration) -> bool {
+        self.wait_for(timeout, |mirror| mirror.state().is_some())
+            .await
     }
 
-    /// Queries the edge's event history whenever the mirror finds it due.
-    fn spawn_history_worker(&mut self, wake: Receiver<()>) -> Result<(), SessionError> {
-        let shared = self.shared.clone();
-        let requester = Requester {
-            session: self.session.clone(),
-            link: self.link,
-        };
-        let key = keys::event_history(&self.robot);
-        let handle = std::thread::Builder::new()
-            .name("station-history".into())
-            .spawn(move || {
-                // Woken by a callback, and at least every heartbeat period so a
-                // state-detected gap is acted on even without one.
-                loop {
-                    match wake.recv_timeout(Duration::from_millis(100)) {
-                        Ok(()) | Err(RecvTimeoutError::Timeout) => {}
-                        Err(RecvTimeoutError::Disconnected) => return,
-                    }
-                    let Some(after) = shared.mirror().events.take_history_request() else {
-                        continue;
-                    };
-                    let selector = format!("{key}?after={after}");
-                    let answer =
-                        requester.request::<EventHistory>(&selector, None, Priority::DataHigh);
-                    let applied = match answer {
-                        Ok(history) => shared.mirror().on_history(history),
-                        Err(e) => shared.mirror().on_history_failed(&e.to_string()),
-                    };
-                    shared.share_events(&applied);
+    /// Waits until the edge announces itself or is heard, at most `timeout`: a
+    /// request before the session has found the edge would only time out.
+    pub async fn found(&self, timeout: Duration) -> bool {
+        self.wait_for(timeout, |mirror| {
+            mirror.edge_alive() || mirror.state().is_some()
+        })
+        .await
+    }
+
+    async fn wait_for(&self, timeout: Duration, done: impl Fn(&EdgeMirror) -> bool) -> bool {
+        let mut changes = self.changes();
+        let wait = async {
+            while !done(&self.mirror()) {
+                if changes.changed().await.is_err() {
+                    return false;
                 }
-            })
-            .map_err(|e| SessionError::Zenoh {
-                what: "starting the history worker".into(),
-                reason: e.to_string(),
-            })?;
-        self.threads.push(handle);
-        Ok(())
+            }
+            true
+        };
+        tokio::time::timeout(timeout, wait).await.unwrap_or(false)
+    }
+
+    async fn subscribe(&mut self) -> Result<Subscriptions, SessionError> {
+        let session = &self.session;
+        let r = &self.robot;
+        Ok(Subscriptions {
+            state: session
+                .declare_subscriber(keys::state(r))
+                .await
+                .map_err(zenoh_error("subscribing to the state"))?,
+            events: session
+                .declare_subscriber(keys::events(r))
+                .await
+                .map_err(zenoh_error("subscribing to the events"))?,
+            camera: session
+                .declare_subscriber(keys::camera_reduced(r))
+                .await
+                .map_err(zenoh_error("subscribing to the camera"))?,
+            alive: session
+                .liveliness()
+                .declare_subscriber(keys::edge_alive(r))
+                .history(true)
+                .await
+                .map_err(zenoh_error("watching the edge's liveliness"))?,
+        })
     }
 
     /// The station's token, heartbeat and the publisher of its sequence.
-    fn supervise(&mut self) -> Result<(), SessionError> {
+    async fn supervise(&mut self) -> Result<(), SessionError> {
         let token = self
             .session
             .liveliness()
             .declare_token(keys::station_alive(&self.robot))
-            .wait()
+            .await
             .map_err(zenoh_error("declaring the station's liveliness token"))?;
-        self._token = Some(token);
+        self.token = Some(token);
         let sequence = self
             .session
             .declare_publisher(keys::station_sequence(&self.robot))
             .priority(Priority::DataHigh)
             .congestion_control(CongestionControl::Drop)
-            .wait()
+            .await
             .map_err(zenoh_error("declaring the sequence publisher"))?;
         self.sequence_pub = Some(sequence);
         let publisher = self
@@ -542,36 +527,15 @@ impl EdgeLink {
             .priority(Priority::RealTime)
             .congestion_control(CongestionControl::Drop)
             .express(true)
-            .wait()
+            .await
             .map_err(zenoh_error("declaring the heartbeat publisher"))?;
-        let shared = self.shared.clone();
-        let stop = self.stop.clone();
-        let period = self.link.heartbeat_period();
-        let handle = std::thread::Builder::new()
-            .name("station-heartbeat".into())
-            .spawn(move || {
-                let mut seq = 0;
-                let mut next = Instant::now();
-                while !stop.load(Ordering::Relaxed) {
-                    seq += 1;
-                    let now = shared.clock.now_ns();
-                    let beat = Heartbeat {
-                        schema_version: Heartbeat::SCHEMA_VERSION,
-                        seq,
-                        sent_ns: now,
-                    };
-                    // Dropped on congestion by design; the next one follows.
-                    let _ = publisher.put(wire::encode(&beat)).wait();
-                    shared.mirror().tick(now);
-                    next += period;
-                    std::thread::sleep(next.saturating_duration_since(Instant::now()));
-                }
-            })
-            .map_err(|e| SessionError::Zenoh {
-                what: "starting the heartbeat".into(),
-                reason: e.to_string(),
-            })?;
-        self.threads.push(handle);
+        let beat = heartbeat(
+            self.shared.clone(),
+            publisher,
+            self.link.heartbeat_period(),
+            self.stop.subscribe(),
+        );
+        self.tasks.spawn(beat);
         Ok(())
     }
 
@@ -595,7 +559,7 @@ impl EdgeLink {
     }
 
     /// Sends a task command and records the request and its answer.
-    pub fn command(&self, kind: TaskCommandKind) -> Result<Ack, RequestError> {
+    pub async fn command(&self, kind: TaskCommandKind) -> Result<Ack, RequestError> {
         let request = CommandRequest {
             schema_version: CommandRequest::SCHEMA_VERSION,
             request_id: self.ids.next(),
@@ -604,10 +568,11 @@ impl EdgeLink {
         let bytes = wire::encode(&request);
         self.record_raw(COMMANDS_TOPIC, "CommandRequest", 0, &bytes);
         self.acked(&keys::command(&self.robot), bytes, Priority::RealTime)
+            .await
     }
 
     /// Publishes targets to the edge and records them.
-    pub fn send_targets(&self, set: &TargetSet) -> Result<Ack, RequestError> {
+    pub async fn send_targets(&self, set: &TargetSet) -> Result<Ack, RequestError> {
         let request = TargetsRequest {
             schema_version: TargetsRequest::SCHEMA_VERSION,
             request_id: self.ids.next(),
@@ -621,11 +586,13 @@ impl EdgeLink {
         if let Some(watcher) = &self.shared.watcher {
             watcher.targets(set);
         }
-        let ack = self.acked(
-            &keys::targets(&self.robot),
-            bytes,
-            Priority::InteractiveHigh,
-        )?;
+        let ack = self
+            .acked(
+                &keys::targets(&self.robot),
+                bytes,
+                Priority::InteractiveHigh,
+            )
+            .await?;
         if ack.accepted {
             self.mirror()
                 .on_targets_sent(&set.source, set.frame_stamp_ns);
@@ -635,7 +602,7 @@ impl EdgeLink {
 
     /// Reads (empty `set`) or sets parameters; `if_version` makes it a
     /// compare-and-set. The answer carries the version either way.
-    pub fn params(
+    pub async fn params(
         &self,
         set: Vec<ParamValue>,
         if_version: Option<u64>,
@@ -648,11 +615,13 @@ impl EdgeLink {
             if_version: if_version.unwrap_or(0),
         };
         let sent = Instant::now();
-        let ack = self.acked(
-            &keys::params(&self.robot),
-            wire::encode(&request),
-            Priority::InteractiveLow,
-        )?;
+        let ack = self
+            .acked(
+                &keys::params(&self.robot),
+                wire::encode(&request),
+                Priority::InteractiveLow,
+            )
+            .await?;
         let mut mirror = self.mirror();
         mirror.set_params_version(ack.params_version);
         // A read is a round trip too: `status` measures the link with it.
@@ -664,12 +633,13 @@ impl EdgeLink {
 
     /// The newest `frames` camera frames fused and reduced finely for
     /// perception; recorded and counted in the camera figures.
-    pub fn camera_snapshot(&self, frames: u32) -> Result<ReducedCloud, RequestError> {
+    pub async fn camera_snapshot(&self, frames: u32) -> Result<ReducedCloud, RequestError> {
         let key = keys::camera_snapshot(&self.robot);
         let selector = format!("{key}?frames={frames}");
         let answer = self
             .requester()
             .raw(&selector, None, Priority::DataHigh)
+            .await
             .and_then(|bytes| {
                 let cloud: ReducedCloud =
                     wire::decode(&bytes).map_err(|source| RequestError::Undecodable {
@@ -698,8 +668,13 @@ impl EdgeLink {
         Ok(cloud)
     }
 
-    fn acked(&self, key: &str, bytes: Vec<u8>, priority: Priority) -> Result<Ack, RequestError> {
-        let raw = self.requester().raw(key, Some(bytes), priority)?;
+    async fn acked(
+        &self,
+        key: &str,
+        bytes: Vec<u8>,
+        priority: Priority,
+    ) -> Result<Ack, RequestError> {
+        let raw = self.requester().raw(key, Some(bytes), priority).await?;
         self.record_raw(ACKS_TOPIC, "Ack", 0, &raw);
         wire::decode(&raw).map_err(|source| RequestError::Undecodable {
             key: key.to_owned(),
@@ -711,36 +686,41 @@ impl EdgeLink {
     /// `station status` and makes its end an event: when more than its stamp
     /// changed, and every [`SEQUENCE_REPEAT`] so a restarted edge has it too.
     /// Recorded when more than its stamp changed.
-    pub fn report_sequence(&self, report: SequenceReport) {
-        let mut last = lock(&self.shared.sequence);
-        let changed = last.as_ref().is_none_or(|(old, _)| {
-            SequenceReport {
-                stamp_ns: report.stamp_ns,
-                ..old.clone()
-            } != report
-        });
-        let due = last
-            .as_ref()
-            .is_none_or(|(_, sent)| sent.elapsed() >= SEQUENCE_REPEAT);
-        if changed || due {
+    pub async fn report_sequence(&self, report: SequenceReport) {
+        let bytes = {
+            let mut last = lock(&self.shared.sequence);
+            let changed = last.as_ref().is_none_or(|(old, _)| {
+                SequenceReport {
+                    stamp_ns: report.stamp_ns,
+                    ..old.clone()
+                } != report
+            });
+            let due = last
+                .as_ref()
+                .is_none_or(|(_, sent)| sent.elapsed() >= SEQUENCE_REPEAT);
+            if !(changed || due) {
+                if let Some((old, _)) = last.as_mut() {
+                    old.stamp_ns = report.stamp_ns;
+                }
+                return;
+            }
             let bytes = wire::encode(&report);
             if changed {
                 self.record_raw(SEQUENCE_TOPIC, "SequenceReport", report.stamp_ns, &bytes);
             }
-            if let Some(publisher) = &self.sequence_pub {
-                // Never waits on a congested link: the next repeat carries it.
-                let _ = publisher.put(bytes).wait();
-            }
             *last = Some((report, Instant::now()));
-        } else if let Some((old, _)) = last.as_mut() {
-            old.stamp_ns = report.stamp_ns;
+            bytes
+        };
+        if let Some(publisher) = &self.sequence_pub {
+            // Never waits on a congested link: the next repeat carries it.
+            let _ = publisher.put(bytes).await;
         }
     }
 
     /// The newest sequence report of a station supervising this robot, as the
     /// edge keeps it; None when none has reported. One query: `station status`
     /// must not wait out retries.
-    pub fn station_sequence(&self) -> Result<Option<SequenceReport>, RequestError> {
+    pub async fn station_sequence(&self) -> Result<Option<SequenceReport>, RequestError> {
         let key = keys::station_sequence(&self.robot);
         let timeout = self.link.request_timeout();
         let replies = self
@@ -749,16 +729,16 @@ impl EdgeLink {
             .consolidation(ConsolidationMode::None)
             .priority(Priority::DataHigh)
             .timeout(timeout)
-            .wait()
+            .await
             .map_err(|e| RequestError::Zenoh {
                 key: key.clone(),
                 reason: e.to_string(),
             })?;
-        let deadline = Instant::now() + timeout + Duration::from_millis(100);
-        let Ok(reply) = replies.recv_deadline(deadline) else {
+        let first = tokio::time::timeout(timeout + ANSWER_GRACE, replies.recv_async()).await;
+        let Ok(Ok(reply)) = first else {
             return Ok(None);
         };
-        let Some(Ok(sample)) = reply.map(|r| r.into_result()) else {
+        let Ok(sample) = reply.into_result() else {
             return Ok(None);
         };
         wire::decode(&sample.payload().to_bytes())
@@ -768,50 +748,131 @@ impl EdgeLink {
 
     /// Stops the heartbeat, withdraws the token, closes the session and
     /// finishes the recording.
-    pub fn close(mut self) -> Result<(), SessionError> {
-        self.shutdown()
+    pub async fn close(mut self) -> Result<(), SessionError> {
+        self.stop.send_replace(true);
+        while self.tasks.join_next().await.is_some() {}
+        self.token = None;
+        self.sequence_pub = None;
+        let closed = self
+            .session
+            .close()
+            .await
+            .map_err(zenoh_error("closing the session"));
+        self.finish_recording()?;
+        closed
     }
 
-    fn shutdown(&mut self) -> Result<(), SessionError> {
-        self.stop.store(true, Ordering::Relaxed);
-        self._token = None;
-        self.sequence_pub = None;
-        self._subscribers.clear();
-        // The history worker ends when the last sender of its wake-up goes.
-        let (dead, _) = mpsc::channel();
-        *lock(&self.shared.history) = dead;
-        for handle in self.threads.drain(..) {
-            let _ = handle.join();
-        }
-        let closed = if self.closed {
-            Ok(())
-        } else {
-            self.closed = true;
-            self.session
-                .close()
-                .wait()
-                .map_err(zenoh_error("closing the session"))
+    fn finish_recording(&mut self) -> Result<(), SessionError> {
+        let Some(RecorderThread { sink, handle }) = self.recorder.take() else {
+            return Ok(());
         };
-        if let Some(RecorderThread { sink, handle }) = self.recorder.take() {
-            sink.job(RecordJob::Finish);
-            match handle.join() {
-                Ok(result) => result?,
-                Err(_) => {
-                    return Err(SessionError::Zenoh {
-                        what: "the recorder".into(),
-                        reason: "its thread panicked".into(),
-                    });
-                }
-            }
+        sink.job(RecordJob::Finish);
+        match handle.join() {
+            Ok(result) => Ok(result?),
+            Err(_) => Err(SessionError::Zenoh {
+                what: "the recorder".into(),
+                reason: "its thread panicked".into(),
+            }),
         }
-        closed
     }
 }
 
-/// An edge dropped on an error path still stops its threads and finishes its file.
+/// An edge dropped on an error path still stops its tasks (the set aborts them)
+/// and finishes its file.
 impl Drop for EdgeLink {
     fn drop(&mut self) {
-        let _ = self.shutdown();
+        self.stop.send_replace(true);
+        let _ = self.finish_recording();
+    }
+}
+
+/// What the edge sends, into the mirror, until the session stops.
+async fn receive(shared: Arc<Inbound>, subs: Subscriptions, mut stop: watch::Receiver<bool>) {
+    loop {
+        tokio::select! {
+            _ = stop.changed() => return,
+            sample = subs.state.recv_async() => match sample {
+                Ok(sample) => on_state(&shared, &sample),
+                Err(_) => return,
+            },
+            sample = subs.events.recv_async() => match sample {
+                Ok(sample) => on_event(&shared, &sample),
+                Err(_) => return,
+            },
+            sample = subs.camera.recv_async() => match sample {
+                Ok(sample) => on_cloud(&shared, &sample.payload().to_bytes(), CAMERA_TOPIC),
+                Err(_) => return,
+            },
+            sample = subs.alive.recv_async() => match sample {
+                Ok(sample) => on_liveliness(&shared, &sample),
+                Err(_) => return,
+            },
+        }
+    }
+}
+
+/// The heartbeat at its period; a late tick is skipped, never sent in a burst,
+/// so the edge's link monitor sees the delay as it was.
+async fn heartbeat(
+    shared: Arc<Inbound>,
+    publisher: Publisher<'static>,
+    period: Duration,
+    mut stop: watch::Receiver<bool>,
+) {
+    let mut ticks = tokio::time::interval(period);
+    ticks.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut seq = 0;
+    loop {
+        tokio::select! {
+            _ = stop.changed() => return,
+            _ = ticks.tick() => {}
+        }
+        seq += 1;
+        let now = shared.clock.now_ns();
+        let beat = Heartbeat {
+            schema_version: Heartbeat::SCHEMA_VERSION,
+            seq,
+            sent_ns: now,
+        };
+        // Dropped on congestion by design; the next one follows.
+        let _ = publisher.put(wire::encode(&beat)).await;
+        shared.mirror().tick(now);
+        shared.changed();
+    }
+}
+
+/// Queries the edge's event history whenever the mirror finds it due.
+struct History {
+    requester: Requester,
+    key: String,
+}
+
+impl History {
+    /// Woken by the receive task, and at least every [`HISTORY_CHECK`] so a
+    /// gap the state shows is acted on even without one.
+    async fn run(self, shared: Arc<Inbound>, mut stop: watch::Receiver<bool>) {
+        let mut checks = tokio::time::interval(HISTORY_CHECK);
+        checks.set_missed_tick_behavior(MissedTickBehavior::Delay);
+        loop {
+            tokio::select! {
+                _ = stop.changed() => return,
+                _ = shared.history.notified() => {}
+                _ = checks.tick() => {}
+            }
+            let Some(after) = shared.mirror().events.take_history_request() else {
+                continue;
+            };
+            let selector = format!("{}?after={after}", self.key);
+            let answer = tokio::select! {
+                _ = stop.changed() => return,
+                answer = self.requester.request::<EventHistory>(&selector, None, Priority::DataHigh) => answer,
+            };
+            let applied = match answer {
+                Ok(history) => shared.mirror().on_history(history),
+                Err(e) => shared.mirror().on_history_failed(&e.to_string()),
+            };
+            shared.share_events(&applied);
+        }
     }
 }
 
@@ -822,13 +883,13 @@ struct Requester {
 }
 
 impl Requester {
-    fn request<M: WireMessage>(
+    async fn request<M: WireMessage>(
         &self,
         selector: &str,
         payload: Option<Vec<u8>>,
         priority: Priority,
     ) -> Result<M, RequestError> {
-        let bytes = self.raw(selector, payload, priority)?;
+        let bytes = self.raw(selector, payload, priority).await?;
         wire::decode(&bytes).map_err(|source| RequestError::Undecodable {
             key: selector.to_owned(),
             source,
@@ -838,7 +899,7 @@ impl Requester {
     /// The first answer's payload. An attempt without one, however it ended,
     /// takes its whole timeout before the next, so a missing edge is not
     /// hammered; the payload (and its request id) is the same every time.
-    fn raw(
+    async fn raw(
         &self,
         selector: &str,
         payload: Option<Vec<u8>>,
@@ -846,12 +907,8 @@ impl Requester {
     ) -> Result<Vec<u8>, RequestError> {
         let timeout = self.link.request_timeout();
         let attempts = self.link.retries + 1;
-        let zenoh = |e: zenoh::Error| RequestError::Zenoh {
-            key: selector.to_owned(),
-            reason: e.to_string(),
-        };
         for _ in 0..attempts {
-            let started = Instant::now();
+            let started = tokio::time::Instant::now();
             let mut get = self
                 .session
                 .get(selector)
@@ -862,13 +919,16 @@ impl Requester {
             if let Some(payload) = &payload {
                 get = get.payload(payload.clone());
             }
-            let replies = get.wait().map_err(zenoh)?;
+            let replies = get.await.map_err(|e| RequestError::Zenoh {
+                key: selector.to_owned(),
+                reason: e.to_string(),
+            })?;
             // Ends with the first answer, or when the query is finished or times out.
-            if let Ok(reply) = replies.recv_deadline(started + timeout + Duration::from_millis(100))
-            {
-                match reply.map(|r| r.into_result()) {
-                    Some(Ok(sample)) => return Ok(sample.payload().to_bytes().into_owned()),
-                    Some(Err(e)) => {
+            let first = tokio::time::timeout(timeout + ANSWER_GRACE, replies.recv_async()).await;
+            if let Ok(Ok(reply)) = first {
+                match reply.into_result() {
+                    Ok(sample) => return Ok(sample.payload().to_bytes().into_owned()),
+                    Err(e) => {
                         return Err(RequestError::Refused {
                             key: selector.to_owned(),
                             reason: e.payload().try_to_string().map_or_else(
@@ -877,10 +937,9 @@ impl Requester {
                             ),
                         });
                     }
-                    None => {}
                 }
             }
-            std::thread::sleep((started + timeout).saturating_duration_since(Instant::now()));
+            tokio::time::sleep_until(started + timeout).await;
         }
         Err(RequestError::NoAnswer {
             key: selector.to_owned(),
@@ -890,7 +949,16 @@ impl Requester {
     }
 }
 
-fn on_state(shared: &CallbackState, sample: &Sample) {
+fn on_liveliness(shared: &Inbound, sample: &Sample) {
+    let alive = sample.kind() == SampleKind::Put;
+    shared.mirror().on_liveliness(alive, shared.clock.now_ns());
+    if alive {
+        shared.history.notify_one();
+    }
+    shared.changed();
+}
+
+fn on_state(shared: &Inbound, sample: &Sample) {
     let bytes = sample.payload().to_bytes();
     let now = shared.clock.now_ns();
     let state: EdgeState = match wire::decode(&bytes) {
@@ -912,8 +980,9 @@ fn on_state(shared: &CallbackState, sample: &Sample) {
         mirror.events.history_due()
     };
     if wake {
-        shared.wake_history();
+        shared.history.notify_one();
     }
+    shared.changed();
 }
 
 fn tcp_of(state: &EdgeState) -> Option<RecordJob> {
@@ -927,7 +996,7 @@ fn tcp_of(state: &EdgeState) -> Option<RecordJob> {
     })
 }
 
-fn on_event(shared: &CallbackState, sample: &Sample) {
+fn on_event(shared: &Inbound, sample: &Sample) {
     let bytes = sample.payload().to_bytes();
     let event: EdgeEvent = match wire::decode(&bytes) {
         Ok(event) => event,
@@ -940,11 +1009,11 @@ fn on_event(shared: &CallbackState, sample: &Sample) {
     };
     shared.share_events(&applied);
     if wake {
-        shared.wake_history();
+        shared.history.notify_one();
     }
 }
 
-fn on_cloud(shared: &CallbackState, bytes: &[u8], topic: &'static str) {
+fn on_cloud(shared: &Inbound, bytes: &[u8], topic: &'static str) {
     let cloud: ReducedCloud = match wire::decode(bytes) {
         Ok(cloud) => cloud,
         Err(e) => {
@@ -964,4 +1033,5 @@ fn on_cloud(shared: &CallbackState, bytes: &[u8], topic: &'static str) {
         record.raw(topic, "ReducedCloud", cloud.stamp_ns, bytes.to_vec());
         record.job(RecordJob::Cloud(Box::new(cloud)));
     }
+    shared.changed();
 }

@@ -539,6 +539,11 @@ impl EdgeMirror {
         self.state.as_ref()
     }
 
+    /// Whether the edge's liveliness token is seen.
+    pub fn edge_alive(&self) -> bool {
+        self.edge_alive
+    }
+
     pub fn latest_rtt_ms(&self) -> Option<f64> {
         self.rtt_ms.last().copied()
     }

@@ -10,6 +10,7 @@
 //! (one request at a time), with its own timeouts and retries, and hands the
 //! answer back; [`Sequencer::verdict`] says when the sequence is over.
 
+use common::clock::ManualClock;
 use common::cloud::{ExpandError, expand};
 use common::config::{Validate, Validator};
 use common::geometry::TargetSet;
@@ -25,7 +26,7 @@ use serde::Deserialize;
 use crate::model::mirror::EdgeMirror;
 use crate::model::pointing::Designation;
 use crate::perception::{
-    self, Cloud, FrozenClock, GraspHeight, Lying, Perception, PerceptionConfig, PerceptionError,
+    self, Cloud, GraspHeight, Lying, Perception, PerceptionConfig, PerceptionError,
     Request as Perceive,
 };
 use common::geometry::Hand;
@@ -156,7 +157,7 @@ impl Perceiver {
                 grid: None,
             },
             &request,
-            &mut FrozenClock,
+            &ManualClock::default(),
         )?;
         Ok(View {
             stamp_ns: cloud.stamp_ns,

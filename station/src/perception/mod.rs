@@ -23,8 +23,7 @@ pub mod stick;
 #[cfg(test)]
 pub(crate) mod synthetic;
 
-use std::time::Instant;
-
+use common::clock::Clock;
 use common::geometry::{Hand, Plane, Target, TargetSet};
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
@@ -51,41 +50,6 @@ pub struct Cloud<'a> {
 pub struct Grid {
     pub width: usize,
     pub height: usize,
-}
-
-/// Where the stage timings come from; a frozen clock makes outputs bit-identical.
-pub trait Clock {
-    fn now_ms(&mut self) -> f64;
-}
-
-/// Wall-clock time since creation.
-pub struct MonotonicClock(Instant);
-
-impl MonotonicClock {
-    pub fn new() -> Self {
-        MonotonicClock(Instant::now())
-    }
-}
-
-impl Default for MonotonicClock {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl Clock for MonotonicClock {
-    fn now_ms(&mut self) -> f64 {
-        self.0.elapsed().as_secs_f64() * 1e3
-    }
-}
-
-/// Always zero.
-pub struct FrozenClock;
-
-impl Clock for FrozenClock {
-    fn now_ms(&mut self) -> f64 {
-        0.0
-    }
 }
 
 /// What the pipeline is asked, besides the cloud.
@@ -189,14 +153,16 @@ pub enum PerceptionError {
     BadGraspHeight(f64),
 }
 
-/// Runs the whole pipeline on one frame.
+/// Runs the whole pipeline on one frame. The stage timings come from `clock`; a
+/// clock that does not move (a `ManualClock` never advanced) makes the outputs
+/// bit-identical run to run.
 pub fn perceive(
     cloud: Cloud<'_>,
     req: &Request<'_>,
-    clock: &mut impl Clock,
+    clock: &impl Clock,
 ) -> Result<Perception, PerceptionError> {
     let cfg = req.config;
-    let start = clock.now_ms();
+    let start = now_ms(clock);
     let mut timing = Timing::default();
     let mut since = start;
     check_request(&cloud, req)?;
@@ -275,7 +241,7 @@ pub fn perceive(
     );
     let (targets, details) = found.into_iter().map(|f| (f.target, f.detail)).unzip();
     lap(clock, &mut timing.fit, &mut since);
-    timing.total = clock.now_ms() - start;
+    timing.total = now_ms(clock) - start;
 
     Ok(Perception {
         plane: WallPlane {
@@ -289,9 +255,13 @@ pub fn perceive(
     })
 }
 
+fn now_ms(clock: &impl Clock) -> f64 {
+    clock.now_ns() as f64 * 1e-6
+}
+
 /// Stores the time since `since` in `slot` and restarts from now.
-fn lap(clock: &mut impl Clock, slot: &mut f64, since: &mut f64) {
-    let now = clock.now_ms();
+fn lap(clock: &impl Clock, slot: &mut f64, since: &mut f64) {
+    let now = now_ms(clock);
     *slot = now - *since;
     *since = now;
 }
@@ -643,6 +613,7 @@ fn fit_clusters(
 mod tests {
     use super::synthetic::{ToyScene, toy_camera_pose};
     use super::*;
+    use common::clock::ManualClock;
     use common::robot::Handedness;
 
     const W: usize = 320;
@@ -682,7 +653,7 @@ mod tests {
             width: W,
             height: H,
         });
-        perceive(Cloud { points: &pts, grid }, &req, &mut FrozenClock)
+        perceive(Cloud { points: &pts, grid }, &req, &ManualClock::default())
     }
 
     #[test]
@@ -826,7 +797,7 @@ mod tests {
                 height: H,
             }),
         };
-        let out = perceive(cloud, &req, &mut FrozenClock).unwrap();
+        let out = perceive(cloud, &req, &ManualClock::default()).unwrap();
         assert_eq!(out.targets.len(), 1, "{:?}", out.rejected);
         let found: Vec<Lying> = out.rejected.iter().filter_map(|r| r.lying).collect();
         let [l] = found[..] else {
@@ -863,7 +834,8 @@ mod tests {
             width: W,
             height: H,
         });
-        let without = perceive(Cloud { points: &pts, grid }, &req, &mut FrozenClock).unwrap();
+        let without =
+            perceive(Cloud { points: &pts, grid }, &req, &ManualClock::default()).unwrap();
         // Only the few points within the floor threshold at the sticks' feet may go.
         for (a, b) in points.iter().zip(&without.targets) {
             assert!(*a as f64 >= 0.95 * b.points as f64, "{a} vs {}", b.points);
@@ -897,7 +869,8 @@ mod tests {
             width: 4,
             height: 4,
         });
-        let err = perceive(Cloud { points: &pts, grid }, &req, &mut FrozenClock).unwrap_err();
+        let err =
+            perceive(Cloud { points: &pts, grid }, &req, &ManualClock::default()).unwrap_err();
         assert!(
             err.to_string()
                 .contains("4×4 grid (16 pixels) but holds 12"),
@@ -909,7 +882,7 @@ mod tests {
                 grid: None,
             },
             &req,
-            &mut FrozenClock,
+            &ManualClock::default(),
         )
         .unwrap_err();
         assert!(

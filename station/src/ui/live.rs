@@ -104,12 +104,13 @@ pub struct LiveView {
 struct Latest {
     next_ns: u64,
     targets: Option<SceneUpdate>,
-    cloud: Option<PointCloud>,
+    cloud: Option<ReducedCloud>,
 }
 
 impl LiveView {
     /// Serves the view at `addr` (port 0: any free port, see [`LiveView::port`]).
-    pub fn start(addr: SocketAddr, robot: Robot) -> Result<Self, LiveError> {
+    /// The server runs on the caller's tokio runtime.
+    pub async fn start(addr: SocketAddr, robot: Robot) -> Result<Self, LiveError> {
         let fail = |reason: String| LiveError::Start { addr, reason };
         // A context of its own: nothing else in the process logs onto it.
         let ctx = Context::new();
@@ -186,7 +187,9 @@ impl LiveView {
                     Err(format!("no asset {uri}"))
                 }
             })
-            .start_blocking()
+            .tokio_runtime(&tokio::runtime::Handle::current())
+            .start()
+            .await
             .map_err(|e| fail(e.to_string()))?;
         view.server = Some(server);
         Ok(view)
@@ -196,9 +199,13 @@ impl LiveView {
         self.server.as_ref().map_or(0, WebSocketServerHandle::port)
     }
 
-    fn log_json(channel: &RawChannel, stamp_ns: u64, value: serde_json::Value) {
+    /// `value` is built only when a client subscribes to `channel`.
+    fn log_json(channel: &RawChannel, stamp_ns: u64, value: impl FnOnce() -> serde_json::Value) {
+        if !channel.has_sinks() {
+            return;
+        }
         channel.log_with_meta(
-            value.to_string().as_bytes(),
+            value().to_string().as_bytes(),
             PartialMetadata::with_log_time(stamp_ns),
         );
     }
@@ -278,12 +285,24 @@ impl LiveView {
             return;
         }
         latest.next_ns = t + REPEAT_NS;
-        LiveView::log_json(&self.description, t, json!({"data": self.robot.urdf}));
+        LiveView::log_json(&self.description, t, || json!({"data": self.robot.urdf}));
         if let Some(targets) = &latest.targets {
             self.targets.log_with_time(targets, t);
         }
         if let Some(cloud) = &latest.cloud {
-            self.cloud.log_with_time(cloud, t);
+            self.log_cloud(cloud, t);
+        }
+    }
+
+    /// Expanding a cloud is the costly part: only for a subscriber.
+    fn log_cloud(&self, cloud: &ReducedCloud, t: u64) {
+        if !self.cloud.has_sinks() {
+            return;
+        }
+        // A cloud that does not expand was already counted as malformed.
+        if let Ok(points) = expand(cloud) {
+            self.cloud
+                .log_with_time(&scene::point_cloud(cloud.stamp_ns, &points), t);
         }
     }
 }
@@ -292,7 +311,8 @@ impl LiveView {
 impl Drop for LiveView {
     fn drop(&mut self) {
         if let Some(server) = self.server.take() {
-            server.stop().wait_blocking();
+            // Closing the connections finishes on the runtime; nothing here waits.
+            server.stop().detach_all();
         }
     }
 }
@@ -300,22 +320,21 @@ impl Drop for LiveView {
 impl Watcher for LiveView {
     fn state(&self, s: &EdgeState) {
         let t = s.stamp_ns;
-        if s.q.len() == DOF {
+        let arm_watched = self.tf.has_sinks() || self.joints.has_sinks() || self.arm.has_sinks();
+        if s.q.len() == DOF && arm_watched {
             let q = JointVector::from_iterator(s.q.iter().copied());
             self.publish_arm(t, &q, s.tcp.as_ref(), s.tcp_desired.as_ref());
         }
         self.repeat(t);
-        LiveView::log_json(
-            &self.fsm,
-            t,
+        LiveView::log_json(&self.fsm, t, || {
             json!({
                 "state": s.fsm_state,
                 "outcome": s.outcome,
                 "commanding": s.commanding,
                 "paused": s.paused,
                 "link": s.link,
-            }),
-        );
+            })
+        });
         let six = |v: &[f64], names: [&str; 6]| {
             serde_json::Value::Object(
                 names
@@ -325,31 +344,23 @@ impl Watcher for LiveView {
                     .collect(),
             )
         };
-        LiveView::log_json(
-            &self.wrench,
-            t,
-            six(&s.f_ext, ["fx", "fy", "fz", "mx", "my", "mz"]),
-        );
-        LiveView::log_json(
-            &self.stiffness,
-            t,
-            six(&s.stiffness, ["k_x", "k_y", "k_z", "k_rx", "k_ry", "k_rz"]),
-        );
+        LiveView::log_json(&self.wrench, t, || {
+            six(&s.f_ext, ["fx", "fy", "fz", "mx", "my", "mz"])
+        });
+        LiveView::log_json(&self.stiffness, t, || {
+            six(&s.stiffness, ["k_x", "k_y", "k_z", "k_rx", "k_ry", "k_rz"])
+        });
         let bit = |b: bool| u8::from(b);
         LiveView::log_json(
             &self.expectancy,
             t,
-            json!({"i_m": bit(s.i_m), "i_f": bit(s.i_f), "i_e": bit(s.i_e)}),
+            || json!({"i_m": bit(s.i_m), "i_f": bit(s.i_f), "i_e": bit(s.i_e)}),
         );
     }
 
     fn cloud(&self, cloud: &ReducedCloud) {
-        // A cloud that does not expand was already counted as malformed.
-        if let Ok(points) = expand(cloud) {
-            let message = scene::point_cloud(cloud.stamp_ns, &points);
-            self.cloud.log_with_time(&message, cloud.stamp_ns);
-            lock(&self.latest).cloud = Some(message);
-        }
+        self.log_cloud(cloud, cloud.stamp_ns);
+        lock(&self.latest).cloud = Some(cloud.clone());
     }
 
     fn event(&self, e: &EdgeEvent) {

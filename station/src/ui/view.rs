@@ -6,10 +6,14 @@
 //! [`Snapshot`], and the view only reads it.
 
 use std::io::{self, IsTerminal as _};
-use std::time::{Duration, Instant};
+use std::time::Duration;
+
+use crossterm::event::EventStream;
+use futures_core::Stream as _;
+use tokio::time::MissedTickBehavior;
 
 use ratatui::Frame;
-use ratatui::crossterm::event::{self, Event, KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+use ratatui::crossterm::event::{Event, KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::text::{Line, Span};
@@ -708,8 +712,8 @@ impl Drop for RestoreTerminal {
 /// the task it watches has ended): takes a fresh snapshot from `poll` and
 /// redraws about ten times a second, and hands every other key action to
 /// `on_action`, redrawing at once so that a typed key or a pending
-/// acknowledgement shows.
-pub fn run_tui_while(
+/// acknowledgement shows. The keys come as a stream the frame timer races.
+pub async fn run_tui_while(
     mut poll: impl FnMut() -> Option<Snapshot>,
     mut on_action: impl FnMut(Action),
 ) -> io::Result<()> {
@@ -717,29 +721,26 @@ pub fn run_tui_while(
     let _restore = RestoreTerminal;
     let mut terminal = ratatui::try_init()?;
     let mut keys = Keys::default();
+    let mut events = EventStream::new();
+    let mut frames = tokio::time::interval(FRAME_PERIOD);
+    frames.set_missed_tick_behavior(MissedTickBehavior::Delay);
     loop {
         let Some(snap) = poll() else {
             return Ok(());
         };
         terminal.draw(|frame| render(frame, &snap, &keys))?;
-        let next_frame = Instant::now() + FRAME_PERIOD;
-        loop {
-            let timeout = next_frame.saturating_duration_since(Instant::now());
-            if !event::poll(timeout)? {
-                break;
-            }
-            match event::read()? {
-                Event::Key(key) => {
-                    match keys.on_key(key) {
-                        Some(Action::Quit) => return Ok(()),
-                        Some(action) => on_action(action),
-                        None => {}
-                    }
-                    break;
-                }
-                Event::Resize(..) => break,
-                _ => {}
-            }
+        tokio::select! {
+            _ = frames.tick() => {}
+            event = std::future::poll_fn(|cx| Pin::new(&mut events).poll_next(cx)) => match event {
+                Some(Ok(Event::Key(key))) => match keys.on_key(key) {
+                    Some(Action::Quit) => return Ok(()),
+                    Some(action) => on_action(action),
+                    None => {}
+                },
+                Some(Ok(_)) => {}
+                Some(Err(e)) => return Err(e),
+                None => return Ok(()),
+            },
         }
     }
 }

@@ -2,6 +2,7 @@
 //! tables: sticks leaning on the wall x = 0.8, rendered by the simulator's depth
 //! camera and passed through a PLY file image before perception sees them.
 
+use common::clock::ManualClock;
 use common::cloud::{Cloud, read_ply, write_ply};
 use common::geometry::Hand;
 use common::geometry::Plane;
@@ -11,9 +12,7 @@ use nalgebra::{Isometry3, Vector3};
 use sim::scene::camera::{CameraConfig, Scene, Shape, Smoke};
 use sim::scene::truth::{self, Stick};
 use station::app::perceive::cloud_of;
-use station::perception::{
-    FrozenClock, Perception, PerceptionConfig, PerceptionError, Request, perceive,
-};
+use station::perception::{Perception, PerceptionConfig, PerceptionError, Request, perceive};
 
 pub const WALL_X: f64 = 0.8;
 pub const GRASP_HEIGHT: f64 = 0.55;
@@ -98,7 +97,7 @@ pub fn run(frame: &Frame) -> Result<Perception, PerceptionError> {
         grasp_height: frame.grasp_height,
         config: &config,
     };
-    perceive(cloud_of(&frame.cloud), &request, &mut FrozenClock)
+    perceive(cloud_of(&frame.cloud), &request, &ManualClock::default())
 }
 
 /// Grasp position error (m) and axis error (deg) of `found` against the nearest

@@ -19,10 +19,7 @@ impl Fsm {
         // A low grasp or a short arm can put the lower end on the ground
         // while the stick still tilts: that is the ground contact too.
         if self.grounded(inp, baseline_z) {
-            events.push(Event::GroundContact {
-                t_ns: inp.robot_ns,
-                found: true,
-            });
+            ground_contact(inp, true, events);
             self.settle(t);
         } else if self.segment.finished(t) {
             let start = *self.segment.end();
@@ -44,19 +41,13 @@ impl Fsm {
     ) {
         let t = inp.task_ns;
         if self.grounded(inp, baseline_z) {
-            events.push(Event::GroundContact {
-                t_ns: inp.robot_ns,
-                found: true,
-            });
+            ground_contact(inp, true, events);
             self.stage = Stage::PlaceRelieve {
                 baseline_z,
                 since: t,
             };
         } else if self.segment.finished(t) {
-            events.push(Event::GroundContact {
-                t_ns: inp.robot_ns,
-                found: false,
-            });
+            ground_contact(inp, false, events);
             self.settle(t);
         }
     }
@@ -300,4 +291,12 @@ pub fn lean_direction(
                 lean
             }
         })
+}
+
+/// Place Down met the ground (`found`) or lowered its whole way without.
+fn ground_contact(inp: &FsmInput, found: bool, events: &mut impl EventSink) {
+    events.push(Event::GroundContact {
+        t_ns: inp.robot_ns,
+        found,
+    });
 }
