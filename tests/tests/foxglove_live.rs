@@ -9,6 +9,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail, ensure};
+use edge::core::events::FsmState;
 use serde_json::Value;
 use system_tests::{Process, binary, config_dir, free_tcp_port, scratch, workspace, zenoh_cell};
 
@@ -150,22 +151,11 @@ fn an_independent_client_sees_every_channel_of_the_live_view() -> Result<()> {
         "an event reads as words: {event}"
     );
 
-    let states = [
-        "Idle",
-        "Homing",
-        "Reach",
-        "Adjust",
-        "Grasp",
-        "Pick",
-        "Hold",
-        "MoveAway",
-        "PlaceDown",
-        "Ungrasp",
-        "SafeHold",
-    ];
     let fsm = last(&report, "/edge/fsm")?;
     ensure!(
-        fsm["state"].as_str().is_some_and(|s| states.contains(&s)),
+        fsm["state"]
+            .as_str()
+            .is_some_and(|s| FsmState::ALL.iter().any(|state| state.name() == s)),
         "the FSM state: {fsm}"
     );
     let k = last(&report, "/edge/stiffness")?;

@@ -24,6 +24,26 @@ pub enum FsmState {
 }
 
 impl FsmState {
+    /// Every state, in the order a task goes through them.
+    pub const ALL: [FsmState; 11] = [
+        FsmState::Idle,
+        FsmState::Homing,
+        FsmState::Reach,
+        FsmState::Adjust,
+        FsmState::Grasp,
+        FsmState::Pick,
+        FsmState::Hold,
+        FsmState::MoveAway,
+        FsmState::PlaceDown,
+        FsmState::Ungrasp,
+        FsmState::SafeHold,
+    ];
+
+    /// A phase of a task: neither idle nor held after an abort.
+    pub fn is_task_phase(self) -> bool {
+        !matches!(self, FsmState::Idle | FsmState::SafeHold)
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             FsmState::Idle => "Idle",

@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use common::config::{self, ConfigError, Validate, Validator};
+use edge::core::events::FsmState;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -102,18 +103,6 @@ pub struct TrialLimits {
     pub time_limit_per_stick_s: f64,
 }
 
-const PHASES: [&str; 9] = [
-    "Homing",
-    "Reach",
-    "Adjust",
-    "Grasp",
-    "Pick",
-    "Hold",
-    "MoveAway",
-    "PlaceDown",
-    "Ungrasp",
-];
-
 fn range(v: &mut Validator, field: &str, r: Range, min: f64, max: f64, unit: &str) {
     v.range(&format!("{field}[0]"), r[0], min, max, unit);
     v.range(&format!("{field}[1]"), r[1], r[0].max(min), max, unit);
@@ -194,11 +183,16 @@ impl Validate for Ranges {
         if l.phases.is_empty() {
             v.error("link.phases", "needs at least one phase");
         }
+        let phases: Vec<&str> = FsmState::ALL
+            .into_iter()
+            .filter(|s| s.is_task_phase())
+            .map(FsmState::name)
+            .collect();
         for (i, phase) in l.phases.iter().enumerate() {
-            if !PHASES.contains(&phase.as_str()) {
+            if !phases.contains(&phase.as_str()) {
                 v.error(
                     &format!("link.phases[{i}]"),
-                    format!("`{phase}` is not one of {}", PHASES.join(", ")),
+                    format!("`{phase}` is not one of {}", phases.join(", ")),
                 );
             }
         }
