@@ -18,7 +18,7 @@ pub struct CommonArgs {
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
 
-    /// Zenoh endpoint to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable).
+    /// Zenoh endpoint to listen on, e.g. `tls/0.0.0.0:7448` (anything but loopback needs TLS and authentication) (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
 

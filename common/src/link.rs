@@ -11,9 +11,16 @@
 //! order does not matter and a binary runs alone too.
 //!
 //! Either flag replaces both defaults: across a WAN the edge gets
-//! `--listen tcp/0.0.0.0:7447` and the station `--connect tcp/EDGE-HOST:7447`;
-//! tests give one side a free loopback port with `--listen` and the other
-//! `--connect`.
+//! `--zenoh-config config/zenoh/edge-tls.json5 --listen tls/0.0.0.0:7448` and
+//! the station `--zenoh-config config/zenoh/station-tls.json5 --connect
+//! tls/EDGE-HOST:7448`; tests give one side a free loopback port with
+//! `--listen` and the other `--connect`.
+//!
+//! Secure by default: a listener other hosts can reach (any address but
+//! loopback) needs TLS and authentication, else the configuration is refused
+//! before a session opens ([`unprotected_listeners`] is the rule). The edge's
+//! `--insecure` lets such listeners through ([`Exposure::Allow`]); the station
+//! and the simulator only connect by default and have no such flag.
 //!
 //! `--zenoh-config FILE` (JSON5, e.g. the TLS, user/password and access-control
 //! samples in `config/zenoh/`) is the base the defaults above fill in. Each
@@ -26,6 +33,8 @@
 //! made absolute against the file's folder instead, as in every other
 //! configuration file of the stack.
 
+use std::fmt;
+use std::net::IpAddr;
 use std::path::{Path, PathBuf};
 
 use thiserror::Error;
@@ -66,12 +75,239 @@ pub enum LinkError {
         value: String,
         reason: String,
     },
+    /// Listeners other hosts reach without TLS and authentication, refused by
+    /// the secure default.
+    #[error("{}", refusal(*.role, .listeners))]
+    Unprotected {
+        role: Role,
+        listeners: Vec<Unprotected>,
+    },
+}
+
+/// Whether a binary may listen where other hosts reach it unprotected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Exposure {
+    /// The secure default: such a listener is an error.
+    #[default]
+    Refuse,
+    /// `--insecure`: such listeners pass, and the binary warns about each.
+    Allow,
+}
+
+/// A listener other hosts can reach that lacks encryption, authentication or both.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Unprotected {
+    /// As the configuration names it.
+    pub endpoint: String,
+    /// Not a `tls/` or `quic/` endpoint: the traffic goes in clear.
+    pub no_tls: bool,
+    /// No mutual TLS, no user/password dictionary and no access control that
+    /// denies by default: any peer that reaches it is served.
+    pub no_authentication: bool,
+}
+
+impl fmt::Display for Unprotected {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let missing: Vec<&str> = [
+            (self.no_tls, "no TLS"),
+            (
+                self.no_authentication,
+                "no authentication or access control",
+            ),
+        ]
+        .into_iter()
+        .filter_map(|(lacks, what)| lacks.then_some(what))
+        .collect();
+        write!(f, "{}: {}", self.endpoint, missing.join(", "))
+    }
+}
+
+/// What to do about `listeners`, for the binary of `role`.
+fn refusal(role: Role, listeners: &[Unprotected]) -> String {
+    let mut text =
+        String::from("refusing to listen where other hosts can reach this process unprotected:");
+    for listener in listeners {
+        text.push_str(&format!("\n  {listener}"));
+    }
+    text.push_str(
+        "\nA listener beyond loopback needs TLS (a tls/ or quic/ endpoint) and authentication: \
+         mutual TLS (transport/link/tls/enable_mtls with a root_ca_certificate), a user/password \
+         dictionary (transport/auth/usrpwd/dictionary_file) or access control that denies by \
+         default (access_control/enabled with default_permission \"deny\").\nFix: ",
+    );
+    text.push_str(match role {
+        Role::Hub => {
+            "--zenoh-config config/zenoh/edge-tls.json5 with --listen tls/0.0.0.0:7448 (mutual \
+             TLS and access control; make certificates with config/zenoh/make-test-certs.sh, see \
+             docs/security.md); or listen on loopback, e.g. --listen tcp/127.0.0.1:7447; or, on \
+             a network you trust, --insecure."
+        }
+        Role::Spoke => {
+            "listen on loopback, e.g. --listen tcp/127.0.0.1:7447, or only --connect; or give \
+             --zenoh-config a file with a TLS listener and authentication, as \
+             config/zenoh/edge-tls.json5 has (see docs/security.md)."
+        }
+    });
+    text
 }
 
 /// The configuration of `args`: its `--zenoh-config` file, else Zenoh's
 /// defaults, completed as described in the module documentation. An endpoint
-/// Zenoh cannot parse is an error here, before any session opens.
+/// Zenoh cannot parse, and a listener [`unprotected_listeners`] finds, are
+/// errors here, before any session opens.
 pub fn peer_config(args: &CommonArgs, role: Role) -> Result<zenoh::Config, LinkError> {
+    checked_config(args, role, Exposure::Refuse).map(|(config, _)| config)
+}
+
+/// [`peer_config`] with the secure default as `exposure` says; with
+/// [`Exposure::Allow`] also the unprotected listeners it let through, for the
+/// binary to warn about.
+pub fn checked_config(
+    args: &CommonArgs,
+    role: Role,
+    exposure: Exposure,
+) -> Result<(zenoh::Config, Vec<Unprotected>), LinkError> {
+    let config = completed_config(args, role)?;
+    let let_through = secure_default(&config, role, exposure)?;
+    Ok((config, let_through))
+}
+
+/// The secure default over a final configuration: `Err` naming every
+/// unprotected listener, unless `exposure` allows them; then `Ok` with them.
+pub fn secure_default(
+    config: &zenoh::Config,
+    role: Role,
+    exposure: Exposure,
+) -> Result<Vec<Unprotected>, LinkError> {
+    let listeners = unprotected_listeners(config);
+    if listeners.is_empty() || exposure == Exposure::Allow {
+        Ok(listeners)
+    } else {
+        Err(LinkError::Unprotected { role, listeners })
+    }
+}
+
+/// The listen endpoints of `config` (for its mode) that other hosts can reach
+/// without both encryption and authentication.
+///
+/// Only processes on this machine reach a listener on a loopback address
+/// (127.0.0.0/8, `::1`, `localhost`) or a Unix socket; every other one (the
+/// unspecified `0.0.0.0` and `[::]`, LAN and WAN addresses, host names) needs
+/// - encryption: a `tls/` or `quic/` endpoint, and
+/// - authentication, one of: mutual TLS on that endpoint
+///   (`transport/link/tls/enable_mtls` true and a `root_ca_certificate` or
+///   `root_ca_certificate_base64` to verify clients with; the endpoint's own
+///   `#enable_mtls=…;root_ca_certificate_file=…` overrides, as in Zenoh), a
+///   user/password dictionary (`transport/auth/usrpwd/dictionary_file`), or
+///   access control (`access_control/enabled` with `default_permission`
+///   `"deny"`: a peer no rule admits gets nothing).
+pub fn unprotected_listeners(config: &zenoh::Config) -> Vec<Unprotected> {
+    let set = |key| !json(config, key).is_null();
+    let dictionary = set("transport/auth/usrpwd/dictionary_file");
+    let denies_by_default = json(config, "access_control/enabled") == true
+        && json(config, "access_control/default_permission") == "deny";
+    let file_mtls = json(config, "transport/link/tls/enable_mtls") == true;
+    let file_root_ca = set("transport/link/tls/root_ca_certificate")
+        || set("transport/link/tls/root_ca_certificate_base64");
+    listen_endpoints(config)
+        .into_iter()
+        .filter_map(|endpoint| {
+            let parts = EndpointParts::of(&endpoint);
+            if parts.only_this_machine() {
+                return None;
+            }
+            let tls = matches!(parts.protocol, "tls" | "quic");
+            let mtls = tls
+                && parts
+                    .setting("enable_mtls")
+                    .map_or(file_mtls, |v| v.eq_ignore_ascii_case("true"))
+                && (file_root_ca
+                    || [
+                        "root_ca_certificate_file",
+                        "root_ca_certificate_raw",
+                        "root_ca_certificate_base64",
+                    ]
+                    .iter()
+                    .any(|key| parts.setting(key).is_some()));
+            let authenticated = mtls || dictionary || denies_by_default;
+            (!(tls && authenticated)).then(|| Unprotected {
+                no_tls: !tls,
+                no_authentication: !authenticated,
+                endpoint,
+            })
+        })
+        .collect()
+}
+
+/// `listen/endpoints`, or its list for the configuration's mode.
+fn listen_endpoints(config: &zenoh::Config) -> Vec<String> {
+    let listed = match json(config, "listen/endpoints") {
+        serde_json::Value::Object(by_mode) => {
+            let mode = json(config, "mode");
+            by_mode
+                .get(mode.as_str().unwrap_or("peer"))
+                .cloned()
+                .unwrap_or_default()
+        }
+        list => list,
+    };
+    listed
+        .as_array()
+        .map(|list| {
+            list.iter()
+                .filter_map(|e| e.as_str().map(str::to_owned))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// A Zenoh endpoint, `protocol/address?metadata#key=value;…`, taken apart.
+struct EndpointParts<'a> {
+    protocol: &'a str,
+    address: &'a str,
+    settings: &'a str,
+}
+
+impl<'a> EndpointParts<'a> {
+    fn of(endpoint: &'a str) -> Self {
+        let (locator, settings) = endpoint.split_once('#').unwrap_or((endpoint, ""));
+        let locator = locator.split_once('?').map_or(locator, |(l, _)| l);
+        let (protocol, address) = locator.split_once('/').unwrap_or(("", locator));
+        EndpointParts {
+            protocol,
+            address,
+            settings,
+        }
+    }
+
+    fn setting(&self, key: &str) -> Option<&'a str> {
+        self.settings
+            .split(';')
+            .filter_map(|pair| pair.split_once('='))
+            .find_map(|(k, v)| (k == key).then_some(v))
+    }
+
+    /// A loopback address, `localhost`, or a Unix socket.
+    fn only_this_machine(&self) -> bool {
+        if matches!(self.protocol, "unixsock-stream" | "unixpipe") {
+            return true;
+        }
+        let host = match self.address.strip_prefix('[') {
+            Some(bracketed) => bracketed.split_once(']').map_or(bracketed, |(h, _)| h),
+            None => self
+                .address
+                .rsplit_once(':')
+                .map_or(self.address, |(h, _)| h),
+        };
+        match host.parse::<IpAddr>() {
+            Ok(ip) => ip.to_canonical().is_loopback(),
+            Err(_) => host.eq_ignore_ascii_case("localhost"),
+        }
+    }
+}
+
+/// [`peer_config`] before the secure default.
+fn completed_config(args: &CommonArgs, role: Role) -> Result<zenoh::Config, LinkError> {
     let mut config = match &args.zenoh_config {
         Some(path) => from_file(path)?,
         None => zenoh::Config::default(),
@@ -313,5 +549,209 @@ mod tests {
             "{e}"
         );
         std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
+    }
+
+    /// The configuration the secure default sees: `file` (JSON5) as the
+    /// `--zenoh-config`, then `args`.
+    fn listening(name: &str, file: &str, args: &[&str], role: Role) -> zenoh::Config {
+        let path = zenoh_file(name, file);
+        let mut all = vec!["--zenoh-config", path.to_str().unwrap()];
+        all.extend_from_slice(args);
+        let cli = Cli::try_parse_from(std::iter::once("test").chain(all)).expect("arguments");
+        let c = completed_config(&cli.common, role).expect("Zenoh takes the configuration");
+        std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
+        c
+    }
+
+    const NO_SECURITY: &str = "{}";
+    const USRPWD: &str =
+        r#"{ transport: { auth: { usrpwd: { dictionary_file: "/etc/zenoh/users.txt" } } } }"#;
+    const TLS_ONLY: &str = r#"{ transport: { link: { tls: {
+        listen_certificate: "/etc/edge.pem", listen_private_key: "/etc/edge-key.pem",
+    } } } }"#;
+    const MTLS: &str = r#"{ transport: { link: { tls: {
+        root_ca_certificate: "/etc/ca.pem", enable_mtls: true,
+        listen_certificate: "/etc/edge.pem", listen_private_key: "/etc/edge-key.pem",
+    } } } }"#;
+
+    /// The unprotected listeners of `file` listening on `listen`.
+    fn unprotected(file: &str, listen: &str) -> Vec<Unprotected> {
+        // Tests run side by side: each file gets a folder of its own.
+        static FILES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = FILES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let name = format!("unprotected-{n}");
+        unprotected_listeners(&listening(&name, file, &["--listen", listen], Role::Hub))
+    }
+
+    #[test]
+    fn loopback_listeners_need_no_protection() {
+        for listen in [
+            "tcp/127.0.0.1:7447",
+            "tcp/127.8.9.10:7447",
+            "tcp/[::1]:7447",
+            "tcp/[::ffff:127.0.0.1]:7447",
+            "tcp/localhost:7447",
+            "tcp/LOCALHOST:7447",
+        ] {
+            assert_eq!(unprotected(NO_SECURITY, listen), [], "{listen}");
+        }
+        assert_eq!(
+            unprotected_listeners(&config(&[], Role::Hub).unwrap()),
+            [],
+            "the edge's default"
+        );
+    }
+
+    #[test]
+    fn plain_tcp_beyond_loopback_is_unprotected() {
+        for listen in [
+            "tcp/0.0.0.0:7447",
+            "tcp/[::]:7447",
+            "tcp/192.168.1.20:7447",
+            "tcp/[::ffff:10.0.0.2]:7447",
+            "tcp/edge.example.org:7447",
+        ] {
+            assert_eq!(
+                unprotected(NO_SECURITY, listen),
+                [Unprotected {
+                    endpoint: listen.to_owned(),
+                    no_tls: true,
+                    no_authentication: true,
+                }],
+                "{listen}"
+            );
+        }
+        // A password on a link in clear still exposes all the traffic.
+        let tcp = unprotected(USRPWD, "tcp/0.0.0.0:7447");
+        assert!(tcp[0].no_tls && !tcp[0].no_authentication, "{tcp:?}");
+    }
+
+    #[test]
+    fn tls_beyond_loopback_needs_authentication_too() {
+        let tls = "tls/0.0.0.0:7448";
+        let alone = unprotected(TLS_ONLY, tls);
+        assert!(!alone[0].no_tls && alone[0].no_authentication, "{alone:?}");
+        assert_eq!(unprotected(USRPWD, tls), []);
+        assert_eq!(unprotected(MTLS, tls), []);
+        assert_eq!(unprotected(MTLS, "quic/0.0.0.0:7448"), []);
+        // mTLS without a CA to verify clients with does not authenticate them.
+        let no_ca = MTLS.replace(r#"root_ca_certificate: "/etc/ca.pem","#, "");
+        assert!(unprotected(&no_ca, tls)[0].no_authentication);
+        // The endpoint's own settings override the file's, as in Zenoh.
+        assert!(unprotected(MTLS, "tls/0.0.0.0:7448#enable_mtls=false")[0].no_authentication);
+        assert_eq!(
+            unprotected(
+                TLS_ONLY,
+                "tls/0.0.0.0:7448#enable_mtls=true;root_ca_certificate_file=/etc/ca.pem"
+            ),
+            []
+        );
+    }
+
+    #[test]
+    fn access_control_counts_only_when_it_denies_by_default() {
+        let acl = |permission: &str| {
+            format!(
+                r#"{{ transport: {{ link: {{ tls: {{ listen_certificate: "/etc/e.pem", listen_private_key: "/etc/k.pem" }} }} }},
+                    access_control: {{ enabled: true, default_permission: "{permission}" }} }}"#
+            )
+        };
+        assert_eq!(unprotected(&acl("deny"), "tls/0.0.0.0:7448"), []);
+        assert!(unprotected(&acl("allow"), "tls/0.0.0.0:7448")[0].no_authentication);
+    }
+
+    #[test]
+    fn the_listen_list_of_the_configurations_mode_is_checked() {
+        let file = r#"{ mode: "peer", listen: { endpoints: {
+            router: ["tcp/0.0.0.0:7447"], peer: ["tcp/127.0.0.1:7447", "tcp/10.1.2.3:7447"],
+        } } }"#;
+        let c = listening("by-mode", file, &[], Role::Hub);
+        let found: Vec<String> = unprotected_listeners(&c)
+            .into_iter()
+            .map(|u| u.endpoint)
+            .collect();
+        assert_eq!(found, ["tcp/10.1.2.3:7447"]);
+    }
+
+    #[test]
+    fn the_secure_default_refuses_unless_insecure() {
+        let c = listening(
+            "refuse",
+            NO_SECURITY,
+            &["--listen", "tcp/0.0.0.0:7447"],
+            Role::Hub,
+        );
+        let e = secure_default(&c, Role::Hub, Exposure::Refuse).unwrap_err();
+        let text = e.to_string();
+        for needed in [
+            "tcp/0.0.0.0:7447: no TLS, no authentication or access control",
+            "config/zenoh/edge-tls.json5",
+            "--insecure",
+            "tcp/127.0.0.1",
+        ] {
+            assert!(text.contains(needed), "{needed:?} not in {text}");
+        }
+        let let_through = secure_default(&c, Role::Hub, Exposure::Allow).unwrap();
+        assert_eq!(let_through[0].endpoint, "tcp/0.0.0.0:7447");
+        let secured = listening(
+            "secured",
+            MTLS,
+            &["--listen", "tls/0.0.0.0:7448"],
+            Role::Hub,
+        );
+        assert_eq!(
+            secure_default(&secured, Role::Hub, Exposure::Refuse).unwrap(),
+            []
+        );
+        // A spoke has no --insecure to point to.
+        let spoke = secure_default(&c, Role::Spoke, Exposure::Refuse).unwrap_err();
+        assert!(!spoke.to_string().contains("--insecure"), "{spoke}");
+    }
+
+    /// The WAN command of docs/security.md passes with the TLS sample; the
+    /// user/password sample beyond loopback lacks TLS.
+    #[test]
+    fn the_samples_secure_a_listener_on_every_interface_only_over_tls() {
+        let sample = |name: &str, listen: &[&str]| {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../config/zenoh")
+                .join(name);
+            let mut args = vec!["--zenoh-config", path.to_str().unwrap()];
+            for endpoint in listen {
+                args.extend(["--listen", endpoint]);
+            }
+            config(&args, Role::Hub)
+        };
+        let tls = sample(
+            "edge-tls.json5",
+            &["tls/0.0.0.0:7448", "tcp/127.0.0.1:7447"],
+        );
+        assert!(tls.is_ok(), "{:?}", tls.err());
+        let e = sample("edge-usrpwd.json5", &["tcp/0.0.0.0:7447"]).unwrap_err();
+        assert!(
+            matches!(&e, LinkError::Unprotected { listeners, .. }
+                if listeners[0].no_tls && !listeners[0].no_authentication),
+            "{e}"
+        );
+        assert!(sample("edge-usrpwd.json5", &["tcp/127.0.0.1:7447"]).is_ok());
+    }
+
+    #[test]
+    fn peer_config_applies_the_secure_default() {
+        let e = config(&["--listen", "tcp/0.0.0.0:7447"], Role::Spoke).unwrap_err();
+        assert!(
+            matches!(
+                &e,
+                LinkError::Unprotected {
+                    role: Role::Spoke,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(config(&["--connect", "tcp/10.0.0.2:7447"], Role::Spoke).is_ok());
+        let cli = Cli::try_parse_from(["test", "--listen", "tcp/0.0.0.0:7447"]).unwrap();
+        let (_, let_through) = checked_config(&cli.common, Role::Hub, Exposure::Allow).unwrap();
+        assert_eq!(let_through.len(), 1);
     }
 }

@@ -6,6 +6,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use common::alloc_count::CountingAllocator;
 use common::cli::CommonArgs;
+use common::link::Exposure;
 use edge::app::run::RunArgs;
 
 // Counts allocations inside the control step for the run summary.
@@ -17,6 +18,8 @@ Examples:
   edge --targets targets.json --once                 run the task once against the controller on port 30200
   edge run --targets targets.json --once --fri-port 0 --summary-json summary.json --record run.mcap
   edge --config config/edge.toml run                 serve the controller until Ctrl-C
+  edge --zenoh-config config/zenoh/edge-tls.json5 --listen tls/0.0.0.0:7448 --listen tcp/127.0.0.1:7447
+                                                     mutual TLS for a station across the WAN, the sim on loopback
   edge replay run.mcap                               replay a flight log offline; prints the torque difference
   edge model --q 0,0.5,0,-1.2,0,0.8,0 --json
   edge model --q 0,0,0,0,0,0,0 --tcp flange";
@@ -30,6 +33,11 @@ struct Cli {
     common: CommonArgs,
     #[command(flatten)]
     run: RunArgs,
+    /// Listen where other hosts reach the edge even without TLS and
+    /// authentication (refused by default; a warning names each such endpoint).
+    /// Only on a network you trust: whoever reaches the port commands the robot.
+    #[arg(long, global = true)]
+    insecure: bool,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -50,10 +58,11 @@ enum Command {
     Model(edge::app::inspect::ModelArgs),
 }
 
-fn run(common: &CommonArgs, args: &RunArgs) -> anyhow::Result<ExitCode> {
+fn run(common: &CommonArgs, args: &RunArgs, exposure: Exposure) -> anyhow::Result<ExitCode> {
     let report = edge::app::run::run(
         common,
         args,
+        exposure,
         |stop| {
             let handler = move || stop.store(true, std::sync::atomic::Ordering::Relaxed);
             if let Err(e) = ctrlc::set_handler(handler) {
@@ -129,9 +138,14 @@ fn main() -> anyhow::Result<ExitCode> {
     if cli.command.is_some() && cli.run.any_given() {
         anyhow::bail!("run options go after `run`, or without a subcommand");
     }
+    let exposure = if cli.insecure {
+        Exposure::Allow
+    } else {
+        Exposure::Refuse
+    };
     match &cli.command {
-        None => run(&cli.common, &cli.run),
-        Some(Command::Run(args)) => run(&cli.common, args),
+        None => run(&cli.common, &cli.run, exposure),
+        Some(Command::Run(args)) => run(&cli.common, args, exposure),
         Some(Command::Replay { log, json }) => replay(log, *json),
         Some(Command::Model(args)) => {
             edge::app::inspect::run(&cli.common, args)?;

@@ -326,3 +326,53 @@ fn fri_loop_in_memory_counts_garbage_as_malformed_and_never_answers_it() {
     assert_eq!(report.counters.cycles, 2);
     assert_eq!(report.counters.answers, 1);
 }
+
+/// The RT thread on its own: while the link side beats, its word is the
+/// controller's; once it stops for half a second of robot time the loop holds
+/// as LOST and says why, and its next beat counts again.
+#[test]
+fn the_rt_loop_treats_a_silent_link_side_as_a_lost_link() {
+    use edge::runtime::channels::{INBOUND_RING_CAPACITY, LOG_RING_CAPACITY, LogItem, Status};
+    use edge::runtime::fri_loop::{FriClient, LoopChannels};
+    use edge::runtime::watchdog::LinkBeat;
+    use std::sync::Arc;
+
+    let (_inbound_tx, inbound) = rtrb::RingBuffer::new(INBOUND_RING_CAPACITY);
+    let (log, mut log_rx) = rtrb::RingBuffer::new(LOG_RING_CAPACITY);
+    let beat = LinkBeat::default();
+    let channels = LoopChannels {
+        inbound,
+        log,
+        status: Arc::new(crossbeam_utils::atomic::AtomicCell::new(Status::default())),
+        link_beat: beat.clone(),
+    };
+    let mut client = FriClient::new(support::started_edge(), channels, 0);
+    let mut buf = [0u8; MAX_DATAGRAM_LEN];
+    let mut links = Vec::new();
+    let mut silent = Vec::new();
+    for ms in 0..1500u64 {
+        // The link side beats every 10 ms until 300 ms, and again from 1200 ms.
+        if (ms < 300 || ms >= 1200) && ms % 10 == 0 {
+            beat.beat(common::monitor::LinkState::Up);
+        }
+        let t_ns = ms * 1_000_000;
+        let len = support::monitoring(ms as u32 + 1, t_ns, SessionState::CommandingActive)
+            .encode(&mut buf)
+            .expect("encode");
+        client.receive(&buf[..len]).expect("a valid datagram steps");
+        while let Ok(item) = log_rx.pop() {
+            match item {
+                LogItem::Link { t_ns, state, .. } => links.push((t_ns / 1_000_000, state)),
+                LogItem::Event {
+                    event: edge::core::events::Event::LinkSilent { silent_ms, .. },
+                    t_ns,
+                    ..
+                } => silent.push((t_ns / 1_000_000, silent_ms)),
+                _ => {}
+            }
+        }
+    }
+    use common::monitor::LinkState::{Lost, Up};
+    assert_eq!(links, [(0, Up), (791, Lost), (1200, Up)]);
+    assert_eq!(silent, [(791, 501)]);
+}

@@ -15,11 +15,13 @@ use common::cli::CommonArgs;
 use crate::config::SimConfig;
 use crate::fri::server::{Server, Speed, Stop};
 use crate::fri::simulation::Simulation;
+use crate::outputs::netem::emulator::Forward;
+use crate::outputs::netem::profile::LinkProfile;
 use crate::outputs::output::{
     CameraDriver, FrameFiles, FrameSink, FrameSinks, Outputs, RunLog, Status, final_json,
 };
 use crate::outputs::publish;
-use crate::outputs::relay::{self, LinkRelay, RobotClock};
+use crate::outputs::relay::{self, RobotClock};
 use crate::scene::scenario::{self, Scenario};
 
 const EXAMPLES: &str = "\
@@ -38,6 +40,13 @@ Examples:
   # The station reaches the edge through port 7448, cut by the scenario's outages
   sim --scenario config/scenarios/smoke-heavy.toml --link-relay 127.0.0.1:7448=127.0.0.1:7447
   station run --connect tcp/127.0.0.1:7448
+
+  # The same over an LTE link (config/links/lte.toml); over flaky Wi-Fi and UDP, for an
+  # edge listening on udp/127.0.0.1:7447
+  sim --scenario config/scenarios/smoke-heavy.toml --link-profile lte \\
+      --link-relay 127.0.0.1:7448=127.0.0.1:7447
+  sim --scenario config/scenarios/paper-2kg.toml --link-profile wifi-flaky \\
+      --link-relay udp/127.0.0.1:7448=127.0.0.1:7447
 
   # The camera's view of a scenario at its start, for station perceive
   sim frame --scenario config/scenarios/smoke-heavy.toml --out frame.ply
@@ -129,10 +138,16 @@ pub struct RunArgs {
     pub out: Option<PathBuf>,
 
     /// Relay the station's link through LISTEN to UPSTREAM (the edge's Zenoh
-    /// endpoint), applying the scenario's link events (outage, loss, delay) at
+    /// endpoint, HOST:PORT each), TCP unless prefixed `udp/`, through the link
+    /// profile and the scenario's link events (outage, loss, delay, reset) at
     /// robot time; the station then connects to LISTEN.
-    #[arg(long, value_name = "LISTEN=UPSTREAM", value_parser = relay::parse_relay)]
-    pub link_relay: Option<(SocketAddr, SocketAddr)>,
+    #[arg(long, value_name = "[udp/]LISTEN=UPSTREAM")]
+    pub link_relay: Option<Forward>,
+
+    /// The relay's link profile: a name in config/links (lan, lte, satcom,
+    /// wifi-flaky, partition) or a file (default: an ideal link).
+    #[arg(long, value_name = "NAME_OR_PATH", requires = "link_relay")]
+    pub link_profile: Option<String>,
 
     /// Do not render camera frames into --out (rendering dominates a `--speed max` run).
     /// Frames on Zenoh are rendered only while someone subscribes, whatever this says.
@@ -204,6 +219,15 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let config_path = args.common.config_path("sim.toml");
     let cfg = SimConfig::load(&config_path)?;
     let robot = cfg.load_robot()?;
+    // Links live beside the sim's config; read before anything starts, so a
+    // wrong name fails at once.
+    let profile = match &args.link_profile {
+        Some(name) => {
+            let config_dir = config_path.parent().unwrap_or(std::path::Path::new("."));
+            LinkProfile::find(name, config_dir)?
+        }
+        None => LinkProfile::ideal(),
+    };
     let mut scenario = Scenario::load(scenario_path)?;
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0) {
@@ -251,13 +275,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             .context("installing the Ctrl-C handler")?;
     }
     let relay = match args.link_relay {
-        Some((listen, upstream)) => {
+        Some(forward) => {
             let clock = RobotClock::default();
             outputs.clock = Some(clock.clone());
             let events = &sim.scenario().link_events;
-            let relay = LinkRelay::start(listen, upstream, events, seed, clock)?;
+            let description = profile.description.clone();
+            let relay = relay::start(forward, profile, events, seed, &clock)?;
             eprintln!(
-                "sim: link relay {} -> {upstream}, {} scripted link events",
+                "sim: link relay {forward} (listening on {}), link {description}, {} scripted link events",
                 relay.local_addr(),
                 events.len()
             );
@@ -305,10 +330,21 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         sim.session().state(),
     );
     if let Some(relay) = relay {
-        let c = relay.counters();
+        let c = relay.control().counters();
+        let (up, down) = (c.to_upstream, c.to_client);
         eprintln!(
-            "sim: link relay: {} connections, {} bytes, {} chunks held by link events",
-            c.connections, c.bytes, c.held_chunks
+            "sim: link relay: {} connections ({} refused, {} resets); to upstream {} bytes, {} dropped, {} delayed, queue peak {} bytes; to client {} bytes, {} dropped, {} delayed, queue peak {} bytes",
+            c.connections,
+            c.refused,
+            c.resets,
+            up.bytes,
+            up.dropped,
+            up.delayed,
+            up.queue_high_water_bytes,
+            down.bytes,
+            down.dropped,
+            down.delayed,
+            down.queue_high_water_bytes
         );
     }
     Ok(())

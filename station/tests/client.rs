@@ -88,8 +88,12 @@ fn event(seq: u64) -> EdgeEvent {
         from: String::new(),
         to: String::new(),
         outcome: String::new(),
+        boot_id: BOOT_ID,
     }
 }
+
+/// The fake edge's run.
+const BOOT_ID: u64 = 0x5eed;
 
 const PARAMS_VERSION: u64 = 7;
 
@@ -162,6 +166,7 @@ fn answer_params(request: &ParamsRequest) -> Ack {
             format!("{} value(s) refused", problems.len())
         },
         stamp_ns: 1,
+        boot_id: BOOT_ID,
         params_version: PARAMS_VERSION + u64::from(accepted && !request.set.is_empty()),
         params: table,
         problems,
@@ -269,6 +274,7 @@ impl FakeEdge {
                     log.history_queries.push(after);
                     EventHistory {
                         schema_version: EventHistory::SCHEMA_VERSION,
+                        boot_id: BOOT_ID,
                         events: log
                             .events
                             .iter()
@@ -327,6 +333,7 @@ impl FakeEdge {
                     heartbeat_seq: heartbeat.0,
                     heartbeat_sent_ns: heartbeat.1,
                     last_event_seq,
+                    boot_id: BOOT_ID,
                     ..EdgeState::default()
                 };
                 let _ = publisher.put(wire::encode(&state)).wait();

@@ -4,7 +4,7 @@
 //! timeout.
 
 pub mod eval;
-pub mod proxy;
+pub mod matrix;
 
 use std::net::{TcpListener, UdpSocket};
 use std::path::{Path, PathBuf};
@@ -139,6 +139,25 @@ impl Process {
             name: name.to_string(),
             child,
         })
+    }
+
+    /// A child started elsewhere (e.g. with its output piped), stopped on drop
+    /// like a spawned one.
+    pub fn adopt(name: &str, child: Child) -> Process {
+        Process {
+            name: name.to_string(),
+            child,
+        }
+    }
+
+    /// Kills the process at once, as a crash or a power cut would.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    pub fn id(&self) -> u32 {
+        self.child.id()
     }
 
     /// Asks the process to stop as Ctrl-C would, so it finishes its files.

@@ -41,6 +41,11 @@ fn check(path: &Path, relative: &str) -> Result<&'static str, String> {
                 .map(|_| "scenario")
                 .map_err(|e| fail(&e))
         }
+        r if r.starts_with("links/") && r.ends_with(".toml") => {
+            sim::outputs::netem::profile::LinkProfile::load(path)
+                .map(|_| "link")
+                .map_err(|e| fail(&e))
+        }
         r if r.starts_with("robot/") && r.ends_with(".toml") => {
             let cfg = RobotConfig::load(path).map_err(|e| fail(&e))?;
             RobotModel::from_config(&cfg).map_err(|e| fail(&e))?;
@@ -169,7 +174,7 @@ fn every_file_in_config_is_valid_for_its_component() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
     for kind in [
         "edge", "sim", "station", "eval", "scenario", "robot", "urdf", "zenoh", "usrpwd", "script",
-        "foxglove",
+        "foxglove", "link",
     ] {
         assert!(kinds.contains(&kind), "no {kind} file in config/");
     }

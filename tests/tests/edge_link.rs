@@ -4,6 +4,7 @@
 //! camera snapshot within budget, stale targets refused, start and abort with
 //! acknowledgements, and an event history equal to what was heard live.
 
+use std::cell::{Cell, RefCell};
 use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,14 +16,15 @@ use common::geometry::TargetSet;
 use common::link::{Role, peer_config};
 use common::wire::{
     self, Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, EventKind, Heartbeat,
-    ParamValue, ParamsRequest, ReducedCloud, TargetsRequest, TaskCommandKind, WireMessage, keys,
+    ParamValue, ParamsRequest, ReducedCloud, RequestHeader, TargetsRequest, TaskCommandKind,
+    WireMessage, keys,
 };
 use system_tests::{
     Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
     scratch, wait_for_file,
 };
 use zenoh::Wait;
-use zenoh::handlers::FifoChannelHandler;
+use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 
@@ -33,9 +35,50 @@ const ANSWER: Duration = Duration::from_secs(5);
 struct Station {
     session: zenoh::Session,
     robot: keys::RobotId,
+    /// The newest state, for the robot time and run a request header names.
+    newest: Subscriber<RingChannelHandler<Sample>>,
+    last: RefCell<Option<EdgeState>>,
+    session_id: u64,
+    seq: Cell<u64>,
 }
 
+/// How long a request of this station may act after it was sent, ns.
+const REQUEST_WINDOW_NS: u64 = 10_000_000_000;
+
 impl Station {
+    /// The header of the next request, addressed to the run last heard.
+    fn header(&self) -> RequestHeader {
+        while let Ok(Some(sample)) = self.newest.try_recv() {
+            if let Ok(state) = wire::decode::<EdgeState>(&sample.payload().to_bytes()) {
+                *self.last.borrow_mut() = Some(state);
+            }
+        }
+        let (sent_ns, boot_id) = self
+            .last
+            .borrow()
+            .as_ref()
+            .map_or((0, 1), |s| (s.stamp_ns, s.boot_id));
+        self.seq.set(self.seq.get() + 1);
+        RequestHeader {
+            session_id: self.session_id,
+            seq: self.seq.get(),
+            sent_ns,
+            expires_ns: sent_ns + REQUEST_WINDOW_NS,
+            boot_id,
+        }
+    }
+
+    fn command_with(&self, id: &str, kind: TaskCommandKind, header: RequestHeader) -> Result<Ack> {
+        let req = CommandRequest {
+            schema_version: CommandRequest::SCHEMA_VERSION,
+            request_id: id.into(),
+            command: kind as i32,
+            header: Some(header),
+        };
+        self.query::<Ack>(keys::command(&self.robot), Some(wire::encode(&req)))?
+            .map_err(|e| anyhow!("command answered with an error: {e}"))
+    }
+
     fn query<R: WireMessage>(
         &self,
         key: String,
@@ -70,19 +113,14 @@ impl Station {
                 .collect(),
             check_version: if_version.is_some(),
             if_version: if_version.unwrap_or(0),
+            header: Some(self.header()),
         };
         self.query::<Ack>(keys::params(&self.robot), Some(wire::encode(&req)))?
             .map_err(|e| anyhow!("params refused with an error: {e}"))
     }
 
     fn command(&self, id: &str, kind: TaskCommandKind) -> Result<Ack> {
-        let req = CommandRequest {
-            schema_version: CommandRequest::SCHEMA_VERSION,
-            request_id: id.into(),
-            command: kind as i32,
-        };
-        self.query::<Ack>(keys::command(&self.robot), Some(wire::encode(&req)))?
-            .map_err(|e| anyhow!("command answered with an error: {e}"))
+        self.command_with(id, kind, self.header())
     }
 
     fn targets(&self, id: &str, set: &TargetSet) -> Result<Ack> {
@@ -90,6 +128,7 @@ impl Station {
             schema_version: TargetsRequest::SCHEMA_VERSION,
             request_id: id.into(),
             targets: Some(set.into()),
+            header: Some(self.header()),
         };
         self.query::<Ack>(keys::targets(&self.robot), Some(wire::encode(&req)))?
             .map_err(|e| anyhow!("targets answered with an error: {e}"))
@@ -208,6 +247,14 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
     let station = Station {
         session: session.clone(),
         robot: robot.clone(),
+        newest: session
+            .declare_subscriber(keys::state(&robot))
+            .with(RingChannel::new(1))
+            .wait()
+            .map_err(|e| anyhow!("{e}"))?,
+        last: RefCell::new(None),
+        session_id: 0x5e55,
+        seq: Cell::new(0),
     };
 
     // The link comes up on the heartbeats, and the state echoes them.
@@ -353,7 +400,56 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
             .any(|e| e.kind() == EventKind::Params && e.text.contains("version 1"))
     );
 
+    // Requests that would act late, twice, out of order or on another run are
+    // refused with the reason.
+    let mut late = station.header();
+    late.expires_ns = late.sent_ns.saturating_sub(1);
+    late.sent_ns = late.expires_ns;
+    let expired = station.command_with("c-late", TaskCommandKind::Start, late)?;
+    ensure!(
+        !expired.accepted && expired.reason.contains("expired"),
+        "{expired:?}"
+    );
+    let header = station.header();
+    let first = station.command_with("c-seq", TaskCommandKind::Pause, header.clone())?;
+    ensure!(first.reason.contains("no task"), "{first:?}");
+    let again = station.command_with("c-seq-again", TaskCommandKind::Pause, header.clone())?;
+    ensure!(
+        !again.accepted && again.reason.contains("replayed"),
+        "{again:?}"
+    );
+    let older = RequestHeader {
+        seq: header.seq - 1,
+        ..header.clone()
+    };
+    let reordered = station.command_with("c-older", TaskCommandKind::Pause, older)?;
+    ensure!(
+        !reordered.accepted && reordered.reason.contains("out of order"),
+        "{reordered:?}"
+    );
+    let other_run = RequestHeader {
+        boot_id: header.boot_id ^ 1,
+        ..station.header()
+    };
+    let restarted = station.command_with("c-run", TaskCommandKind::Pause, other_run)?;
+    ensure!(
+        !restarted.accepted && restarted.reason.contains("restarted"),
+        "{restarted:?}"
+    );
+    ensure!(
+        restarted.boot_id == header.boot_id,
+        "every answer names the run"
+    );
+
+    // Without heartbeats the edge judges the station gone, and START waits for one.
     beating.store(false, Ordering::Relaxed);
     let _ = heart.join();
+    let lost = state_until(&states, ANSWER, "the link LOST", |s| s.link == "LOST")?;
+    ensure!(!lost.station_heard, "{lost:?}");
+    let unheard = station.command("c-unheard", TaskCommandKind::Start)?;
+    ensure!(
+        !unheard.accepted && unheard.reason.contains("no station heard"),
+        "{unheard:?}"
+    );
     Ok(())
 }

@@ -1,5 +1,6 @@
-//! The station–edge link cut for 10 s during Reach and again during Pick, by a
-//! userspace TCP proxy between the real `station` and `edge`: the edge holds
+//! The station–edge link cut for 10 s during Reach and again during Pick, by the
+//! userspace link emulator between the real `station` and `edge` (`cut()`:
+//! every connection closed and new ones refused until `restore()`): the edge holds
 //! still in Reach and carries on in Pick as its policy says, nothing trips, the
 //! task completes after the link returns, the station's log shows both gaps and
 //! the events it recovered, and the edge's flight log has every cycle.
@@ -14,7 +15,9 @@ use common::cli::CommonArgs;
 use common::link::{Role, peer_config};
 use common::wire::{self, EdgeState, keys};
 use serde_json::Value;
-use system_tests::proxy::TcpProxy;
+use sim::outputs::netem::clock::LinkClock;
+use sim::outputs::netem::control::LinkControl;
+use sim::outputs::netem::emulator::{Forward, LinkEmulator, LinkSetup};
 use system_tests::{
     Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
     scratch,
@@ -72,12 +75,12 @@ impl Observer {
     }
 }
 
-/// Cuts the proxy for [`CUT`]; returns the wall seconds from the cut to the
+/// Cuts the link for [`CUT`]; returns the wall seconds from the cut to the
 /// edge judging the link LOST and from the return to it judging it UP, and
 /// whether the edge was paused while it was LOST.
-fn cut_once(proxy: &TcpProxy, watch: &mut Observer) -> Result<(f64, f64, Vec<EdgeState>)> {
+fn cut_once(link: &LinkControl, watch: &mut Observer) -> Result<(f64, f64, Vec<EdgeState>)> {
     let cut_at = Instant::now();
-    proxy.cut();
+    link.cut();
     let lost = watch.until(Duration::from_secs(5), "LOST after the cut", |s| {
         s.link == "LOST"
     })?;
@@ -88,7 +91,7 @@ fn cut_once(proxy: &TcpProxy, watch: &mut Observer) -> Result<(f64, f64, Vec<Edg
         std::thread::sleep(Duration::from_millis(200));
     }
     let back_at = Instant::now();
-    proxy.restore();
+    link.restore();
     watch.until(Duration::from_secs(20), "UP after the return", |s| {
         s.link == "UP"
     })?;
@@ -101,8 +104,14 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
     let dir = scratch("link-cut")?;
     let edge_port = free_tcp_port()?;
     let edge_endpoint = format!("tcp/127.0.0.1:{edge_port}");
-    let proxy = TcpProxy::start(SocketAddr::from(([127, 0, 0, 1], edge_port)))?;
-    let via_proxy = format!("tcp/127.0.0.1:{}", proxy.port());
+    let link = LinkEmulator::start(
+        LinkSetup::new(Forward::tcp(
+            SocketAddr::from(([127, 0, 0, 1], 0)),
+            SocketAddr::from(([127, 0, 0, 1], edge_port)),
+        )),
+        LinkClock::wall(),
+    )?;
+    let via_link = format!("tcp/{}", link.local_addr());
     let robot_id = format!("cut-test-{}", std::process::id());
     let fri = free_udp_port()?;
     let edge_summary = dir.join("edge-summary.json");
@@ -141,7 +150,7 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
             .arg("run")
             .arg("--config")
             .arg(config_dir().join("station.toml"))
-            .args(["--robot-id", &robot_id, "--connect", &via_proxy])
+            .args(["--robot-id", &robot_id, "--connect", &via_link])
             .args(["--auto-start", "--once", "--record"])
             .arg(dir.join("station.mcap"))
             .arg("--summary-json")
@@ -173,7 +182,7 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
     watch.until(PHASE, "Reach with the station's link UP", |s| {
         s.fsm_state == "Reach" && s.link == "UP"
     })?;
-    let (reach_lost_s, reach_up_s, during) = cut_once(&proxy, &mut watch)?;
+    let (reach_lost_s, reach_up_s, during) = cut_once(link.control(), &mut watch)?;
     ensure!(
         during
             .iter()
@@ -188,7 +197,7 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
     watch.until(Duration::from_secs(10), "Reach to resume", |s| !s.paused)?;
 
     let pick = watch.until(PHASE, "Pick", |s| s.fsm_state == "Pick")?;
-    let (pick_lost_s, pick_up_s, during) = cut_once(&proxy, &mut watch)?;
+    let (pick_lost_s, pick_up_s, during) = cut_once(link.control(), &mut watch)?;
     // A sample paused while FRI is not commanding is the FRI supervision holding
     // the arm through a missed-cycle dropout of the loaded machine, not the link
     // policy: the link policy pauses with FRI commanding.

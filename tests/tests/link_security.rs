@@ -10,11 +10,15 @@
 //! The samples are copied unchanged into a scratch folder, next to the test
 //! certificates `make-test-certs.sh` makes there, so their relative paths are
 //! exercised too; endpoints come from `--listen`/`--connect` on free ports.
+//!
+//! The secure default: the edge told to listen on every interface over plain
+//! TCP exits before opening a session, saying why; with `--insecure` it runs,
+//! warns, and a peer reaches it.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -24,7 +28,7 @@ use common::geometry::TargetSet;
 use common::link::{Role, peer_config};
 use common::wire::{
     self, Ack, CommandRequest, EdgeState, EventHistory, EventKind, Heartbeat, ParamValue,
-    ParamsRequest, ReducedCloud, TargetsRequest, TaskCommandKind, WireMessage, keys,
+    ParamsRequest, ReducedCloud, RequestHeader, TargetsRequest, TaskCommandKind, WireMessage, keys,
 };
 use system_tests::{
     Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
@@ -162,7 +166,7 @@ impl Station {
     }
 
     fn read_params(&self, id: &str) -> Result<Ack> {
-        let req = params_request(id, &[]);
+        let req = params_request(id, &[], self.header());
         // The edge's state can reach this session before the declaration of its
         // queryable does: a query then ends at once without a reply.
         let deadline = Instant::now() + ANSWER;
@@ -177,6 +181,22 @@ impl Station {
         answer.map_err(|e| anyhow!("params refused with an error: {e}"))
     }
 
+    /// The header of the next request: the run and robot time of the latest state.
+    fn header(&self) -> RequestHeader {
+        let (sent_ns, boot_id) = self.seen(|s| {
+            s.latest
+                .as_ref()
+                .map_or((0, 1), |s| (s.stamp_ns, s.boot_id))
+        });
+        RequestHeader {
+            session_id: 0x5ec,
+            seq: REQUEST_SEQ.fetch_add(1, Ordering::Relaxed),
+            sent_ns,
+            expires_ns: sent_ns + 10_000_000_000,
+            boot_id,
+        }
+    }
+
     /// `set` as of the latest state: the edge takes only fresh targets.
     fn fresh(&self, set: &TargetSet) -> TargetSet {
         let mut set = set.clone();
@@ -187,13 +207,17 @@ impl Station {
     fn targets(&self, id: &str, set: &TargetSet) -> Result<Ack> {
         self.query::<Ack>(
             keys::targets(&self.robot),
-            Some(wire::encode(&targets_request(id, set))),
+            Some(wire::encode(&targets_request(id, set, self.header()))),
         )?
         .map_err(|e| anyhow!("targets answered with an error: {e}"))
     }
 }
 
-fn params_request(id: &str, set: &[(&str, f64)]) -> ParamsRequest {
+/// Request sequences of every station of this test: one counter keeps them
+/// increasing per service whichever station sends.
+static REQUEST_SEQ: AtomicU64 = AtomicU64::new(1);
+
+fn params_request(id: &str, set: &[(&str, f64)], header: RequestHeader) -> ParamsRequest {
     ParamsRequest {
         schema_version: ParamsRequest::SCHEMA_VERSION,
         request_id: id.into(),
@@ -207,14 +231,16 @@ fn params_request(id: &str, set: &[(&str, f64)]) -> ParamsRequest {
             .collect(),
         check_version: false,
         if_version: 0,
+        header: Some(header),
     }
 }
 
-fn targets_request(id: &str, set: &TargetSet) -> TargetsRequest {
+fn targets_request(id: &str, set: &TargetSet, header: RequestHeader) -> TargetsRequest {
     TargetsRequest {
         schema_version: TargetsRequest::SCHEMA_VERSION,
         request_id: id.into(),
         targets: Some(set.into()),
+        header: Some(header),
     }
 }
 
@@ -369,6 +395,7 @@ fn intrude(
         schema_version: CommandRequest::SCHEMA_VERSION,
         request_id: format!("{name}-start"),
         command: TaskCommandKind::Start as i32,
+        header: Some(station.header()),
     };
     // Targets first: were they let through, START would then move the robot.
     let attempts = [
@@ -378,6 +405,7 @@ fn intrude(
             wire::encode(&targets_request(
                 &format!("{name}-targets"),
                 &station.fresh(targets),
+                station.header(),
             )),
         ),
         ("START", keys::command(robot), wire::encode(&start)),
@@ -387,6 +415,7 @@ fn intrude(
             wire::encode(&params_request(
                 &format!("{name}-params"),
                 &[(PARAM, INTRUDER_VALUE)],
+                station.header(),
             )),
         ),
     ];
@@ -673,4 +702,90 @@ fn with_user_and_password_only_the_station_login_changes_the_edge() -> Result<()
             },
         ],
     })
+}
+
+/// The edge with no simulator, `link` for its Zenoh flags, an ephemeral FRI
+/// port, and its output in `out.txt` and `err.txt` of `dir`.
+fn lone_edge(dir: &Path, robot_id: &str, link: &[&str]) -> Result<(Process, PathBuf)> {
+    let stderr = dir.join("err.txt");
+    let edge = Process::spawn(
+        "edge",
+        Command::new(binary("edge")?)
+            .arg("--config")
+            .arg(config_dir().join("edge.toml"))
+            .args(["--robot-id", robot_id])
+            .args(link)
+            .args(["--fri-port", "0", "--timeout", "300"])
+            .stdout(std::fs::File::create(dir.join("out.txt"))?)
+            .stderr(std::fs::File::create(&stderr)?),
+    )?;
+    Ok((edge, stderr))
+}
+
+#[test]
+fn edge_refuses_plain_tcp_beyond_loopback() -> Result<()> {
+    let _turn = ONE_SITE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    let dir = scratch("secure-default-refused")?;
+    let robot_id = format!("secure-default-refused-{}", std::process::id());
+    let endpoint = format!("tcp/0.0.0.0:{}", free_tcp_port()?);
+    let (mut edge, stderr) = lone_edge(&dir, &robot_id, &["--listen", &endpoint])?;
+    let status = edge.wait(START)?;
+    let said = std::fs::read_to_string(&stderr)?;
+    ensure!(!status.success(), "the edge ran: {said}");
+    for needed in [
+        format!("{endpoint}: no TLS, no authentication"),
+        "config/zenoh/edge-tls.json5".to_owned(),
+        "--insecure".to_owned(),
+    ] {
+        ensure!(
+            said.contains(&needed),
+            "{needed:?} not in what the edge said: {said}"
+        );
+    }
+    Ok(())
+}
+
+#[test]
+fn edge_with_insecure_listens_beyond_loopback_and_warns() -> Result<()> {
+    let _turn = ONE_SITE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    let dir = scratch("secure-default-insecure")?;
+    let robot_id = format!("secure-default-insecure-{}", std::process::id());
+    let port = free_tcp_port()?;
+    let endpoint = format!("tcp/0.0.0.0:{port}");
+    let (mut edge, stderr) = lone_edge(&dir, &robot_id, &["--insecure", "--listen", &endpoint])?;
+    // Every interface includes loopback: a peer there reaches the edge.
+    let peer = peer_config(
+        &common_args(&robot_id, None, &format!("tcp/127.0.0.1:{port}")),
+        Role::Spoke,
+    )?;
+    let session = zenoh::open(peer)
+        .wait()
+        .map_err(|e| anyhow!("opening the peer session: {e}"))?;
+    let deadline = Instant::now() + START;
+    while session.info().peers_zid().wait().next().is_none() {
+        ensure!(
+            Instant::now() < deadline,
+            "no peer within {START:?}: {}",
+            std::fs::read_to_string(&stderr)?
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let said = std::fs::read_to_string(&stderr)?;
+    let warning = format!("edge: WARNING: --insecure: listening on {endpoint}: no TLS");
+    ensure!(
+        said.contains(&warning),
+        "{warning:?} not in what the edge said: {said}"
+    );
+    session
+        .close()
+        .wait()
+        .map_err(|e| anyhow!("closing the peer session: {e}"))?;
+    edge.interrupt();
+    let status = edge.wait(START)?;
+    ensure!(status.success(), "the edge ended {status}: {said}");
+    Ok(())
 }

@@ -3,8 +3,12 @@
 
 use super::{
     Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, EventKind, Heartbeat, ParamsRequest,
-    SequencePhase, SequenceReport, TargetsRequest, TaskCommandKind, WireError, WireMessage,
+    RequestHeader, SequencePhase, SequenceReport, TargetsRequest, TaskCommandKind, WireError,
+    WireMessage,
 };
+
+const KIB: usize = 1024;
+const MIB: usize = 1024 * KIB;
 
 /// A request id is printable and short, so it can be logged and kept as a key.
 const MAX_REQUEST_ID: usize = 128;
@@ -23,6 +27,31 @@ fn request_id(message: &'static str, id: &str) -> Result<(), WireError> {
             message,
             field: "request_id",
             reason: "must be 1 to 128 printable characters",
+        });
+    }
+    Ok(())
+}
+
+fn header(message: &'static str, header: Option<&RequestHeader>) -> Result<(), WireError> {
+    let header = header.ok_or(WireError::MissingField {
+        message,
+        field: "header",
+    })?;
+    let zero = |field| WireError::MissingField { message, field };
+    if header.session_id == 0 {
+        return Err(zero("header.session_id"));
+    }
+    if header.seq == 0 {
+        return Err(zero("header.seq"));
+    }
+    if header.boot_id == 0 {
+        return Err(zero("header.boot_id"));
+    }
+    if header.expires_ns < header.sent_ns {
+        return Err(WireError::OutOfRange {
+            message,
+            field: "header.expires_ns",
+            reason: "is before header.sent_ns",
         });
     }
     Ok(())
@@ -57,6 +86,7 @@ fn length(
 impl WireMessage for EdgeState {
     const NAME: &'static str = "edge state";
     const SCHEMA_VERSION: u32 = 1;
+    const MAX_BYTES: usize = 64 * KIB;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
@@ -82,6 +112,7 @@ impl WireMessage for EdgeState {
 impl WireMessage for Heartbeat {
     const NAME: &'static str = "heartbeat";
     const SCHEMA_VERSION: u32 = 1;
+    const MAX_BYTES: usize = KIB;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
@@ -95,6 +126,7 @@ impl WireMessage for Heartbeat {
 impl WireMessage for EdgeEvent {
     const NAME: &'static str = "edge event";
     const SCHEMA_VERSION: u32 = 2;
+    const MAX_BYTES: usize = 64 * KIB;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
@@ -115,6 +147,7 @@ impl WireMessage for EdgeEvent {
 impl WireMessage for EventHistory {
     const NAME: &'static str = "event history";
     const SCHEMA_VERSION: u32 = 1;
+    const MAX_BYTES: usize = 8 * MIB;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
@@ -137,7 +170,8 @@ impl WireMessage for EventHistory {
 
 impl WireMessage for CommandRequest {
     const NAME: &'static str = "command request";
-    const SCHEMA_VERSION: u32 = 1;
+    const SCHEMA_VERSION: u32 = 2;
+    const MAX_BYTES: usize = 4 * KIB;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
@@ -145,6 +179,7 @@ impl WireMessage for CommandRequest {
 
     fn check(&self) -> Result<(), WireError> {
         request_id(Self::NAME, &self.request_id)?;
+        header(Self::NAME, self.header.as_ref())?;
         match TaskCommandKind::try_from(self.command) {
             Ok(TaskCommandKind::Unspecified) | Err(_) => Err(WireError::OutOfRange {
                 message: Self::NAME,
@@ -158,7 +193,8 @@ impl WireMessage for CommandRequest {
 
 impl WireMessage for TargetsRequest {
     const NAME: &'static str = "targets request";
-    const SCHEMA_VERSION: u32 = 1;
+    const SCHEMA_VERSION: u32 = 2;
+    const MAX_BYTES: usize = 256 * KIB;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
@@ -166,6 +202,7 @@ impl WireMessage for TargetsRequest {
 
     fn check(&self) -> Result<(), WireError> {
         request_id(Self::NAME, &self.request_id)?;
+        header(Self::NAME, self.header.as_ref())?;
         let set = self.targets.as_ref().ok_or(WireError::MissingField {
             message: Self::NAME,
             field: "targets",
@@ -176,7 +213,8 @@ impl WireMessage for TargetsRequest {
 
 impl WireMessage for ParamsRequest {
     const NAME: &'static str = "params request";
-    const SCHEMA_VERSION: u32 = 1;
+    const SCHEMA_VERSION: u32 = 2;
+    const MAX_BYTES: usize = 64 * KIB;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
@@ -184,6 +222,7 @@ impl WireMessage for ParamsRequest {
 
     fn check(&self) -> Result<(), WireError> {
         request_id(Self::NAME, &self.request_id)?;
+        header(Self::NAME, self.header.as_ref())?;
         if self.set.len() > MAX_PARAMS {
             return Err(WireError::OutOfRange {
                 message: Self::NAME,
@@ -199,6 +238,7 @@ impl WireMessage for ParamsRequest {
 impl WireMessage for Ack {
     const NAME: &'static str = "acknowledgement";
     const SCHEMA_VERSION: u32 = 1;
+    const MAX_BYTES: usize = 256 * KIB;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
@@ -215,6 +255,7 @@ pub const MAX_SEQUENCE_STEPS: usize = 16;
 impl WireMessage for SequenceReport {
     const NAME: &'static str = "sequence report";
     const SCHEMA_VERSION: u32 = 1;
+    const MAX_BYTES: usize = 64 * KIB;
 
     fn schema_version(&self) -> u32 {
         self.schema_version

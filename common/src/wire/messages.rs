@@ -19,6 +19,7 @@ const MAX_SIDE: u32 = 16384;
 impl WireMessage for DepthFrame {
     const NAME: &'static str = DEPTH_FRAME;
     const SCHEMA_VERSION: u32 = 1;
+    const MAX_BYTES: usize = 16 * 1024 * 1024;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
@@ -197,11 +198,13 @@ pub(super) fn pose(
     if !orientation.iter().all(|v| v.is_finite()) {
         return Err(WireError::NonFinite { message, field });
     }
-    if orientation.iter().all(|v| *v == 0.0) {
+    // Normalising squares the components: a length whose square is not a
+    // normal number (zero, or out of f64's range either way) cannot be a rotation.
+    if !orientation.iter().map(|v| v * v).sum::<f64>().is_normal() {
         return Err(WireError::OutOfRange {
             message,
             field,
-            reason: "has a zero quaternion",
+            reason: "has a quaternion too small or too large to normalise",
         });
     }
     Ok(cloud::Pose {
@@ -227,6 +230,7 @@ fn vector(
 impl WireMessage for GroundTruth {
     const NAME: &'static str = GROUND_TRUTH;
     const SCHEMA_VERSION: u32 = 1;
+    const MAX_BYTES: usize = 1024 * 1024;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
@@ -384,6 +388,7 @@ const ZSTD_MAGIC: [u8; 4] = [0x28, 0xB5, 0x2F, 0xFD];
 impl WireMessage for ReducedCloud {
     const NAME: &'static str = REDUCED_CLOUD;
     const SCHEMA_VERSION: u32 = 1;
+    const MAX_BYTES: usize = 8 * 1024 * 1024;
 
     fn schema_version(&self) -> u32 {
         self.schema_version
@@ -423,10 +428,12 @@ impl WireMessage for ReducedCloud {
         if self.voxel_m <= 0.0 {
             return Err(out_of_range("voxel_m", "is not positive"));
         }
-        if self.source_frame_bytes > 2 * u64::from(MAX_SIDE) * u64::from(MAX_SIDE) {
+        // No larger frame reaches a receiver; this also bounds what expanding
+        // the points allocates.
+        if self.source_frame_bytes > <DepthFrame as WireMessage>::MAX_BYTES as u64 {
             return Err(out_of_range(
                 "source_frame_bytes",
-                "is more than a 16384 × 16384 depth frame",
+                "is more than the largest depth frame a receiver accepts (16 MiB)",
             ));
         }
         if u64::from(self.point_count) > self.source_frame_bytes / 2 {

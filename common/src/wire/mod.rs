@@ -19,7 +19,8 @@
 //! ```
 //!
 //! # What decoding guarantees
-//! [`decode`] refuses, with a [`WireError`]: bytes that are not protobuf of the
+//! [`decode`] refuses, with a [`WireError`]: a payload longer than the message's
+//! [`WireMessage::MAX_BYTES`], bytes that are not protobuf of the
 //! message (including a payload cut inside a field), a missing or newer
 //! `schema_version`, missing submessages, non-finite numbers, and contents the
 //! receiver could not use (a depth buffer that is not width × height
@@ -58,6 +59,18 @@ use thiserror::Error;
 
 use crate::geometry::GeometryError;
 
+/// A non-zero id no earlier run drew: an edge's boot id, a station's session id.
+/// From the process's randomly keyed hasher over the time and the process id,
+/// which is all the uniqueness these need (they are not secrets).
+pub fn fresh_id() -> u64 {
+    use std::hash::BuildHasher;
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    let id = std::collections::hash_map::RandomState::new().hash_one((now, std::process::id()));
+    id.max(1)
+}
+
 /// A message that travels on its own under a key: it carries a schema version
 /// and knows which of its contents a receiver needs.
 pub trait WireMessage: prost::Message + Default {
@@ -65,6 +78,9 @@ pub trait WireMessage: prost::Message + Default {
     const NAME: &'static str;
     /// The major version this build writes and the newest it reads.
     const SCHEMA_VERSION: u32;
+    /// The largest payload a receiver parses: anything longer is refused before
+    /// protobuf sees it, so no sender makes a receiver allocate at will.
+    const MAX_BYTES: usize;
     fn schema_version(&self) -> u32;
     /// Everything beyond protobuf well-formedness that a receiver relies on.
     fn check(&self) -> Result<(), WireError>;
@@ -77,6 +93,13 @@ pub fn encode<M: WireMessage>(msg: &M) -> Vec<u8> {
 
 /// A message from the wire, checked as the module documentation describes.
 pub fn decode<M: WireMessage>(bytes: &[u8]) -> Result<M, WireError> {
+    if bytes.len() > M::MAX_BYTES {
+        return Err(WireError::TooLarge {
+            message: M::NAME,
+            bytes: bytes.len(),
+            max: M::MAX_BYTES,
+        });
+    }
     let msg = M::decode(bytes).map_err(|source| WireError::Malformed {
         message: M::NAME,
         source,
@@ -103,6 +126,12 @@ pub enum WireError {
     Malformed {
         message: &'static str,
         source: prost::DecodeError,
+    },
+    #[error("{message}: {bytes} bytes, more than the {max} a receiver accepts")]
+    TooLarge {
+        message: &'static str,
+        bytes: usize,
+        max: usize,
     },
     #[error("{message}: schema_version is missing")]
     MissingVersion { message: &'static str },

@@ -271,7 +271,10 @@ fn depth_frames_a_receiver_cannot_use_are_refused() {
         depth_error(
             |m| m.base_from_camera.as_mut().unwrap().orientation = Some(Quaternion::default())
         ),
-        out_of_range("base_from_camera", "has a zero quaternion")
+        out_of_range(
+            "base_from_camera",
+            "has a quaternion too small or too large to normalise",
+        )
     );
     assert_eq!(
         depth_error(|m| m.intrinsics.as_mut().unwrap().height = 3),

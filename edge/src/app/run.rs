@@ -16,7 +16,7 @@ use crate::core::params::{OverlayError, Params};
 use crate::link::node::{LinkNode, NodeSettings};
 use crate::runtime::channels::Status;
 use crate::runtime::{ConfigTexts, RunReport, RunSettings, Running, RuntimeError};
-use common::link::{Role, peer_config};
+use common::link::{Exposure, Role, checked_config};
 use common::wire::keys::RobotId;
 
 /// [`NodeSettings`] before the robot id is known to be valid.
@@ -158,8 +158,23 @@ pub fn settings(common: &CommonArgs, args: &RunArgs) -> Result<RunSettings, RunE
 /// the station.
 const LINGER: Duration = Duration::from_millis(300);
 
+/// The Zenoh configuration, refused when it would let other hosts reach the
+/// edge unprotected unless `exposure` allows it; then each such listener gets
+/// a warning.
+fn link_config(common: &CommonArgs, exposure: Exposure) -> Result<zenoh::Config, RunError> {
+    let (config, unprotected) =
+        checked_config(common, Role::Hub, exposure).map_err(|e| RunError::Link(e.to_string()))?;
+    for listener in unprotected {
+        eprintln!(
+            "edge: WARNING: --insecure: listening on {listener}: anyone who reaches it can \
+             watch the robot and command it"
+        );
+    }
+    Ok(config)
+}
+
 fn open_link(
-    common: &CommonArgs,
+    config: zenoh::Config,
     settings: NodeSettingsDraft,
     running: &mut Running,
 ) -> Result<LinkNode, RunError> {
@@ -169,7 +184,6 @@ fn open_link(
         params: settings.params,
         params_file: settings.params_file,
     };
-    let config = peer_config(common, Role::Hub).map_err(|e| RunError::Link(e.to_string()))?;
     let events = running
         .take_events()
         .ok_or_else(|| RunError::Link("the events were already taken".into()))?;
@@ -186,9 +200,11 @@ pub fn load_targets(path: &Path) -> Result<TargetSet, RunError> {
 
 /// Runs the edge until the task ends (`--once`), `stop` is set or the timeout
 /// passes. `on_start` gets the bound port; `on_state` every FSM state change.
+/// `exposure` is the secure default's, or `--insecure`'s.
 pub fn run(
     common: &CommonArgs,
     args: &RunArgs,
+    exposure: Exposure,
     stop: impl FnOnce(std::sync::Arc<std::sync::atomic::AtomicBool>),
     on_start: impl FnOnce(u16),
     on_state: impl FnMut(&Status),
@@ -200,6 +216,10 @@ pub fn run(
     };
     let settings = settings(common, args)?;
     let targets = args.targets.as_deref().map(load_targets).transpose()?;
+    // Before the FRI loop starts: a refused configuration starts nothing.
+    let link_config = (!args.no_link)
+        .then(|| link_config(common, exposure))
+        .transpose()?;
     let node_settings = (!args.no_link).then(|| NodeSettingsDraft {
         robot: RobotId::new(&common.robot_id).map_err(|e| RunError::Link(e.to_string())),
         link: settings.params.config().link.clone(),
@@ -207,8 +227,8 @@ pub fn run(
         params_file: settings.params_file.clone(),
     });
     let mut running = Running::start(settings)?;
-    let node = match node_settings {
-        Some(node_settings) => Some(open_link(common, node_settings, &mut running)?),
+    let node = match node_settings.zip(link_config) {
+        Some((node_settings, config)) => Some(open_link(config, node_settings, &mut running)?),
         None => None,
     };
     stop(running.stop_flag());

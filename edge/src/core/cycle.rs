@@ -17,11 +17,13 @@ use crate::core::config::{EdgeConfig, TargetPolicy};
 use crate::core::controller::selftune::SelfTuner;
 use crate::core::controller::trajectory::PoseSample;
 use crate::core::controller::{self, Gains, Operational};
-use crate::core::events::{Event, EventSink, FsmState, TaskCommand};
+use crate::core::events::{
+    CommandFate, CommandOrder, Event, EventSink, FsmState, TaskCommand, Verdict,
+};
 use crate::core::expectancy::{FieldTracker, interaction_expectancy};
 use common::monitor::LinkState;
 
-use crate::core::config::link::OnLoss;
+use crate::core::config::link::{OnLoss, ResumeAfterLoss};
 use crate::core::events::Outcome;
 use crate::core::events::{FaultSource, LinkAction, TripCause};
 use crate::core::fsm::{FieldOp, Fsm, FsmInput, TaskTarget};
@@ -142,8 +144,9 @@ pub enum EdgeError {
 }
 
 /// Why a running task is held still (its clock frozen, I_m off).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Hold {
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Hold {
+    #[default]
     None,
     /// The operator paused it; a resume goes on.
     Operator,
@@ -156,10 +159,24 @@ enum Hold {
 }
 
 impl Hold {
-    fn is_held(self) -> bool {
+    pub fn is_held(self) -> bool {
         self != Hold::None
     }
+
+    /// As the state message says it: empty when nothing holds the task.
+    pub fn word(self) -> &'static str {
+        match self {
+            Hold::None => "",
+            Hold::Operator => "operator",
+            Hold::Commanding => "commanding",
+            Hold::Link => "link",
+        }
+    }
 }
+
+/// Verdicts kept for the link to read back: more than the commands a station
+/// has in flight at once.
+pub const FATES_KEPT: usize = 4;
 
 /// What the task asks of one cycle, after the FSM and the self-tuning law.
 struct Plan {
@@ -188,7 +205,10 @@ pub struct Cycle {
     link: LinkState,
     /// A link change not yet reported (it arrives between steps).
     link_changed: bool,
-    pending: [Option<TaskCommand>; 4],
+    pending: [Option<CommandOrder>; 4],
+    /// The newest verdicts on ticketed commands, a ring at `next_fate`.
+    fates: [CommandFate; FATES_KEPT],
+    next_fate: usize,
     k_default: Vector6<f64>,
     q_home: JointVector,
     q_prev: Option<JointVector>,
@@ -196,6 +216,8 @@ pub struct Cycle {
     t_prev: Option<u64>,
     task_ns: u64,
     hold: Hold,
+    /// A link hold whose link came back, left for the operator to resume.
+    awaiting_operator: bool,
     commanding: bool,
     started: bool,
     /// The last cycle's measurement was unusable.
@@ -230,6 +252,8 @@ impl Cycle {
             link: LinkState::Up,
             link_changed: false,
             pending: [None; 4],
+            fates: [CommandFate::default(); FATES_KEPT],
+            next_fate: 0,
             k_default,
             q_home,
             q_prev: None,
@@ -237,6 +261,7 @@ impl Cycle {
             t_prev: None,
             task_ns: 0,
             hold: Hold::None,
+            awaiting_operator: false,
             commanding: false,
             started: false,
             faulted: false,
@@ -331,13 +356,37 @@ impl Cycle {
         }
     }
 
-    /// Queues a command; it takes effect at the next step.
-    pub fn command(&mut self, cmd: TaskCommand, _now_ns: u64) {
+    /// Queues a command; it takes effect at the next step, or never once its
+    /// expiry has passed. Its verdict goes to [`Cycle::fates`].
+    pub fn command(&mut self, order: CommandOrder) {
         if let Some(slot) = self.pending.iter_mut().find(|s| s.is_none()) {
-            *slot = Some(cmd);
-        } else if cmd == TaskCommand::Abort {
-            self.pending[self.pending.len() - 1] = Some(cmd);
+            *slot = Some(order);
+        } else if order.command == TaskCommand::Abort {
+            let last = self.pending.len() - 1;
+            if let Some(dropped) = self.pending[last].replace(order) {
+                self.record_fate(dropped.ticket, Verdict::Dropped);
+            }
+        } else {
+            self.record_fate(order.ticket, Verdict::Dropped);
         }
+    }
+
+    /// The newest verdicts on ticketed commands (ticket 0: none yet).
+    pub fn fates(&self) -> [CommandFate; FATES_KEPT] {
+        self.fates
+    }
+
+    /// Why the running task is held, if it is.
+    pub fn hold(&self) -> Hold {
+        self.hold
+    }
+
+    fn record_fate(&mut self, ticket: u32, verdict: Verdict) {
+        if ticket == 0 {
+            return;
+        }
+        self.fates[self.next_fate] = CommandFate { ticket, verdict };
+        self.next_fate = (self.next_fate + 1) % FATES_KEPT;
     }
 
     pub fn step(&mut self, input: &CycleInput, out: &mut CycleOutput, events: &mut impl EventSink) {
@@ -602,16 +651,26 @@ impl Cycle {
 
     fn run_commands(&mut self, x_a: &Isometry3<f64>, t: u64, events: &mut impl EventSink) {
         for i in 0..self.pending.len() {
-            let Some(cmd) = self.pending[i] else {
+            let Some(order) = self.pending[i] else {
                 continue;
             };
+            let cmd = order.command;
             let running = self.fsm.is_running();
+            if t > order.expires_ns {
+                self.pending[i] = None;
+                self.record_fate(order.ticket, Verdict::Expired);
+                events.push(Event::CommandExpired {
+                    t_ns: t,
+                    command: cmd,
+                });
+                continue;
+            }
             if cmd == TaskCommand::Start && !running && !self.commanding {
                 // Kept until FRI commands: a task cannot start on a robot it cannot move.
                 continue;
             }
             self.pending[i] = None;
-            match cmd {
+            let verdict = match cmd {
                 TaskCommand::Start if !running => {
                     self.safety.reset();
                     self.hold = Hold::None;
@@ -619,24 +678,35 @@ impl Cycle {
                     let target = self.next_target();
                     self.field.set(target.as_ref().map(|t| &t.field));
                     self.fsm.start(target, self.task_ns, t, events);
+                    Verdict::Applied
                 }
-                TaskCommand::Pause if running && !self.hold.is_held() => self.hold = Hold::Operator,
+                // An operator's pause during a link hold outlasts the link's return.
+                TaskCommand::Pause if running && matches!(self.hold, Hold::None | Hold::Link) => {
+                    self.hold = Hold::Operator;
+                    Verdict::Applied
+                }
                 TaskCommand::Resume
                     if running && matches!(self.hold, Hold::Operator | Hold::Link) =>
                 {
-                    self.hold = Hold::None
+                    self.hold = Hold::None;
+                    Verdict::Applied
                 }
                 TaskCommand::Abort if running => {
                     self.hold = Hold::None;
                     let here = self.fsm.desired(self.task_ns).pose;
                     let hold = if self.commanding { here } else { *x_a };
                     self.fsm.abort(hold, self.task_ns, t, events);
+                    Verdict::Applied
                 }
-                _ => events.push(Event::CommandIgnored {
-                    t_ns: t,
-                    command: cmd,
-                }),
-            }
+                _ => {
+                    events.push(Event::CommandIgnored {
+                        t_ns: t,
+                        command: cmd,
+                    });
+                    Verdict::Ignored
+                }
+            };
+            self.record_fate(order.ticket, verdict);
         }
     }
 
@@ -687,12 +757,26 @@ impl Cycle {
                 }
             }
         }
-        if self.link != LinkState::Lost && self.hold == Hold::Link {
-            self.hold = Hold::None;
-            events.push(Event::LinkPolicy {
-                t_ns: t,
-                action: LinkAction::Resumed,
-            });
+        if self.link != LinkState::Lost && self.hold == Hold::Link && !self.awaiting_operator {
+            match link.policy.resume {
+                ResumeAfterLoss::Automatic => {
+                    self.hold = Hold::None;
+                    events.push(Event::LinkPolicy {
+                        t_ns: t,
+                        action: LinkAction::Resumed,
+                    });
+                }
+                ResumeAfterLoss::Operator => {
+                    self.awaiting_operator = true;
+                    events.push(Event::LinkPolicy {
+                        t_ns: t,
+                        action: LinkAction::AwaitingOperator,
+                    });
+                }
+            }
+        }
+        if self.hold != Hold::Link {
+            self.awaiting_operator = false;
         }
         if approaching && !self.hold.is_held() {
             let age_s = self
@@ -998,19 +1082,23 @@ mod tests {
         (torques, log.0, out)
     }
 
+    /// A stick in front of the robot, seen at robot time 0.
+    fn one_target() -> TargetSet {
+        let text = r#"{"frame_stamp_ns": 0, "source": "test", "targets": [{
+            "grasp": {"position": [0.75, 0.0, 0.55], "x_axis": [0,0,1], "y_axis": [0,1,0], "z_axis": [-1,0,0]},
+            "field": {"p0": [0.7, 0, 0], "p1": [0.8, 0, 1.0], "radius": 0.1},
+            "length": 1.0, "confidence": 0.9, "uncertainty_m": 0.01}]}"#;
+        TargetSet::from_json(text).expect("json")
+    }
+
     /// The cycle and the plant in closed loop with one target, started; `each` sees every
     /// step after it and may act on the edge. Returns the events.
     fn task_run(steps: u64, mut each: impl FnMut(u64, &mut Cycle, &CycleOutput)) -> Vec<Event> {
         let cfg = sample();
         let model = model();
         let mut edge = Cycle::new(&cfg, model.clone()).expect("edge");
-        let text = r#"{"frame_stamp_ns": 0, "source": "test", "targets": [{
-            "grasp": {"position": [0.75, 0.0, 0.55], "x_axis": [0,0,1], "y_axis": [0,1,0], "z_axis": [-1,0,0]},
-            "field": {"p0": [0.7, 0, 0], "p1": [0.8, 0, 1.0], "radius": 0.1},
-            "length": 1.0, "confidence": 0.9, "uncertainty_m": 0.01}]}"#;
-        edge.set_targets(&TargetSet::from_json(text).expect("json"), 0)
-            .expect("fresh targets");
-        edge.command(TaskCommand::Start, 0);
+        edge.set_targets(&one_target(), 0).expect("fresh targets");
+        edge.command(CommandOrder::local(TaskCommand::Start));
         let mut plant = Plant {
             terms: Terms::default(),
             q: JointVector::from(cfg.fsm.homing.q),
@@ -1026,6 +1114,133 @@ mod tests {
             each(i, &mut edge, &out);
         }
         log.0
+    }
+
+    fn order(command: TaskCommand, ticket: u32, expires_ns: u64) -> CommandOrder {
+        CommandOrder {
+            command,
+            ticket,
+            expires_ns,
+        }
+    }
+
+    #[test]
+    fn an_operators_pause_during_a_link_hold_outlasts_the_links_return() {
+        let mut lost_at = None;
+        let mut after_return = Vec::new();
+        let mut fates = None;
+        let events = task_run(6000, |i, edge, out| match lost_at {
+            None if out.record.state == FsmState::Reach => {
+                edge.set_link(LinkState::Lost);
+                lost_at = Some(i);
+            }
+            Some(at) if i == at + 100 => edge.command(order(TaskCommand::Pause, 7, u64::MAX)),
+            Some(at) if i == at + 200 => edge.set_link(LinkState::Up),
+            Some(at) if i > at + 300 && i < at + 2000 => {
+                after_return.push((out.record.paused, edge.hold()));
+            }
+            Some(at) if i == at + 2000 => {
+                edge.command(order(TaskCommand::Resume, 8, u64::MAX));
+            }
+            Some(at) if i == at + 2001 => fates = Some(edge.fates()),
+            _ => {}
+        });
+        assert!(
+            after_return.iter().all(|&(p, h)| p && h == Hold::Operator),
+            "the link came back and the robot stayed paused"
+        );
+        let fates = fates.expect("ran to the resume");
+        for (ticket, verdict) in [(7, Verdict::Applied), (8, Verdict::Applied)] {
+            assert!(
+                fates.contains(&CommandFate { ticket, verdict }),
+                "{fates:?}"
+            );
+        }
+        let actions: Vec<LinkAction> = events
+            .iter()
+            .filter_map(|e| match e {
+                Event::LinkPolicy { action, .. } => Some(*action),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(actions, [LinkAction::Paused], "no resume by the link");
+    }
+
+    #[test]
+    fn a_command_past_its_expiry_never_acts() {
+        let cfg = sample();
+        let mut edge = Cycle::new(&cfg, model()).expect("edge");
+        // FRI is not commanding: a START waits, here past its expiry.
+        edge.command(order(TaskCommand::Start, 3, 5_000_000));
+        let mut out = CycleOutput::default();
+        let mut log = Log::default();
+        let q = JointVector::from(cfg.fsm.homing.q);
+        for i in 0..10 {
+            let mut inp = input(i * 1_000_000, q, JointVector::zeros());
+            inp.session = SessionState::MonitoringReady;
+            edge.step(&inp, &mut out, &mut log);
+        }
+        assert_eq!(edge.state(), FsmState::Idle);
+        assert!(edge.fates().contains(&CommandFate {
+            ticket: 3,
+            verdict: Verdict::Expired
+        }));
+        assert!(log.0.iter().any(|e| matches!(
+            e,
+            Event::CommandExpired {
+                command: TaskCommand::Start,
+                t_ns: 6_000_000
+            }
+        )));
+        // Commanding now finds nothing left to start.
+        let inp = input(20_000_000, q, JointVector::zeros());
+        edge.step(&inp, &mut out, &mut log);
+        assert_eq!(edge.state(), FsmState::Idle);
+    }
+
+    #[test]
+    fn with_resume_left_to_the_operator_the_link_hold_waits_for_resume() {
+        let mut cfg = sample();
+        cfg.link.policy.resume = ResumeAfterLoss::Operator;
+        let mut edge = Cycle::new(&cfg, model()).expect("edge");
+        edge.set_targets(&one_target(), 0).expect("fresh targets");
+        edge.command(CommandOrder::local(TaskCommand::Start));
+        let q = JointVector::from(cfg.fsm.homing.q);
+        let mut out = CycleOutput::default();
+        let mut log = Log::default();
+        let mut step = |edge: &mut Cycle, i: u64| {
+            edge.step(
+                &input(i * 1_000_000, q, JointVector::zeros()),
+                &mut out,
+                &mut log,
+            );
+            out.record.paused
+        };
+        let mut i = 0;
+        while edge.state() != FsmState::Reach && i < 5000 {
+            step(&mut edge, i);
+            i += 1;
+        }
+        assert_eq!(edge.state(), FsmState::Reach);
+        edge.set_link(LinkState::Lost);
+        for k in 0..50 {
+            step(&mut edge, i + k);
+        }
+        edge.set_link(LinkState::Up);
+        let held = (50..500).all(|k| step(&mut edge, i + k));
+        assert!(held, "still held with the link UP");
+        edge.command(CommandOrder::local(TaskCommand::Resume));
+        step(&mut edge, i + 500);
+        assert!(!step(&mut edge, i + 501), "the operator's resume ends it");
+        let actions: Vec<LinkAction> = log
+            .0
+            .iter()
+            .filter_map(|e| match e {
+                Event::LinkPolicy { action, .. } => Some(*action),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(actions, [LinkAction::Paused, LinkAction::AwaitingOperator]);
     }
 
     #[test]

@@ -25,8 +25,10 @@ impl Event {
             Event::GraspMissed { .. } => EventKind::GraspMissed,
             Event::GroundContact { .. } => EventKind::GroundContact,
             Event::CommandingChanged { .. } => EventKind::Commanding,
-            Event::CommandIgnored { .. } => EventKind::CommandIgnored,
-            Event::LinkChanged { .. } => EventKind::Link,
+            Event::CommandIgnored { .. } | Event::CommandExpired { .. } => {
+                EventKind::CommandIgnored
+            }
+            Event::LinkChanged { .. } | Event::LinkSilent { .. } => EventKind::Link,
             Event::LinkPolicy { .. } => EventKind::LinkPolicy,
         }
     }
@@ -154,10 +156,22 @@ impl fmt::Display for Event {
             Event::CommandIgnored { command, .. } => {
                 write!(f, "{} ignored in this state", command_word(command))
             }
+            Event::CommandExpired { command, .. } => write!(
+                f,
+                "{} expired before it could act: dropped",
+                command_word(command)
+            ),
+            Event::LinkSilent { silent_ms, .. } => write!(
+                f,
+                "the link side has not refreshed the station link for {silent_ms} ms: treating it as LOST"
+            ),
             Event::LinkChanged { state, .. } => write!(f, "station link {}", state.name()),
             Event::LinkPolicy { action, .. } => f.write_str(match action {
                 LinkAction::Paused => "station link lost: task paused",
                 LinkAction::Resumed => "station link back: task resumed",
+                LinkAction::AwaitingOperator => {
+                    "station link back: the task stays paused until the operator resumes it"
+                }
                 LinkAction::Homing => "station link lost: going home",
             }),
         }

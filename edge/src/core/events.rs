@@ -208,6 +208,18 @@ pub enum Event {
         t_ns: u64,
         command: TaskCommand,
     },
+    /// A command still waiting (a START for FRI to command) passed its expiry
+    /// and was dropped: the station had told its operator it failed.
+    CommandExpired {
+        t_ns: u64,
+        command: TaskCommand,
+    },
+    /// The edge's link side stopped refreshing the controller's view of the
+    /// station link: the controller treats the link as LOST on its own.
+    LinkSilent {
+        t_ns: u64,
+        silent_ms: u32,
+    },
     /// The link monitor's judgement of the station link changed.
     LinkChanged {
         t_ns: u64,
@@ -225,11 +237,53 @@ pub enum Event {
 pub enum LinkAction {
     Paused,
     Resumed,
+    /// The link returned; the policy leaves the resume to the operator.
+    AwaitingOperator,
     Homing,
 }
 
 pub trait EventSink {
     fn push(&mut self, event: Event);
+}
+
+/// A command as the link hands it to the controller: a ticket, so the link can
+/// tell the station what became of it, and the robot time after which it must
+/// not act.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CommandOrder {
+    pub command: TaskCommand,
+    pub ticket: u32,
+    pub expires_ns: u64,
+}
+
+impl CommandOrder {
+    /// A command with no station behind it (`--once`, a test): it never expires.
+    pub fn local(command: TaskCommand) -> Self {
+        CommandOrder {
+            command,
+            ticket: 0,
+            expires_ns: u64::MAX,
+        }
+    }
+}
+
+/// What the controller did with a ticketed command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Verdict {
+    #[default]
+    Applied,
+    /// Not possible in the task's state (e.g. a RESUME with nothing held).
+    Ignored,
+    Expired,
+    /// More commands waited than the controller keeps.
+    Dropped,
+}
+
+/// One command's verdict, kept for the link to read back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CommandFate {
+    pub ticket: u32,
+    pub verdict: Verdict,
 }
 
 /// Operator (or `--once`) commands.

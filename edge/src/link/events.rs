@@ -12,14 +12,17 @@ use crate::core::events::Event;
 #[derive(Debug)]
 pub struct EventLog {
     capacity: usize,
+    boot_id: u64,
     next_seq: u64,
     cache: VecDeque<EdgeEvent>,
 }
 
 impl EventLog {
-    pub fn new(capacity: usize) -> Self {
+    /// `boot_id`: the run the sequence counts in.
+    pub fn new(capacity: usize, boot_id: u64) -> Self {
         EventLog {
             capacity: capacity.max(1),
+            boot_id,
             next_seq: 1,
             cache: VecDeque::new(),
         }
@@ -48,6 +51,7 @@ impl EventLog {
             from: from.to_owned(),
             to: to.to_owned(),
             outcome: String::new(),
+            boot_id: self.boot_id,
         };
         self.next_seq += 1;
         if self.cache.len() == self.capacity {
@@ -71,17 +75,26 @@ impl EventLog {
         pushed
     }
 
-    /// The cached events after `after_seq`, oldest first.
+    /// The cached events after `after_seq`, oldest first, as many as fit in
+    /// half of what a station accepts (it asks again from the last it got).
     pub fn history(&self, after_seq: u64) -> EventHistory {
+        let mut room = EventHistory::MAX_BYTES / 2;
+        let events = self
+            .cache
+            .iter()
+            .filter(|e| e.seq > after_seq)
+            .take_while(|e| {
+                let size = prost::Message::encoded_len(*e) + 8;
+                room = room.saturating_sub(size);
+                room > 0
+            })
+            .cloned()
+            .collect();
         EventHistory {
             schema_version: EventHistory::SCHEMA_VERSION,
-            events: self
-                .cache
-                .iter()
-                .filter(|e| e.seq > after_seq)
-                .cloned()
-                .collect(),
+            events,
             oldest_seq: self.cache.front().map_or(self.next_seq, |e| e.seq),
+            boot_id: self.boot_id,
         }
     }
 }
@@ -93,7 +106,7 @@ mod tests {
 
     #[test]
     fn sequence_is_gap_free_and_history_returns_what_followed() {
-        let mut log = EventLog::new(3);
+        let mut log = EventLog::new(3, 9);
         for i in 0..5 {
             log.push(i, EventKind::Params, format!("set {i}"), "", "");
         }
@@ -110,7 +123,7 @@ mod tests {
 
     #[test]
     fn state_changes_carry_both_states() {
-        let mut log = EventLog::new(8);
+        let mut log = EventLog::new(8, 9);
         let e = log.push_controller(
             7,
             &Event::StateChanged {

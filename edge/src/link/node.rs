@@ -24,7 +24,7 @@ use zenoh::query::{Query, Queryable};
 use zenoh::sample::{Sample, SampleKind};
 
 use super::camera::CameraLink;
-use super::service::{LinkService, Persist, Service};
+use super::service::{LinkService, Pending, Persist, Reply, Service};
 use crate::core::config::link::LinkConfig;
 use crate::core::params::Params;
 use crate::runtime::{Controls, EventReceiver};
@@ -106,6 +106,8 @@ pub struct NodeCounters {
     pub clouds_sent: AtomicU64,
     pub cloud_bytes: AtomicU64,
     pub raw_frame_bytes: AtomicU64,
+    /// Queries turned away because too many already waited.
+    pub refused: AtomicU64,
 }
 
 pub struct NodeSettings {
@@ -223,7 +225,27 @@ struct MainTask {
     station_alive: Subscriber<FifoChannelHandler<Sample>>,
     _token: zenoh::liveliness::LivelinessToken,
     started: Instant,
+    /// Requests the controller has not answered for yet.
+    pending: Vec<Waiting>,
 }
+
+/// A request waiting on the controller, and until when (wall clock) its answer
+/// is worth sending.
+struct Waiting {
+    query: Query,
+    pending: Pending,
+    deadline: Instant,
+}
+
+/// Longest a request waits on the controller, whatever its expiry says: past
+/// this the station has long given up on the attempt.
+const MAX_SETTLE: Duration = Duration::from_secs(10);
+
+/// How often waiting requests look at the controller's status: a few cycles.
+const SETTLE_CHECK: Duration = Duration::from_millis(2);
+
+/// Snapshot queries waiting for frames at once; more are refused.
+const MAX_SNAPSHOT_QUERIES: usize = 16;
 
 impl MainTask {
     async fn declare(
@@ -286,7 +308,13 @@ impl MainTask {
             })
         });
         Ok(MainTask {
-            service: LinkService::new(&settings.link, settings.params, persist, 0),
+            service: LinkService::new(
+                &settings.link,
+                settings.params,
+                persist,
+                wire::fresh_id(),
+                0,
+            ),
             state_period: Duration::from_secs_f64(1.0 / settings.link.state_rate_hz),
             controls,
             events_in,
@@ -305,6 +333,7 @@ impl MainTask {
             station_alive,
             _token: token,
             started: Instant::now(),
+            pending: Vec::new(),
         })
     }
 
@@ -318,6 +347,7 @@ impl MainTask {
     async fn run(mut self, mut shutdown: watch::Receiver<bool>) {
         let mut state_tick = every(self.state_period);
         let mut watch_tick = every(LINK_WATCH);
+        let mut settle_tick = every(SETTLE_CHECK);
         loop {
             tokio::select! {
                 _ = shutdown.changed() => break,
@@ -360,6 +390,7 @@ impl MainTask {
                     reply(&query, answer).await;
                 }
                 _ = watch_tick.tick() => self.watch_link(),
+                _ = settle_tick.tick(), if !self.pending.is_empty() => self.settle().await,
                 _ = state_tick.tick() => self.publish_state().await,
             }
             self.publish_events().await;
@@ -392,7 +423,8 @@ impl MainTask {
 
     async fn publish_state(&mut self) {
         let now = self.now_ns();
-        let Some(bytes) = self.service.state(&self.controls.status(), now) else {
+        let malformed = self.counters.malformed.load(Ordering::Relaxed);
+        let Some(bytes) = self.service.state(&self.controls.status(), now, malformed) else {
             return;
         };
         if self.state_pub.put(bytes).await.is_ok() {
@@ -401,10 +433,47 @@ impl MainTask {
     }
 
     async fn request(&mut self, service: Service, query: &Query) {
-        let answer = self
+        match self
             .service
-            .request(service, &payload(query), &self.controls);
-        reply(query, answer).await;
+            .request(service, &payload(query), &self.controls)
+        {
+            Reply::Ready(answer) => reply(query, answer).await,
+            Reply::Pending(pending) => {
+                let status = self.controls.status();
+                // Robot time runs at wall-clock rate on a real robot.
+                let left = Duration::from_nanos(pending.expires_ns.saturating_sub(status.t_ns));
+                self.pending.push(Waiting {
+                    query: query.clone(),
+                    pending,
+                    deadline: Instant::now() + left.min(MAX_SETTLE),
+                });
+                self.settle().await;
+            }
+        }
+    }
+
+    /// Answers the waiting requests the controller has taken (or let expire).
+    async fn settle(&mut self) {
+        let status = self.controls.status();
+        let now = Instant::now();
+        let mut answers = Vec::new();
+        let service = &mut self.service;
+        self.pending.retain(|w| {
+            let answer = service.settle(&w.pending, &status).or_else(|| {
+                (now >= w.deadline || status.t_ns > w.pending.expires_ns)
+                    .then(|| service.abandon(&w.pending, &status))
+            });
+            match answer {
+                Some(bytes) => {
+                    answers.push((w.query.clone(), bytes));
+                    false
+                }
+                None => true,
+            }
+        });
+        for (query, bytes) in answers {
+            reply(&query, Ok(bytes)).await;
+        }
     }
 }
 
@@ -489,7 +558,7 @@ impl CameraTask {
                 Ok(sample) = self.frames.recv_async() => {
                     tokio::task::block_in_place(|| self.frame(&sample));
                 }
-                Ok(query) = self.snapshot_q.recv_async() => self.enqueue(query),
+                Ok(query) = self.snapshot_q.recv_async() => self.enqueue(query).await,
                 Ok(()) = self.quality.changed() => {
                     let state = *self.quality.borrow_and_update();
                     self.camera.set_link(self.now_ns(), state);
@@ -516,7 +585,13 @@ impl CameraTask {
         }
     }
 
-    fn enqueue(&mut self, query: Query) {
+    async fn enqueue(&mut self, query: Query) {
+        if self.waiting.len() >= MAX_SNAPSHOT_QUERIES {
+            self.counters.refused.fetch_add(1, Ordering::Relaxed);
+            let busy = format!("{MAX_SNAPSHOT_QUERIES} snapshot requests already wait for frames");
+            reply(&query, Err(busy)).await;
+            return;
+        }
         let frames = query
             .parameters()
             .get("frames")

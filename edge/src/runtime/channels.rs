@@ -9,8 +9,8 @@ use common::geometry::TargetSet;
 use crossbeam_utils::atomic::AtomicCell;
 
 use crate::core::config::EdgeConfig;
-use crate::core::cycle::{CycleInput, CycleRecord, TargetRejected};
-use crate::core::events::{Event, TaskCommand};
+use crate::core::cycle::{CycleInput, CycleRecord, FATES_KEPT, Hold, TargetRejected};
+use crate::core::events::{CommandFate, CommandOrder, Event};
 use crate::runtime::summary::LoopCounters;
 use common::monitor::LinkState;
 
@@ -23,11 +23,13 @@ pub const INBOUND_RING_CAPACITY: usize = 64;
 /// Into the RT thread, applied before the next step.
 #[derive(Debug)]
 pub enum Inbound {
-    /// Boxed so the RT thread moves it on to the recorder instead of freeing it.
-    Targets(Box<TargetSet>),
-    Command(TaskCommand),
-    /// The link monitor's judgement of the station link.
-    Link(LinkState),
+    /// Boxed so the RT thread moves it on to the recorder instead of freeing it;
+    /// the ticket comes back in [`Status::targets_fate`].
+    Targets {
+        targets: Box<TargetSet>,
+        ticket: u32,
+    },
+    Command(CommandOrder),
     /// Retuned parameters and their version; boxed like targets.
     Config {
         config: Box<EdgeConfig>,
@@ -65,7 +67,7 @@ pub enum LogItem {
     Command {
         cycle: u64,
         t_ns: u64,
-        command: TaskCommand,
+        order: CommandOrder,
     },
     Link {
         cycle: u64,
@@ -102,6 +104,20 @@ pub struct Status {
     pub record: CycleRecord,
     /// Targets held for the next task.
     pub targets: u8,
+    /// Why the running task is held, if it is.
+    pub hold: Hold,
+    /// The version of the parameters the controller runs.
+    pub config_version: u64,
+    /// The controller's newest verdicts on ticketed commands.
+    pub fates: [CommandFate; FATES_KEPT],
+    /// The newest ticketed target set and whether the controller kept it.
+    pub targets_fate: TargetsFate,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TargetsFate {
+    pub ticket: u32,
+    pub accepted: bool,
 }
 
 pub type StatusCell = Arc<AtomicCell<Status>>;

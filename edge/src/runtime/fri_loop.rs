@@ -22,11 +22,13 @@ use common::model::JointVector;
 
 use crate::core::cycle::{Cycle, CycleInput, CycleOutput};
 use crate::core::events::{Event, EventSink};
-use crate::runtime::channels::{CycleLog, Inbound, LogItem, StatusCell};
+use crate::runtime::channels::{CycleLog, Inbound, LogItem, StatusCell, TargetsFate};
 use crate::runtime::histogram::Histogram;
 use crate::runtime::summary::LoopCounters;
 use crate::runtime::transport::FriTransport;
+use crate::runtime::watchdog::{Judgement, LINK_WATCHDOG_NS, LinkBeat, LinkWatchdog};
 use common::alloc_count::count_allocations;
+use common::monitor::LinkState;
 
 /// Answer deadline when the controller does not state its send period.
 const DEFAULT_PERIOD: Duration = Duration::from_millis(1);
@@ -54,6 +56,7 @@ pub struct LoopChannels {
     pub inbound: rtrb::Consumer<Inbound>,
     pub log: rtrb::Producer<LogItem>,
     pub status: StatusCell,
+    pub link_beat: LinkBeat,
 }
 
 /// Events go straight into the log ring; a full ring drops and counts.
@@ -138,10 +141,15 @@ pub struct FriClient {
     since_answer: u32,
     /// Bound FRI port, for the status; 0 when nothing is bound.
     port: u16,
+    watchdog: LinkWatchdog,
+    config_version: u64,
+    targets_fate: TargetsFate,
 }
 
 impl FriClient {
     pub fn new(edge: Cycle, channels: LoopChannels, port: u16) -> Self {
+        // The version the caller started the controller with.
+        let config_version = channels.status.load().config_version;
         let mut client = FriClient {
             edge,
             channels,
@@ -156,6 +164,9 @@ impl FriClient {
             last_monitoring_sequence: None,
             since_answer: 0,
             port,
+            watchdog: LinkWatchdog::new(LINK_WATCHDOG_NS),
+            config_version,
+            targets_fate: TargetsFate::default(),
         };
         client.publish_status(0);
         client
@@ -258,10 +269,17 @@ impl FriClient {
     /// with this cycle's robot time, and logs them with the cycle they precede so
     /// a replay applies them at the same step.
     fn apply_inbound(&mut self, t_ns: u64) {
+        self.watch_link(t_ns);
         while let Ok(item) = self.channels.inbound.pop() {
             let logged = match item {
-                Inbound::Targets(targets) => {
+                Inbound::Targets { targets, ticket } => {
                     let rejected = self.edge.set_targets(&targets, t_ns).err();
+                    if ticket != 0 {
+                        self.targets_fate = TargetsFate {
+                            ticket,
+                            accepted: rejected.is_none(),
+                        };
+                    }
                     LogItem::Targets {
                         cycle: self.cycle,
                         t_ns,
@@ -269,24 +287,17 @@ impl FriClient {
                         rejected,
                     }
                 }
-                Inbound::Command(command) => {
-                    self.edge.command(command, t_ns);
+                Inbound::Command(order) => {
+                    self.edge.command(order);
                     LogItem::Command {
                         cycle: self.cycle,
                         t_ns,
-                        command,
-                    }
-                }
-                Inbound::Link(state) => {
-                    self.edge.set_link(state);
-                    LogItem::Link {
-                        cycle: self.cycle,
-                        t_ns,
-                        state,
+                        order,
                     }
                 }
                 Inbound::Config { config, version } => {
                     self.edge.apply_config(&config);
+                    self.config_version = version;
                     LogItem::Config {
                         cycle: self.cycle,
                         t_ns,
@@ -295,9 +306,36 @@ impl FriClient {
                     }
                 }
             };
-            if self.channels.log.push(logged).is_err() {
-                self.counters.dropped_records += 1;
+            self.log(logged);
+        }
+    }
+
+    /// The link side's word on the station link, or LOST when it fell silent;
+    /// logged with the cycle it precedes, so a replay applies it there too.
+    fn watch_link(&mut self, t_ns: u64) {
+        let state = match self.watchdog.observe(self.channels.link_beat.read(), t_ns) {
+            Judgement::Same => return,
+            Judgement::Link(state) => state,
+            Judgement::Silent(silent_ms) => {
+                self.log(LogItem::Event {
+                    cycle: self.cycle,
+                    t_ns,
+                    event: Event::LinkSilent { t_ns, silent_ms },
+                });
+                LinkState::Lost
             }
+        };
+        self.edge.set_link(state);
+        self.log(LogItem::Link {
+            cycle: self.cycle,
+            t_ns,
+            state,
+        });
+    }
+
+    fn log(&mut self, item: LogItem) {
+        if self.channels.log.push(item).is_err() {
+            self.counters.dropped_records += 1;
         }
     }
 
@@ -379,6 +417,10 @@ impl FriClient {
         status.counters = self.counters;
         status.record = self.output.record;
         status.targets = self.edge.target_count();
+        status.hold = self.edge.hold();
+        status.config_version = self.config_version;
+        status.fates = self.edge.fates();
+        status.targets_fate = self.targets_fate;
         if self.cycle.is_multiple_of(STATS_EVERY) {
             status.step_p50_ns = self.step_time.percentile(0.5);
             status.step_p99_ns = self.step_time.percentile(0.99);

@@ -11,6 +11,7 @@ pub mod replay;
 pub mod sink;
 pub mod summary;
 pub mod transport;
+pub mod watchdog;
 
 use std::net::{Ipv4Addr, UdpSocket};
 use std::path::PathBuf;
@@ -25,7 +26,7 @@ use crossbeam_utils::atomic::AtomicCell;
 
 use crate::core::config::EdgeConfig;
 use crate::core::cycle::{Cycle, EdgeError};
-use crate::core::events::{Event, TaskCommand};
+use crate::core::events::{CommandOrder, Event, TaskCommand};
 use crate::core::params::Params;
 use crate::runtime::fri_loop::{FriClient, FriLoop, LoopChannels, LoopReport};
 use crate::runtime::recorder::{FlightRecorder, RecorderError, Topic};
@@ -36,6 +37,7 @@ use common::monitor::LinkState;
 use sink::{Sink, SinkReport};
 use tokio::sync::mpsc;
 use transport::UdpTransport;
+use watchdog::LinkBeat;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RuntimeError {
@@ -83,6 +85,7 @@ pub struct RunSettings {
 pub struct Controls {
     inbound: Arc<Mutex<rtrb::Producer<Inbound>>>,
     status: StatusCell,
+    link_beat: LinkBeat,
 }
 
 impl Controls {
@@ -95,8 +98,13 @@ impl Controls {
         inbound.push(item).map_err(|_| RuntimeError::InboundFull)
     }
 
-    pub fn send_targets(&self, targets: TargetSet) -> Result<(), RuntimeError> {
-        self.push(Inbound::Targets(Box::new(targets)))
+    /// Targets for the next task; `ticket` (non-zero) comes back in the
+    /// status's `targets_fate`.
+    pub fn send_targets(&self, targets: TargetSet, ticket: u32) -> Result<(), RuntimeError> {
+        self.push(Inbound::Targets {
+            targets: Box::new(targets),
+            ticket,
+        })
     }
 
     /// Retuned parameters (from [`Params::set`]): applied between two steps and
@@ -108,12 +116,28 @@ impl Controls {
         })
     }
 
-    pub fn send_command(&self, command: TaskCommand) -> Result<(), RuntimeError> {
-        self.push(Inbound::Command(command))
+    pub fn send_command(&self, order: CommandOrder) -> Result<(), RuntimeError> {
+        self.push(Inbound::Command(order))
     }
 
-    pub fn send_link(&self, state: LinkState) -> Result<(), RuntimeError> {
-        self.push(Inbound::Link(state))
+    /// Controls with no RT thread behind them: the inbound ring's far end and
+    /// the status cell are the caller's, to play the RT thread in a test.
+    pub fn detached() -> (Controls, rtrb::Consumer<Inbound>, StatusCell, LinkBeat) {
+        let (tx, rx) = rtrb::RingBuffer::new(INBOUND_RING_CAPACITY);
+        let status: StatusCell = Arc::new(AtomicCell::new(Status::default()));
+        let beat = LinkBeat::default();
+        let controls = Controls {
+            inbound: Arc::new(Mutex::new(tx)),
+            status: status.clone(),
+            link_beat: beat.clone(),
+        };
+        (controls, rx, status, beat)
+    }
+
+    /// The link side's judgement of the station link, at every tick of its link
+    /// watch: the RT thread's watchdog holds as LOST when these stop.
+    pub fn beat_link(&self, state: LinkState) {
+        self.link_beat.beat(state);
     }
 }
 
@@ -184,7 +208,10 @@ impl Wiring {
         let edge = Cycle::new(settings.params.config(), settings.model)?;
         let (log_tx, log_rx) = rtrb::RingBuffer::new(LOG_RING_CAPACITY);
         let (inbound_tx, inbound_rx) = rtrb::RingBuffer::new(INBOUND_RING_CAPACITY);
-        let status: StatusCell = Arc::new(AtomicCell::new(Status::default()));
+        let status: StatusCell = Arc::new(AtomicCell::new(Status {
+            config_version: settings.params.version(),
+            ..Status::default()
+        }));
         let (events_tx, events_rx) = mpsc::channel(EVENT_FORWARD_CAPACITY);
         let sink = Sink::new(
             log_rx,
@@ -194,16 +221,19 @@ impl Wiring {
             settings.params.config().clone(),
             events_tx,
         );
+        let link_beat = LinkBeat::default();
         Ok(Wiring {
             edge,
             channels: LoopChannels {
                 inbound: inbound_rx,
                 log: log_tx,
                 status: status.clone(),
+                link_beat: link_beat.clone(),
             },
             controls: Controls {
                 inbound: Arc::new(Mutex::new(inbound_tx)),
                 status: status.clone(),
+                link_beat,
             },
             status,
             sink,
@@ -298,7 +328,7 @@ impl Running {
     }
 
     pub fn send_targets(&mut self, targets: TargetSet) -> Result<(), RuntimeError> {
-        self.controls.send_targets(targets)
+        self.controls.send_targets(targets, 0)
     }
 
     /// Retuned parameters (from [`Params::set`]): applied between two steps and
@@ -307,8 +337,9 @@ impl Running {
         self.controls.send_config(config, version)
     }
 
+    /// A local command (`--once`): no ticket, no expiry.
     pub fn send_command(&mut self, command: TaskCommand) -> Result<(), RuntimeError> {
-        self.controls.send_command(command)
+        self.controls.send_command(CommandOrder::local(command))
     }
 
     /// Waits until the task ends (when `until_outcome`), the stop flag is set, or

@@ -15,7 +15,7 @@ use serde::Serialize;
 use crate::core::config::EdgeConfig;
 use crate::core::config::registry;
 use crate::core::cycle::{Cycle, CycleOutput, EdgeError};
-use crate::core::events::{Event, EventSink};
+use crate::core::events::{CommandOrder, Event, EventSink};
 use crate::core::params::{OverlayError, Params};
 use crate::runtime::recorder::{self, Topic};
 use common::flight_log as proto;
@@ -148,7 +148,15 @@ pub fn replay(mcap: &[u8]) -> Result<ReplayReport, ReplayError> {
                 } else {
                     let command = recorder::parse_command(&m.command)
                         .ok_or_else(|| ReplayError::Command(m.command.clone()))?;
-                    edge.command(command, m.t_ns);
+                    edge.command(CommandOrder {
+                        command,
+                        ticket: m.ticket,
+                        expires_ns: if m.expires_ns == 0 {
+                            u64::MAX
+                        } else {
+                            m.expires_ns
+                        },
+                    });
                     report.commands += 1;
                 }
             }

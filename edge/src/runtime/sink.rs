@@ -138,15 +138,17 @@ impl Sink {
                 };
                 self.with_recorder(|r| r.write(Topic::Targets, t_ns, &message));
             }
-            LogItem::Command {
-                cycle,
-                t_ns,
-                command,
-            } => {
+            LogItem::Command { cycle, t_ns, order } => {
                 let message = proto::Command {
                     cycle,
                     t_ns,
-                    command: crate::runtime::recorder::command_name(command).to_string(),
+                    command: crate::runtime::recorder::command_name(order.command).to_string(),
+                    expires_ns: if order.expires_ns == u64::MAX {
+                        0
+                    } else {
+                        order.expires_ns
+                    },
+                    ticket: order.ticket,
                 };
                 self.with_recorder(|r| r.write(Topic::Command, t_ns, &message));
             }
@@ -155,6 +157,7 @@ impl Sink {
                     cycle,
                     t_ns,
                     command: crate::runtime::recorder::link_command_name(state),
+                    ..proto::Command::default()
                 };
                 self.with_recorder(|r| r.write(Topic::Command, t_ns, &message));
             }

@@ -94,7 +94,9 @@ pub fn started_edge() -> Cycle {
     let mut edge = Cycle::new(&edge_config(), model).expect("the edge builds");
     edge.set_targets(&targets, 1_000_000_000)
         .expect("targets accepted");
-    edge.command(edge::core::events::TaskCommand::Start, 1_000_000_000);
+    edge.command(edge::core::events::CommandOrder::local(
+        edge::core::events::TaskCommand::Start,
+    ));
     edge
 }
 
@@ -234,6 +236,7 @@ impl MemoryLoop {
             inbound,
             log,
             status: Arc::new(AtomicCell::new(Status::default())),
+            link_beat: Default::default(),
         };
         let stop = Arc::new(AtomicBool::new(false));
         let fri = FriLoop::new(transport, edge, channels, stop.clone());

@@ -1,325 +1,128 @@
-//! The network between the robot site and the operator, as the scenario scripts
-//! it: a TCP relay that the station's Zenoh session goes through, applying the
-//! scenario's link events at robot time.
+//! The sim's link relay (`sim --link-relay`): the link emulator between the
+//! station and the edge, on robot time, playing the scenario's link events on
+//! top of a link profile.
 //!
-//! A byte stream cannot lose bytes, so each event is what it does to TCP:
-//! - `outage`: nothing passes either way until it ends; what was sent meanwhile
-//!   arrives after it, as TCP retransmits once the link is back (a long outage
-//!   outlives the Zenoh lease and the peers drop the session themselves);
-//! - `loss` (fraction `value`): a lost segment arrives one retransmission
-//!   timeout late, and the stream behind it waits (head-of-line blocking);
-//! - `delay` (`value` ms): every chunk arrives that much later.
-//!
-//! [`Impairment`] decides when a chunk may leave (sans-IO); [`LinkRelay`] does
-//! the sockets.
+//! What each event does:
+//! - `outage`: a silent blackhole. Nothing passes either way until it ends;
+//!   over TCP what was sent meanwhile arrives after it, as TCP retransmits once
+//!   the link is back (a long outage outlives the Zenoh lease and the peers drop
+//!   the session themselves), over UDP it is lost;
+//! - `loss` (fraction `value`): lost on top of the profile's loss; a lost TCP
+//!   segment arrives one retransmission timeout late, and the stream behind it
+//!   waits (head-of-line blocking);
+//! - `delay` (`value` ms): added to every chunk's latency;
+//! - `reset`: every connection is closed at `start`, new ones are refused
+//!   until `end`.
 
-use std::collections::VecDeque;
-use std::io::{Read, Write};
-use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Condvar, Mutex};
-use std::thread::JoinHandle;
-use std::time::Duration;
+use std::fmt;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
-use anyhow::{Context, bail};
-use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use common::clock::Clock;
 
+use crate::outputs::netem::clock::LinkClock;
+use crate::outputs::netem::emulator::{Forward, LinkEmulator, LinkSetup};
+use crate::outputs::netem::profile::LinkProfile;
+use crate::outputs::netem::script::{Scripted, ScriptedEvent};
 use crate::scene::scenario::{LinkEvent, LinkEventKind};
 
-/// Linux's minimum retransmission timeout: how late a lost segment arrives.
-pub const RETRANSMIT_NS: u64 = 200_000_000;
+#[derive(Debug, Default)]
+struct RobotTime(AtomicU64);
 
-/// How often waiting threads look at the clock and the stop flag.
-const POLL: Duration = Duration::from_millis(1);
+impl Clock for RobotTime {
+    fn now_ns(&self) -> u64 {
+        // SeqCst pairs with the emulator registering a due time before it reads the clock.
+        self.0.load(Ordering::SeqCst)
+    }
+}
 
-/// Robot time as the simulation last stepped it, for the relay's threads.
-#[derive(Debug, Clone, Default)]
-pub struct RobotClock(Arc<AtomicU64>);
+/// Robot time as the simulation last stepped it, for the relay's threads; they
+/// wake when it reaches what they wait for.
+#[derive(Clone)]
+pub struct RobotClock {
+    time: Arc<RobotTime>,
+    link: Arc<LinkClock>,
+}
+
+impl Default for RobotClock {
+    fn default() -> Self {
+        let time = Arc::new(RobotTime::default());
+        let link = LinkClock::stepped(Arc::clone(&time) as Arc<dyn Clock>);
+        RobotClock { time, link }
+    }
+}
+
+impl fmt::Debug for RobotClock {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_tuple("RobotClock").field(&self.now_ns()).finish()
+    }
+}
 
 impl RobotClock {
     pub fn set(&self, t_ns: u64) {
-        self.0.store(t_ns, Ordering::Relaxed);
+        self.time.0.store(t_ns, Ordering::SeqCst);
+        self.link.moved();
     }
 
     pub fn now_ns(&self) -> u64 {
-        self.0.load(Ordering::Relaxed)
-    }
-}
-
-/// When a chunk may leave, for one direction of one connection.
-#[derive(Debug, Clone)]
-pub struct Impairment {
-    events: Vec<LinkEvent>,
-    rng: ChaCha8Rng,
-    /// Release time of the last chunk: a stream keeps its order.
-    last_release_ns: u64,
-}
-
-impl Impairment {
-    pub fn new(events: &[LinkEvent], seed: u64) -> Self {
-        Impairment {
-            events: events.to_vec(),
-            rng: ChaCha8Rng::seed_from_u64(seed),
-            last_release_ns: 0,
-        }
+        self.time.now_ns()
     }
 
-    /// Robot time at which a chunk that arrived at `arrival_ns` is delivered.
-    pub fn release_ns(&mut self, arrival_ns: u64) -> u64 {
-        let t = arrival_ns as f64 * 1e-9;
-        let mut release = arrival_ns;
-        for e in self.events.iter().filter(|e| (e.start..e.end).contains(&t)) {
-            match e.kind {
-                LinkEventKind::Outage => release = release.max(seconds_ns(e.end)),
-                LinkEventKind::Delay => release = release.max(arrival_ns + ms_ns(e.value)),
-                LinkEventKind::Loss => {
-                    if self.rng.random::<f64>() < e.value {
-                        release += RETRANSMIT_NS;
-                    }
-                }
-            }
-        }
-        // An outage that starts while the chunk waits holds it too.
-        if let Some(end) = self.outage_end(release) {
-            release = end;
-        }
-        self.last_release_ns = release.max(self.last_release_ns);
-        self.last_release_ns
-    }
-
-    /// The end of the outage in force at `t_ns`, if one is.
-    pub fn outage_end(&self, t_ns: u64) -> Option<u64> {
-        let t = t_ns as f64 * 1e-9;
-        self.events
-            .iter()
-            .filter(|e| e.kind == LinkEventKind::Outage && (e.start..e.end).contains(&t))
-            .map(|e| seconds_ns(e.end))
-            .max()
+    pub fn link_clock(&self) -> Arc<LinkClock> {
+        Arc::clone(&self.link)
     }
 }
 
 fn seconds_ns(s: f64) -> u64 {
+    // Saturates: an event may last until f64::MAX.
     (s * 1e9).round() as u64
 }
 
-fn ms_ns(ms: f64) -> u64 {
-    (ms * 1e6).round() as u64
-}
-
-/// `LISTEN=UPSTREAM` of `sim --link-relay`.
-pub fn parse_relay(text: &str) -> Result<(SocketAddr, SocketAddr), String> {
-    let (listen, upstream) = text
-        .split_once('=')
-        .ok_or_else(|| format!("`{text}` is not LISTEN=UPSTREAM (HOST:PORT=HOST:PORT)"))?;
-    let addr = |s: &str| {
-        s.trim()
-            .parse::<SocketAddr>()
-            .map_err(|e| format!("`{s}` is not HOST:PORT: {e}"))
-    };
-    Ok((addr(listen)?, addr(upstream)?))
-}
-
-#[derive(Debug, Default)]
-struct RelayState {
-    stop: AtomicBool,
-    /// Bytes delivered, either way.
-    bytes: AtomicU64,
-    /// Chunks an event made late.
-    held: AtomicU64,
-    connections: AtomicU64,
-}
-
-/// What went through the relay.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct RelayCounters {
-    pub connections: u64,
-    pub bytes: u64,
-    pub held_chunks: u64,
-}
-
-pub struct LinkRelay {
-    addr: SocketAddr,
-    shared: Arc<RelayState>,
-    acceptor: Option<JoinHandle<()>>,
-}
-
-impl LinkRelay {
-    /// Listens on `listen` and relays every connection to `upstream`.
-    pub fn start(
-        listen: SocketAddr,
-        upstream: SocketAddr,
-        events: &[LinkEvent],
-        seed: u64,
-        clock: RobotClock,
-    ) -> anyhow::Result<LinkRelay> {
-        if listen == upstream {
-            bail!("the link relay cannot listen on its own upstream {listen}");
-        }
-        let listener = TcpListener::bind(listen)
-            .with_context(|| format!("binding the link relay {listen}"))?;
-        listener.set_nonblocking(true)?;
-        let addr = listener.local_addr()?;
-        let shared = Arc::new(RelayState::default());
-        let events = events.to_vec();
-        let s = Arc::clone(&shared);
-        let acceptor = std::thread::Builder::new()
-            .name("link-relay".into())
-            .spawn(move || accept(&listener, upstream, &events, seed, &clock, &s))?;
-        Ok(LinkRelay {
-            addr,
-            shared,
-            acceptor: Some(acceptor),
+/// The scenario's link events as the emulator's script.
+pub fn scripted_events(events: &[LinkEvent]) -> Vec<ScriptedEvent> {
+    events
+        .iter()
+        .map(|e| ScriptedEvent {
+            start_ns: seconds_ns(e.start),
+            end_ns: seconds_ns(e.end),
+            kind: match e.kind {
+                LinkEventKind::Outage => Scripted::Blackhole,
+                LinkEventKind::Loss => Scripted::Loss(e.value),
+                LinkEventKind::Delay => Scripted::Delay(seconds_ns(e.value * 1e-3)),
+                LinkEventKind::Reset => Scripted::Reset,
+            },
         })
-    }
-
-    pub fn local_addr(&self) -> SocketAddr {
-        self.addr
-    }
-
-    pub fn counters(&self) -> RelayCounters {
-        RelayCounters {
-            connections: self.shared.connections.load(Ordering::Relaxed),
-            bytes: self.shared.bytes.load(Ordering::Relaxed),
-            held_chunks: self.shared.held.load(Ordering::Relaxed),
-        }
-    }
+        .collect()
 }
 
-impl Drop for LinkRelay {
-    fn drop(&mut self) {
-        self.shared.stop.store(true, Ordering::SeqCst);
-        if let Some(a) = self.acceptor.take() {
-            let _ = a.join();
-        }
-    }
-}
-
-fn accept(
-    listener: &TcpListener,
-    upstream: SocketAddr,
+/// Starts the relay: `forward` through `profile`, with the scenario's events, on robot time.
+pub fn start(
+    forward: Forward,
+    profile: LinkProfile,
     events: &[LinkEvent],
     seed: u64,
     clock: &RobotClock,
-    shared: &Arc<RelayState>,
-) {
-    let mut pumps = Vec::new();
-    while !shared.stop.load(Ordering::SeqCst) {
-        match listener.accept() {
-            Ok((client, _)) => {
-                let Ok(server) = TcpStream::connect_timeout(&upstream, Duration::from_secs(2))
-                else {
-                    continue;
-                };
-                let n = shared.connections.fetch_add(1, Ordering::Relaxed);
-                let _ = client.set_nonblocking(false);
-                for (dir, from, to) in [(0, &client, &server), (1, &server, &client)] {
-                    let impairment = Impairment::new(events, seed ^ (n << 1 | dir));
-                    if let (Ok(from), Ok(to)) = (from.try_clone(), to.try_clone()) {
-                        pumps.extend(pump(from, to, impairment, clock.clone(), shared));
-                    }
-                }
-            }
-            Err(_) => std::thread::sleep(POLL * 10),
-        }
-    }
-    for p in pumps {
-        let _ = p.join();
-    }
-}
-
-/// Chunks read and not yet delivered, with their release times.
-#[derive(Default)]
-struct Queue {
-    chunks: Mutex<(VecDeque<(u64, Vec<u8>)>, bool)>,
-    ready: Condvar,
-}
-
-/// Reads `from` on one thread and delivers to `to` from another, each chunk at
-/// its release time; either end closing closes both.
-fn pump(
-    mut from: TcpStream,
-    mut to: TcpStream,
-    mut impairment: Impairment,
-    clock: RobotClock,
-    shared: &Arc<RelayState>,
-) -> Vec<JoinHandle<()>> {
-    let queue = Arc::new(Queue::default());
-    let reader = {
-        let (queue, clock, shared) = (Arc::clone(&queue), clock.clone(), Arc::clone(shared));
-        std::thread::spawn(move || {
-            let _ = from.set_read_timeout(Some(POLL * 20));
-            let mut buf = vec![0u8; 64 * 1024];
-            while !shared.stop.load(Ordering::SeqCst) {
-                match from.read(&mut buf) {
-                    Ok(0) => break,
-                    Ok(n) => {
-                        let now = clock.now_ns();
-                        let release = impairment.release_ns(now);
-                        if release > now {
-                            shared.held.fetch_add(1, Ordering::Relaxed);
-                        }
-                        let mut q = queue.chunks.lock().unwrap_or_else(|p| p.into_inner());
-                        q.0.push_back((release, buf[..n].to_vec()));
-                        queue.ready.notify_one();
-                    }
-                    Err(e)
-                        if matches!(
-                            e.kind(),
-                            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                        ) => {}
-                    Err(_) => break,
-                }
-            }
-            let mut q = queue.chunks.lock().unwrap_or_else(|p| p.into_inner());
-            q.1 = true;
-            queue.ready.notify_one();
-        })
+) -> anyhow::Result<LinkEmulator> {
+    let setup = LinkSetup {
+        forward,
+        profile,
+        events: scripted_events(events),
+        seed,
     };
-    let writer = {
-        let shared = Arc::clone(shared);
-        std::thread::spawn(move || {
-            loop {
-                let next = {
-                    let mut q = queue.chunks.lock().unwrap_or_else(|p| p.into_inner());
-                    while q.0.is_empty() && !q.1 && !shared.stop.load(Ordering::SeqCst) {
-                        q = queue
-                            .ready
-                            .wait_timeout(q, POLL * 20)
-                            .unwrap_or_else(|p| p.into_inner())
-                            .0;
-                    }
-                    match q.0.front() {
-                        Some(&(release, _)) if release <= clock.now_ns() => q.0.pop_front(),
-                        Some(_) => None,
-                        None => break,
-                    }
-                };
-                if shared.stop.load(Ordering::SeqCst) {
-                    break;
-                }
-                match next {
-                    Some((_, bytes)) => {
-                        if to.write_all(&bytes).is_err() {
-                            break;
-                        }
-                        shared
-                            .bytes
-                            .fetch_add(bytes.len() as u64, Ordering::Relaxed);
-                    }
-                    None => std::thread::sleep(POLL),
-                }
-            }
-            let _ = to.shutdown(Shutdown::Both);
-        })
-    };
-    vec![reader, writer]
+    LinkEmulator::start(setup, clock.link_clock())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::time::Instant;
+    use crate::outputs::netem::lane::{Lane, MIN_RTO_NS, Next, Offer, Transport};
+    use crate::outputs::netem::profile::Direction;
+    use crate::outputs::netem::script::LinkState;
+    use std::io::{ErrorKind, Read, Write};
+    use std::net::{SocketAddr, TcpListener, TcpStream};
+    use std::time::{Duration, Instant};
+
+    const S: u64 = 1_000_000_000;
 
     fn event(kind: LinkEventKind, start: f64, end: f64, value: f64) -> LinkEvent {
         LinkEvent {
@@ -330,67 +133,105 @@ mod tests {
         }
     }
 
-    const S: u64 = 1_000_000_000;
+    /// The scenario's events through the emulator's sans-IO parts, over TCP.
+    struct Played {
+        state: LinkState,
+        lane: Lane<u64>,
+    }
 
-    #[test]
-    fn an_outage_holds_what_is_sent_until_it_ends() {
-        let mut i = Impairment::new(&[event(LinkEventKind::Outage, 1.0, 2.0, 0.0)], 1);
-        assert_eq!(i.release_ns(S / 2), S / 2);
-        assert_eq!(i.release_ns(S + 1), 2 * S);
-        assert_eq!(i.release_ns(2 * S - 1), 2 * S);
-        assert_eq!(i.release_ns(2 * S + 5), 2 * S + 5);
-        assert_eq!(i.outage_end(3 * S / 2), Some(2 * S));
-        assert_eq!(i.outage_end(2 * S), None);
+    impl Played {
+        fn new(events: &[LinkEvent], seed: u64) -> Self {
+            let profile = LinkProfile::ideal();
+            Played {
+                state: LinkState::new(&profile, scripted_events(events), seed),
+                lane: Lane::new(Transport::Tcp, &profile, Direction::ToClient, seed),
+            }
+        }
+
+        fn release(&mut self, t: u64) -> u64 {
+            let c = self.state.conditions(t);
+            match self.lane.offer(t, t, 1, &c) {
+                Offer::Queued { release_ns } => release_ns,
+                Offer::Dropped(why) => panic!("TCP dropped: {why:?}"),
+            }
+        }
+
+        /// When the chunk offered first is delivered, stepping through what it waits for.
+        fn delivered(&mut self, from: u64) -> u64 {
+            let mut now = from;
+            loop {
+                let c = self.state.conditions(now);
+                match self.lane.next(now, &c) {
+                    Next::Deliver { .. } => return now,
+                    Next::Wait(Some(t)) => now = t,
+                    other => panic!("{other:?} at {now}"),
+                }
+            }
+        }
     }
 
     #[test]
-    fn a_delay_shifts_every_chunk_and_keeps_the_order() {
-        let mut i = Impairment::new(&[event(LinkEventKind::Delay, 0.0, 10.0, 150.0)], 1);
-        assert_eq!(i.release_ns(S), S + 150_000_000);
-        assert_eq!(i.release_ns(S + 1), S + 150_000_001);
+    fn relay_outage_holds_what_is_sent_until_it_ends() {
+        let mut p = Played::new(&[event(LinkEventKind::Outage, 1.0, 2.0, 0.0)], 1);
+        p.release(S / 2);
+        assert_eq!(p.delivered(S / 2), S / 2);
+        p.release(S + 1);
+        assert_eq!(p.delivered(S + 1), 2 * S);
+        p.release(2 * S - 1);
+        assert_eq!(p.delivered(2 * S - 1), 2 * S);
+        p.release(2 * S + 5);
+        assert_eq!(p.delivered(2 * S + 5), 2 * S + 5);
+    }
+
+    #[test]
+    fn relay_delay_shifts_every_chunk_and_keeps_the_order() {
+        let mut p = Played::new(&[event(LinkEventKind::Delay, 0.0, 10.0, 150.0)], 1);
+        assert_eq!(p.release(S), S + 150_000_000);
+        assert_eq!(p.release(S + 1), S + 150_000_001);
         // A delay that ends does not let later chunks overtake earlier ones.
-        let mut i = Impairment::new(&[event(LinkEventKind::Delay, 0.0, 1.0, 500.0)], 1);
-        let held = i.release_ns(S - 1);
-        assert_eq!(i.release_ns(S), held);
+        let mut p = Played::new(&[event(LinkEventKind::Delay, 0.0, 1.0, 500.0)], 1);
+        let held = p.release(S - 1);
+        assert_eq!(p.release(S), held);
     }
 
     #[test]
-    fn loss_makes_that_fraction_of_chunks_a_retransmission_late() {
-        let mut i = Impairment::new(&[event(LinkEventKind::Loss, 0.0, 1e5, 0.3)], 7);
+    fn relay_loss_makes_that_fraction_of_chunks_a_retransmission_late() {
+        let mut p = Played::new(&[event(LinkEventKind::Loss, 0.0, 1e5, 0.3)], 7);
         let n = 10_000u64;
         let mut late = 0;
         for k in 0..n {
             // A second apart, so the order rule never adds to a chunk's wait.
             let t = k * S;
-            let r = i.release_ns(t);
-            assert!(r == t || r == t + RETRANSMIT_NS, "{r} for {t}");
+            let r = p.release(t);
+            assert!(r == t || r == t + MIN_RTO_NS, "{r} for {t}");
             late += u64::from(r > t);
         }
         let fraction = late as f64 / n as f64;
         assert!((fraction - 0.3).abs() < 0.03, "{fraction}");
-        let mut none = Impairment::new(&[event(LinkEventKind::Loss, 0.0, 100.0, 0.0)], 7);
-        assert!((0..1000).all(|k| none.release_ns(k * S / 10) == k * S / 10));
+        let mut none = Played::new(&[event(LinkEventKind::Loss, 0.0, 100.0, 0.0)], 7);
+        assert!((0..1000).all(|k| none.release(k * S / 10) == k * S / 10));
     }
 
     #[test]
-    fn relay_arguments_name_what_is_wrong() {
+    fn relay_events_become_the_emulators_script() {
+        let script = scripted_events(&[
+            event(LinkEventKind::Outage, 25.0, 27.0, 0.0),
+            event(LinkEventKind::Delay, 1.0, 2.0, 150.0),
+            event(LinkEventKind::Loss, 1.0, f64::MAX, 0.1),
+            event(LinkEventKind::Reset, 3.0, 3.0, 0.0),
+        ]);
+        let kinds: Vec<Scripted> = script.iter().map(|e| e.kind).collect();
         assert_eq!(
-            parse_relay("127.0.0.1:7448=127.0.0.1:7447"),
-            Ok((
-                "127.0.0.1:7448".parse().unwrap(),
-                "127.0.0.1:7447".parse().unwrap()
-            ))
+            kinds,
+            [
+                Scripted::Blackhole,
+                Scripted::Delay(150_000_000),
+                Scripted::Loss(0.1),
+                Scripted::Reset
+            ]
         );
-        assert!(
-            parse_relay("127.0.0.1:7448")
-                .unwrap_err()
-                .contains("LISTEN=UPSTREAM")
-        );
-        assert!(
-            parse_relay("x=127.0.0.1:1")
-                .unwrap_err()
-                .contains("`x` is not HOST:PORT")
-        );
+        assert_eq!((script[0].start_ns, script[0].end_ns), (25 * S, 27 * S));
+        assert_eq!(script[2].end_ns, u64::MAX);
     }
 
     /// An echo server on loopback, for the relay to forward to.
@@ -421,17 +262,15 @@ mod tests {
         }
     }
 
+    fn relay(events: &[LinkEvent], clock: &RobotClock) -> LinkEmulator {
+        let forward = Forward::tcp("127.0.0.1:0".parse().unwrap(), echo());
+        start(forward, LinkProfile::ideal(), events, 3, clock).unwrap()
+    }
+
     #[test]
-    fn bytes_cross_the_relay_and_wait_out_an_outage_on_robot_time() {
+    fn relay_bytes_cross_and_wait_out_an_outage_on_robot_time() {
         let clock = RobotClock::default();
-        let relay = LinkRelay::start(
-            "127.0.0.1:0".parse().unwrap(),
-            echo(),
-            &[event(LinkEventKind::Outage, 1.0, 2.0, 0.0)],
-            3,
-            clock.clone(),
-        )
-        .unwrap();
+        let relay = relay(&[event(LinkEventKind::Outage, 1.0, 2.0, 0.0)], &clock);
         let mut s = TcpStream::connect(relay.local_addr()).unwrap();
         clock.set(S / 2);
         s.write_all(b"up").unwrap();
@@ -448,13 +287,46 @@ mod tests {
         // The relay counts a chunk after writing it: the echo may arrive first.
         let deadline = Instant::now() + Duration::from_secs(5);
         let counted = loop {
-            let c = relay.counters();
-            let counted = (c.connections, c.bytes, c.held_chunks);
-            if counted == (1, 10, 1) || Instant::now() > deadline {
+            let c = relay.control().counters();
+            let counted = (
+                c.connections,
+                c.to_upstream.bytes,
+                c.to_client.bytes,
+                c.to_upstream.delayed,
+            );
+            if counted == (1, 5, 5, 1) || Instant::now() > deadline {
                 break counted;
             }
             std::thread::sleep(Duration::from_millis(5));
         };
-        assert_eq!(counted, (1, 10, 1));
+        assert_eq!(counted, (1, 5, 5, 1));
+    }
+
+    #[test]
+    fn relay_reset_event_closes_at_its_start_and_refuses_until_its_end() {
+        let clock = RobotClock::default();
+        let relay = relay(&[event(LinkEventKind::Reset, 1.0, 2.0, 0.0)], &clock);
+        let closed = |s: &mut TcpStream| {
+            s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+            match s.read(&mut [0u8; 1]) {
+                Ok(n) => n == 0,
+                Err(e) => !matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut),
+            }
+        };
+        let mut s = TcpStream::connect(relay.local_addr()).unwrap();
+        clock.set(S / 2);
+        s.write_all(b"up").unwrap();
+        assert_eq!(read_some(&mut s, Duration::from_secs(5)), b"up");
+        clock.set(S);
+        assert!(closed(&mut s), "closed at the reset's start");
+        clock.set(3 * S / 2);
+        let mut refused = TcpStream::connect(relay.local_addr()).unwrap();
+        assert!(closed(&mut refused), "refused within the reset's window");
+        clock.set(2 * S);
+        let mut again = TcpStream::connect(relay.local_addr()).unwrap();
+        again.write_all(b"back").unwrap();
+        assert_eq!(read_some(&mut again, Duration::from_secs(5)), b"back");
+        let c = relay.control().counters();
+        assert_eq!((c.connections, c.refused, c.resets), (2, 1, 1));
     }
 }

@@ -199,16 +199,19 @@ pub struct SmokeKey {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LinkEventKind {
-    /// Nothing gets through.
+    /// Nothing gets through, and the connections stay open (a silent blackhole).
     Outage,
     /// A fraction `value` (0..1) of messages is lost.
     Loss,
     /// Every message is held back `value` ms.
     Delay,
+    /// Every connection is closed at `start`; new ones are refused until `end`
+    /// (`end = start`: closed, and the peers may reconnect at once).
+    Reset,
 }
 
 /// A network impairment between edge and station, applied at robot time by
-/// `sim --link-relay` (the relay).
+/// `sim --link-relay` (the relay, `outputs::relay`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LinkEvent {
@@ -486,7 +489,7 @@ impl Validate for Scenario {
                 "s (after start)",
             );
             let (max, unit) = match e.kind {
-                LinkEventKind::Outage => (f64::MAX, ""),
+                LinkEventKind::Outage | LinkEventKind::Reset => (f64::MAX, ""),
                 LinkEventKind::Loss => (1.0, "(fraction lost)"),
                 LinkEventKind::Delay => (60_000.0, "ms"),
             };

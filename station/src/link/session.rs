@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -21,8 +21,8 @@ use common::link::{self, LinkError, Role};
 use common::wire::keys::{self, InvalidRobotId, RobotId};
 use common::wire::{
     self, Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, Heartbeat, ParamValue,
-    ParamsRequest, ReducedCloud, SequenceReport, TargetsRequest, TaskCommandKind, WireError,
-    WireMessage,
+    ParamsRequest, ReducedCloud, RequestHeader, SequenceReport, TargetsRequest, TaskCommandKind,
+    WireError, WireMessage,
 };
 use nalgebra::{Quaternion, UnitQuaternion};
 use tokio::sync::{Notify, watch};
@@ -95,32 +95,48 @@ pub enum RequestError {
     Undecodable { key: String, source: WireError },
     #[error("{key}: Zenoh: {reason}")]
     Zenoh { key: String, reason: String },
+    /// No state from the edge yet: no run to address the request to.
+    #[error("{key}: the edge has not been heard yet, so the request has no edge run to address")]
+    NotHeard { key: String },
 }
 
-/// Unique request ids: this station's start and process, then a counter.
+/// Unique request ids, and the session and sequences of the request headers:
+/// one session id per station run, one sequence per service (each service's
+/// requests travel at one priority, so they arrive in the order sent).
 #[derive(Debug)]
 struct RequestIds {
-    prefix: String,
+    session_id: u64,
     next: AtomicU64,
+    /// Command, targets, params.
+    seq: [AtomicU64; 3],
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Stream {
+    Command = 0,
+    Targets = 1,
+    Params = 2,
 }
 
 impl RequestIds {
     fn new() -> Self {
-        let started_ms = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_millis());
         RequestIds {
-            prefix: format!("station-{:x}-{started_ms:x}", std::process::id()),
+            session_id: wire::fresh_id(),
             next: AtomicU64::new(1),
+            seq: [AtomicU64::new(1), AtomicU64::new(1), AtomicU64::new(1)],
         }
     }
 
     fn next(&self) -> String {
         format!(
-            "{}-{}",
-            self.prefix,
+            "station-{:016x}-{}",
+            self.session_id,
             self.next.fetch_add(1, Ordering::Relaxed)
         )
+    }
+
+    fn seq(&self, stream: Stream) -> u64 {
+        self.seq[stream as usize].fetch_add(1, Ordering::Relaxed)
     }
 }
 
@@ -150,14 +166,21 @@ enum RecordJob {
     Finish,
 }
 
+/// Messages waiting for the recorder thread at most: a few seconds of the
+/// station's traffic. A disk slower than that loses messages, counted, instead of
+/// growing the station's memory.
+const RECORD_QUEUE: usize = 8192;
+
 /// The sending end of the recorder thread; cheap to clone into callbacks.
 #[derive(Clone)]
-struct RecordSink(Sender<RecordJob>);
+struct RecordSink {
+    tx: SyncSender<RecordJob>,
+    stats: Arc<Mutex<snapshot::Recorder>>,
+}
 
 impl RecordSink {
     fn raw(&self, topic: &'static str, message: &'static str, publish_ns: u64, bytes: Vec<u8>) {
-        // A send fails only once the recorder stopped; the run goes on without it.
-        let _ = self.0.send(RecordJob::Raw {
+        self.job(RecordJob::Raw {
             topic,
             message,
             log_ns: unix_now_ns(),
@@ -166,8 +189,17 @@ impl RecordSink {
         });
     }
 
+    /// Never waits: a full queue drops and counts; a stopped recorder (the run
+    /// goes on without it) only drops.
     fn job(&self, job: RecordJob) {
-        let _ = self.0.send(job);
+        if let Err(TrySendError::Full(_)) = self.tx.try_send(job) {
+            lock(&self.stats).dropped += 1;
+        }
+    }
+
+    /// The end of the file, which must not be dropped: waits for room.
+    fn finish(&self) {
+        let _ = self.tx.send(RecordJob::Finish);
     }
 }
 
@@ -182,10 +214,14 @@ fn spawn_recorder(
     stats: Arc<Mutex<snapshot::Recorder>>,
 ) -> Result<RecorderThread, SessionError> {
     let mut recorder = StationRecorder::create(path)?;
-    let (tx, rx) = mpsc::channel();
+    let (tx, rx) = mpsc::sync_channel(RECORD_QUEUE);
     *lock(&stats) = snapshot::Recorder {
         path: Some(path.display().to_string()),
         ..snapshot::Recorder::default()
+    };
+    let sink = RecordSink {
+        tx,
+        stats: stats.clone(),
     };
     let handle = std::thread::Builder::new()
         .name("station-recorder".into())
@@ -197,10 +233,7 @@ fn spawn_recorder(
             what: "starting the recorder thread".into(),
             reason: e.to_string(),
         })?;
-    Ok(RecorderThread {
-        sink: RecordSink(tx),
-        handle,
-    })
+    Ok(RecorderThread { sink, handle })
 }
 
 fn record_loop(
@@ -558,17 +591,42 @@ impl EdgeLink {
         }
     }
 
+    /// The header of a new request on `stream`: addressed to the edge run last
+    /// heard, expiring when the station's last attempt would give up on it. A
+    /// station that has not had a state yet waits one request timeout for it.
+    async fn header(&self, stream: Stream, key: &str) -> Result<RequestHeader, RequestError> {
+        if self.mirror().state().is_none() {
+            self.heard(self.link.request_timeout()).await;
+        }
+        let (sent_ns, boot_id) =
+            self.mirror()
+                .robot_now(self.now_ns())
+                .ok_or_else(|| RequestError::NotHeard {
+                    key: key.to_owned(),
+                })?;
+        let window =
+            self.link.request_timeout().as_nanos() as u64 * u64::from(self.link.retries + 1);
+        Ok(RequestHeader {
+            session_id: self.ids.session_id,
+            seq: self.ids.seq(stream),
+            sent_ns,
+            expires_ns: sent_ns + window,
+            boot_id,
+        })
+    }
+
     /// Sends a task command and records the request and its answer.
     pub async fn command(&self, kind: TaskCommandKind) -> Result<Ack, RequestError> {
+        let key = keys::command(&self.robot);
         let request = CommandRequest {
             schema_version: CommandRequest::SCHEMA_VERSION,
             request_id: self.ids.next(),
             command: kind.into(),
+            header: Some(self.header(Stream::Command, &key).await?),
         };
         let bytes = wire::encode(&request);
         self.record_raw(COMMANDS_TOPIC, "CommandRequest", 0, &bytes);
-        self.acked(&keys::command(&self.robot), bytes, Priority::RealTime)
-            .await
+        self.acked(&key, bytes, Priority::RealTime).await
     }
 
     /// Publishes targets to the edge and records them.
@@ -577,6 +635,10 @@ impl EdgeLink {
             schema_version: TargetsRequest::SCHEMA_VERSION,
             request_id: self.ids.next(),
             targets: Some(set.into()),
+            header: Some(
+                self.header(Stream::Targets, &keys::targets(&self.robot))
+                    .await?,
+            ),
         };
         let bytes = wire::encode(&request);
         self.record_raw(TARGETS_TOPIC, "TargetsRequest", set.frame_stamp_ns, &bytes);
@@ -613,6 +675,10 @@ impl EdgeLink {
             set,
             check_version: if_version.is_some(),
             if_version: if_version.unwrap_or(0),
+            header: Some(
+                self.header(Stream::Params, &keys::params(&self.robot))
+                    .await?,
+            ),
         };
         let sent = Instant::now();
         let ack = self
@@ -766,7 +832,7 @@ impl EdgeLink {
         let Some(RecorderThread { sink, handle }) = self.recorder.take() else {
             return Ok(());
         };
-        sink.job(RecordJob::Finish);
+        sink.finish();
         match handle.join() {
             Ok(result) => Ok(result?),
             Err(_) => Err(SessionError::Zenoh {

@@ -56,6 +56,13 @@ impl Applied {
     }
 }
 
+/// Round trips the percentiles are taken over: the newest, a long run's
+/// memory stays flat.
+pub const RTT_SAMPLES: usize = 4096;
+
+/// LOST periods a run's figures list; more are counted only.
+pub const LOST_PERIODS_KEPT: usize = 256;
+
 /// Sequence tracking of the edge's gap-free events: live events after a hole
 /// wait until the history query fills it, so events are applied in order.
 #[derive(Debug, Default)]
@@ -74,16 +81,47 @@ pub struct EventTracker {
     pub lost: u64,
     /// Times the sequence started over (the edge restarted).
     pub restarts: u64,
+    /// The edge run the sequence counts in; 0 before a state named it.
+    boot_id: u64,
+    /// Events and histories of another run than the current, dropped.
+    pub other_run: u64,
 }
+
+/// Events held back behind a hole at most: past this the hole is given up as
+/// lost, so a history that never comes cannot grow the station without bound.
+const MAX_WAITING_EVENTS: usize = 4096;
 
 impl EventTracker {
     pub fn last_seq(&self) -> u64 {
         self.last_seq
     }
 
+    /// The run the newest state came from: a new one starts the sequence over,
+    /// so two runs' events are never spliced.
+    pub fn on_boot(&mut self, boot_id: u64) -> bool {
+        if boot_id == self.boot_id {
+            return false;
+        }
+        let restarted = self.boot_id != 0;
+        self.boot_id = boot_id;
+        if restarted {
+            self.restart();
+        }
+        restarted
+    }
+
+    fn of_other_run(&mut self, boot_id: u64) -> bool {
+        let other = self.boot_id != 0 && boot_id != self.boot_id;
+        self.other_run += u64::from(other);
+        other
+    }
+
     /// A live event.
     pub fn on_live(&mut self, event: EdgeEvent) -> Vec<Applied> {
         self.received += 1;
+        if self.of_other_run(event.boot_id) {
+            return Vec::new();
+        }
         if event.seq == 1 && self.last_seq >= 1 {
             self.restart();
         }
@@ -95,7 +133,13 @@ impl EventTracker {
             self.history_wanted = true;
         }
         self.waiting.insert(event.seq, (event, false));
-        self.drain()
+        let mut applied = self.drain();
+        if self.waiting.len() > MAX_WAITING_EVENTS
+            && let Some(&first) = self.waiting.keys().next()
+        {
+            applied.extend(self.skip_hole(first));
+        }
+        applied
     }
 
     /// The edge's newest seq as a state message reports it.
@@ -141,6 +185,10 @@ impl EventTracker {
     /// The history's answer: fills holes, and what it no longer holds is lost.
     pub fn on_history(&mut self, history: EventHistory) -> Vec<Applied> {
         self.history_in_flight = false;
+        if self.of_other_run(history.boot_id) {
+            self.history_wanted = true;
+            return Vec::new();
+        }
         let newest = history.events.last().map_or(0, |e| e.seq);
         for event in history.events {
             if event.seq > self.last_seq {
@@ -252,7 +300,9 @@ pub struct LinkFigures {
     pub events_lost: u64,
     pub gaps: u64,
     pub max_silence_s: f64,
+    /// The newest LOST periods (at most 256 are kept); `lost_period_count` counts all.
     pub lost_periods: Vec<LostPeriod>,
+    pub lost_period_count: u64,
     pub undecodable: u64,
 }
 
@@ -340,10 +390,13 @@ pub struct EdgeMirror {
     states: u64,
     max_silence_ns: u64,
     last_echo_seq: u64,
-    rtt_ms: Vec<f64>,
+    /// The newest round trips, at most [`RTT_SAMPLES`].
+    rtt_ms: VecDeque<f64>,
     pub events: EventTracker,
     state_times: StateTimes,
+    /// The newest LOST periods, at most [`LOST_PERIODS_KEPT`].
     lost_periods: Vec<LostPeriod>,
+    lost_period_count: u64,
     pub camera: CameraFigures,
     targets: Option<(String, u64)>,
     params_version: Option<u64>,
@@ -371,10 +424,11 @@ impl EdgeMirror {
             states: 0,
             max_silence_ns: 0,
             last_echo_seq: 0,
-            rtt_ms: Vec::new(),
+            rtt_ms: VecDeque::new(),
             events: EventTracker::default(),
             state_times: StateTimes::default(),
             lost_periods: Vec::new(),
+            lost_period_count: 0,
             camera: CameraFigures::default(),
             targets: None,
             params_version: None,
@@ -413,8 +467,14 @@ impl EdgeMirror {
         {
             self.last_echo_seq = state.heartbeat_seq;
             let echo_ns = now_ns - state.heartbeat_sent_ns;
-            self.rtt_ms
-                .push(echo_ns.saturating_sub(state.heartbeat_held_ns) as f64 / 1e6);
+            self.on_round_trip(echo_ns.saturating_sub(state.heartbeat_held_ns) as f64 / 1e6);
+        }
+        if self.events.on_boot(state.boot_id) {
+            self.lines.push(format!(
+                "t={:.3}s the edge restarted: run {:016x}, its events start over",
+                seconds(now_ns),
+                state.boot_id
+            ));
         }
         self.params_version = Some(state.params_version);
         self.events.on_reported(state.last_event_seq, now_ns);
@@ -509,12 +569,18 @@ impl EdgeMirror {
             seconds(robot_ns)
         ));
         match change {
-            LinkState::Lost if self.ever_up => self.lost_periods.push(LostPeriod {
-                start_robot_s: seconds(robot_ns),
-                end_robot_s: None,
-                duration_s: None,
-                start_ns: now_ns,
-            }),
+            LinkState::Lost if self.ever_up => {
+                self.lost_period_count += 1;
+                if self.lost_periods.len() == LOST_PERIODS_KEPT {
+                    self.lost_periods.remove(0);
+                }
+                self.lost_periods.push(LostPeriod {
+                    start_robot_s: seconds(robot_ns),
+                    end_robot_s: None,
+                    duration_s: None,
+                    start_ns: now_ns,
+                })
+            }
             LinkState::Lost => {}
             _ => {
                 self.ever_up = true;
@@ -545,7 +611,20 @@ impl EdgeMirror {
     }
 
     pub fn latest_rtt_ms(&self) -> Option<f64> {
-        self.rtt_ms.last().copied()
+        self.rtt_ms.back().copied()
+    }
+
+    /// The edge's robot time at `now_ns` (station clock) as far as the station
+    /// can tell, and the run it belongs to: the newest state's stamp advanced by
+    /// the time since it arrived. Behind the edge's own clock by the state's
+    /// one-way delay, never ahead of it.
+    pub fn robot_now(&self, now_ns: u64) -> Option<(u64, u64)> {
+        let state = self.state.as_ref()?;
+        let arrived = self.last_state_ns?;
+        Some((
+            state.stamp_ns + now_ns.saturating_sub(arrived),
+            state.boot_id,
+        ))
     }
 
     /// The newest task end among the events applied so far.
@@ -560,7 +639,10 @@ impl EdgeMirror {
 
     /// A round trip measured some other way (a request's answer time).
     pub fn on_round_trip(&mut self, rtt_ms: f64) {
-        self.rtt_ms.push(rtt_ms);
+        if self.rtt_ms.len() == RTT_SAMPLES {
+            self.rtt_ms.pop_front();
+        }
+        self.rtt_ms.push_back(rtt_ms);
     }
 
     pub fn set_params_version(&mut self, version: u64) {
@@ -674,7 +756,7 @@ impl EdgeMirror {
     }
 
     pub fn link_figures(&self, now_ns: u64) -> LinkFigures {
-        let mut sorted = self.rtt_ms.clone();
+        let mut sorted: Vec<f64> = self.rtt_ms.iter().copied().collect();
         sorted.sort_by(f64::total_cmp);
         let silence_now = self.last_state_ns.map_or(0, |t| now_ns.saturating_sub(t));
         LinkFigures {
@@ -687,6 +769,7 @@ impl EdgeMirror {
             gaps: self.events.gaps,
             max_silence_s: seconds(self.max_silence_ns.max(silence_now)),
             lost_periods: self.lost_periods.clone(),
+            lost_period_count: self.lost_period_count,
             undecodable: self.undecodable,
         }
     }
@@ -708,6 +791,7 @@ mod tests {
             from: String::new(),
             to: String::new(),
             outcome: String::new(),
+            boot_id: 0,
         }
     }
 
@@ -716,6 +800,7 @@ mod tests {
             schema_version: 1,
             events: seqs.into_iter().map(event).collect(),
             oldest_seq,
+            boot_id: 0,
         }
     }
 

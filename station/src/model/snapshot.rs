@@ -78,6 +78,9 @@ pub struct Recorder {
     pub path: Option<String>,
     pub messages: u64,
     pub bytes: u64,
+    /// Messages the recorder's queue had no room for: the disk fell behind.
+    #[serde(default)]
+    pub dropped: u64,
     pub error: Option<String>,
 }
 

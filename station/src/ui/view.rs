@@ -595,6 +595,12 @@ pub fn status_text(snap: &Snapshot) -> String {
     field(
         "recorder",
         match &rec.path {
+            Some(path) if rec.dropped > 0 => format!(
+                "{path}: {} msgs, {}, {} dropped (disk too slow)",
+                rec.messages,
+                human_bytes(rec.bytes),
+                rec.dropped
+            ),
             Some(path) => format!("{path}: {} msgs, {}", rec.messages, human_bytes(rec.bytes)),
             None => "off".to_string(),
         },
@@ -782,6 +788,7 @@ mod tests {
                 path: Some("run.mcap".to_string()),
                 messages: 1234,
                 bytes: 3 * 1024 * 1024 / 2,
+                dropped: 0,
                 error: None,
             },
             targets: Targets {

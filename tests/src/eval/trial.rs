@@ -15,13 +15,13 @@ use common::model::RobotModel;
 use common::robot::RobotConfig;
 use common::wire::{
     self, Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, Heartbeat, ReducedCloud,
-    TargetsRequest, WireMessage,
+    RequestHeader, TargetsRequest, WireMessage,
 };
 use edge::core::config::EdgeConfig;
 use edge::core::events::{Event, FsmState};
 use edge::core::params::Params;
 use edge::link::camera::CameraLink;
-use edge::link::service::{LinkService, Service};
+use edge::link::service::{LinkService, Pending, Reply, Service};
 use edge::runtime::summary::TaskSummary;
 use edge::runtime::{ConfigTexts, Lockstep, RunSettings};
 use nalgebra::{Point3, Vector3};
@@ -199,6 +199,10 @@ enum Query {
     History(u64),
 }
 
+/// The edge run and the station session of every trial: one of each per trial.
+const TRIAL_BOOT_ID: u64 = 0x7121a1;
+const TRIAL_SESSION_ID: u64 = 0x57a7;
+
 /// The whole cell of one trial.
 struct Cell<'a> {
     run_log: Option<RunLog>,
@@ -213,6 +217,12 @@ struct Cell<'a> {
     net: Net,
     requests: Requests<Query>,
     next_request_id: u64,
+    /// Per stream (command, targets), the newest request sequence.
+    request_seq: [u64; 2],
+    /// How long a request may act after it was sent: every attempt's timeout.
+    request_window_ns: u64,
+    /// Requests the controller has not answered for yet.
+    pending: Vec<(Query, Pending)>,
     heartbeat_seq: u64,
     frame_index: u64,
     vision_errors: Vec<f64>,
@@ -296,7 +306,7 @@ pub fn run(
         fri_port: 0,
         record,
     })?;
-    let mut service = LinkService::new(&link, params, None, 0);
+    let mut service = LinkService::new(&link, params, None, TRIAL_BOOT_ID, 0);
     service.station_liveliness(true);
     let mut mirror = EdgeMirror::new("eval", setup.station.link.monitor, 0);
     mirror.on_liveliness(true, 0);
@@ -324,6 +334,9 @@ pub fn run(
         net: Net::new(world.scenario.seed),
         requests: Requests::new(l.request_timeout_s, l.retries),
         next_request_id: 1,
+        request_seq: [0; 2],
+        request_window_ns: (l.request_timeout_s * 1e9) as u64 * u64::from(l.retries + 1),
+        pending: Vec::new(),
         heartbeat_seq: 0,
         frame_index: 0,
         vision_errors: Vec::new(),
@@ -429,11 +442,13 @@ impl Cell<'_> {
     }
 
     fn station_tick(&mut self, now: u64) {
+        self.settle(now);
         let controls = self.edge.controls().clone();
         self.service.tick(now, &controls);
         if now >= self.next_state_ns {
             self.next_state_ns = now + self.state_period_ns;
-            if let Some(bytes) = self.service.state(&controls.status(), now)
+            let malformed = self.service.malformed();
+            if let Some(bytes) = self.service.state(&controls.status(), now, malformed)
                 && self.net.passes(now)
             {
                 match wire::decode::<EdgeState>(&bytes) {
@@ -475,10 +490,12 @@ impl Cell<'_> {
                 Request::Command(kind) => {
                     let id = self.request_id();
                     self.mirror.begin_request(kind.word());
+                    let header = Some(self.header(0, now));
                     Query::Command(wire::encode(&CommandRequest {
                         schema_version: CommandRequest::SCHEMA_VERSION,
                         request_id: id,
                         command: kind.into(),
+                        header,
                     }))
                 }
                 Request::Targets(set) => {
@@ -487,11 +504,13 @@ impl Cell<'_> {
                     }
                     let id = self.request_id();
                     let (source, stamp) = (set.source.clone(), set.frame_stamp_ns);
+                    let header = Some(self.header(1, now));
                     Query::Targets(
                         wire::encode(&TargetsRequest {
                             schema_version: TargetsRequest::SCHEMA_VERSION,
                             request_id: id,
                             targets: Some((&set).into()),
+                            header,
                         }),
                         source,
                         stamp,
@@ -524,6 +543,44 @@ impl Cell<'_> {
             .min_by(f64::total_cmp)
     }
 
+    /// A request header as the station writes it; the lockstep station knows
+    /// the robot time exactly.
+    fn header(&mut self, stream: usize, now: u64) -> RequestHeader {
+        self.request_seq[stream] += 1;
+        RequestHeader {
+            session_id: TRIAL_SESSION_ID,
+            seq: self.request_seq[stream],
+            sent_ns: now,
+            expires_ns: now + self.request_window_ns,
+            boot_id: self.service.boot_id(),
+        }
+    }
+
+    /// Answers the requests the controller has taken since the last step.
+    fn settle(&mut self, now: u64) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let status = self.edge.controls().status();
+        let mut settled = Vec::new();
+        let service = &mut self.service;
+        self.pending.retain(|(query, pending)| {
+            let answer = service.settle(pending, &status).or_else(|| {
+                (status.t_ns > pending.expires_ns).then(|| service.abandon(pending, &status))
+            });
+            match answer {
+                Some(bytes) => {
+                    settled.push((query.clone(), bytes));
+                    false
+                }
+                None => true,
+            }
+        });
+        for (query, bytes) in settled {
+            self.answered(query, Ok(bytes), now);
+        }
+    }
+
     fn request_id(&mut self) -> String {
         self.next_request_id += 1;
         format!("eval-{}-{}", self.world.trial, self.next_request_id)
@@ -535,8 +592,8 @@ impl Cell<'_> {
             return;
         }
         let controls = self.edge.controls().clone();
-        let answer = match &query {
-            Query::Snapshot(count) => {
+        let reply = match &query {
+            Query::Snapshot(count) => Reply::Ready({
                 // Successive frames of the still scene, fused as the edge fuses
                 // the frames it holds.
                 let frames: Vec<common::cloud::DepthFrame> = (0..*count)
@@ -550,11 +607,23 @@ impl Cell<'_> {
                     .fuse(&frames)
                     .map(|cloud| wire::encode(&cloud))
                     .ok_or_else(|| "no camera frame".to_owned())
-            }
+            }),
             Query::Command(bytes) => self.service.request(Service::Command, bytes, &controls),
             Query::Targets(bytes, _, _) => self.service.request(Service::Targets, bytes, &controls),
-            Query::History(after) => Ok(self.service.history(*after)),
+            Query::History(after) => Reply::Ready(Ok(self.service.history(*after))),
         };
+        let answer = match reply {
+            Reply::Ready(answer) => answer,
+            Reply::Pending(pending) => {
+                self.pending.push((query, pending));
+                return;
+            }
+        };
+        self.answered(query, answer, now);
+    }
+
+    /// An answer on its way back across the link.
+    fn answered(&mut self, query: Query, answer: Result<Vec<u8>, String>, now: u64) {
         if !self.net.passes(now) {
             return;
         }

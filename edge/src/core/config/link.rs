@@ -48,6 +48,30 @@ pub struct LinkPolicy {
     pub approach: OnLoss,
     /// Grasp to Place Down, with the object in the hand.
     pub grasped: OnLoss,
+    /// Who ends a hold the policy began, once the link is back.
+    pub resume: ResumeAfterLoss,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ResumeAfterLoss {
+    /// The task goes on as soon as the link is UP again.
+    Automatic,
+    /// The task stays held until the operator sends RESUME.
+    Operator,
+}
+
+impl ResumeAfterLoss {
+    pub const WORDS: &'static [&'static str] = &["automatic", "operator"];
+    const ALL: [ResumeAfterLoss; 2] = [ResumeAfterLoss::Automatic, ResumeAfterLoss::Operator];
+
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    pub fn from_index(index: f64) -> Self {
+        Self::ALL[(index.max(0.0) as usize).min(Self::ALL.len() - 1)]
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
@@ -55,7 +79,7 @@ pub struct LinkPolicy {
 pub enum OnLoss {
     /// Go on as if the link were there.
     Continue,
-    /// Hold still, compliant, until the link returns; then resume.
+    /// Hold still, compliant, until the link returns; then as `resume` says.
     Hold,
     /// Hold still briefly, then Homing: the task ends aborted.
     Home,

@@ -6,7 +6,7 @@
 use std::fmt;
 
 use super::EdgeConfig;
-use super::link::OnLoss;
+use super::link::{OnLoss, ResumeAfterLoss};
 
 /// One tunable parameter and where it lives in [`EdgeConfig`].
 pub struct Param {
@@ -192,6 +192,7 @@ pub const PARAMS: &[Param] = &[
     param!(link.heartbeat.window_s, "s", 0.1, 60.0),
     choice!(link.policy.approach, OnLoss),
     choice!(link.policy.grasped, OnLoss),
+    choice!(link.policy.resume, ResumeAfterLoss),
 ];
 
 /// The registry entry for `key`.
