@@ -7,7 +7,7 @@
 //! `--connect` the edge, the robot site's meeting point, listens on
 //! [`DEFAULT_ENDPOINT`] and every other binary connects to it, so the whole
 //! stack runs on one machine with no flags. A peer whose endpoint is not up yet
-//! keeps retrying in the background (1 s, backing off to 4 s), so the start
+//! keeps retrying in the background (250 ms, backing off to 1 s), so the start
 //! order does not matter and a binary runs alone too.
 //!
 //! Either flag replaces both defaults: across a WAN the edge gets
@@ -306,6 +306,22 @@ impl<'a> EndpointParts<'a> {
     }
 }
 
+/// Zenoh's timing where the file leaves Zenoh's defaults (a 10 s lease, retries
+/// backing off from 1 s to 4 s). The link monitors judge LOST within about a
+/// second; a session that carried nothing, not even a keep-alive, for 5 s is
+/// closed so that a fresh one is tried instead: after a long outage a real TCP
+/// connection sits in its retransmission back-off (doubling from 200 ms, several
+/// seconds by then) while a new connection tried every second or faster
+/// resumes at the first attempt after the link returns.
+const SESSION_TIMING: [(&str, &str); 3] = [
+    ("transport/link/tx/lease", "5000"),
+    ("transport/link/tx/keep_alive", "4"),
+    (
+        "connect/retry",
+        "{ period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2 }",
+    ),
+];
+
 /// [`peer_config`] before the secure default.
 fn completed_config(args: &CommonArgs, role: Role) -> Result<zenoh::Config, LinkError> {
     let mut config = match &args.zenoh_config {
@@ -331,6 +347,10 @@ fn completed_config(args: &CommonArgs, role: Role) -> Result<zenoh::Config, Link
     };
     let mode_left = left(&config, "mode");
     let scouting_left = left(&config, "scouting/multicast/enabled");
+    let timing_left: Vec<_> = SESSION_TIMING
+        .into_iter()
+        .filter(|(key, _)| left(&config, key))
+        .collect();
     let mut set = |key: &'static str, value: String| {
         config
             .insert_json5(key, &value)
@@ -345,6 +365,9 @@ fn completed_config(args: &CommonArgs, role: Role) -> Result<zenoh::Config, Link
     }
     if scouting_left {
         set("scouting/multicast/enabled", "false".to_owned())?;
+    }
+    for (key, value) in timing_left {
+        set(key, value.to_owned())?;
     }
     if let Some(listen) = listen {
         set("listen/endpoints", json_list(&listen))?;
@@ -434,6 +457,21 @@ mod tests {
             get(&spoke, "connect/endpoints"),
             serde_json::json!(["tcp/127.0.0.1:7447"])
         );
+    }
+
+    #[test]
+    fn sessions_time_out_and_retry_faster_than_zenohs_defaults_unless_the_file_says() {
+        let spoke = config(&[], Role::Spoke).unwrap();
+        assert_eq!(get(&spoke, "transport/link/tx/lease"), 5000);
+        assert_eq!(get(&spoke, "connect/retry")["period_max_ms"], 1000);
+        let file = zenoh_file(
+            "lease.json5",
+            "{ transport: { link: { tx: { lease: 20000 } } } }",
+        );
+        let path = file.to_str().unwrap();
+        let own = config(&["--zenoh-config", path], Role::Spoke).unwrap();
+        assert_eq!(get(&own, "transport/link/tx/lease"), 20000);
+        assert_eq!(get(&own, "connect/retry")["period_init_ms"], 250);
     }
 
     #[test]

@@ -2,6 +2,13 @@
 //! liveliness token. Sans-IO: arrivals and a monotonic time in, state changes out.
 //! The edge runs one on the station's heartbeats, the station one on the edge's
 //! state messages; both ends judge the same way.
+//!
+//! Silence is allowed one smoothed round trip on top of the configured
+//! thresholds: over TCP a lost segment arrives a retransmission timeout late
+//! and everything behind it waits, and that timeout grows with the round trip
+//! (200 ms on a LAN, about the round trip plus 40 ms over a satellite). Fixed
+//! thresholds short enough for LTE would call every such stall on a satellite
+//! link LOST; thresholds long enough for the satellite would be slow everywhere.
 
 use serde::{Deserialize, Serialize};
 
@@ -74,6 +81,21 @@ impl Validate for MonitorConfig {
     }
 }
 
+/// The most a round trip may add to the thresholds, s: beyond that the link is
+/// too slow to supervise a robot, and LOST is the truthful answer.
+pub const MAX_RTT_ALLOWANCE_S: f64 = 2.0;
+
+/// What the peer's liveliness token says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Token {
+    /// Not seen yet: a message alone says the peer exists.
+    Unseen,
+    Alive,
+    /// Gone: messages still in flight from before do not make the peer alive
+    /// again; only its token's return does.
+    Gone,
+}
+
 /// Slots of the arrival window: enough for 60 s of 1 kHz would be wasteful; the
 /// loss estimate needs only coarse bins.
 const BINS: usize = 20;
@@ -84,7 +106,9 @@ pub struct LinkMonitor {
     state: LinkState,
     since_ns: u64,
     last_heard_ns: Option<u64>,
-    peer_alive: bool,
+    token: Token,
+    /// Smoothed round trip, s (TCP's gain of 1/8).
+    srtt_s: Option<f64>,
     /// Arrivals per bin of `window_s / BINS`, as a ring keyed by bin index.
     bins: [(u64, u32); BINS],
     /// Loss is measured from this bin on: a link that returns from LOST starts
@@ -100,7 +124,8 @@ impl LinkMonitor {
             state: LinkState::Lost,
             since_ns: now_ns,
             last_heard_ns: None,
-            peer_alive: false,
+            token: Token::Unseen,
+            srtt_s: None,
             bins: [(u64::MAX, 0); BINS],
             first_bin: None,
         }
@@ -122,8 +147,10 @@ impl LinkMonitor {
     /// A message from the peer arrived.
     pub fn heard(&mut self, now_ns: u64) {
         self.last_heard_ns = Some(now_ns);
-        // Heard at all means the peer exists, even before its token is seen.
-        self.peer_alive = true;
+        if self.token == Token::Gone {
+            // Late news from a session that is over: no measure of the next one.
+            return;
+        }
         let bin = self.bin_of(now_ns);
         self.first_bin.get_or_insert(bin);
         let slot = &mut self.bins[(bin % BINS as u64) as usize];
@@ -137,7 +164,24 @@ impl LinkMonitor {
     /// The peer's liveliness token appeared or went away. A token gone means the
     /// peer's session closed or Zenoh lost it: LOST without waiting for silence.
     pub fn liveliness(&mut self, alive: bool) {
-        self.peer_alive = alive;
+        self.token = if alive { Token::Alive } else { Token::Gone };
+    }
+
+    /// A round trip to the peer was measured, s.
+    pub fn round_trip(&mut self, rtt_s: f64) {
+        if !rtt_s.is_finite() || rtt_s < 0.0 {
+            return;
+        }
+        let sample = rtt_s.min(MAX_RTT_ALLOWANCE_S);
+        self.srtt_s = Some(match self.srtt_s {
+            None => sample,
+            Some(s) => s + (sample - s) / 8.0,
+        });
+    }
+
+    /// What the round trip adds to both silence thresholds, s.
+    pub fn rtt_allowance_s(&self) -> f64 {
+        self.srtt_s.unwrap_or(0.0)
     }
 
     /// Seconds since the peer was last heard.
@@ -172,11 +216,12 @@ impl LinkMonitor {
 
     /// Re-judges the link at `now_ns`; returns the new state when it changed.
     pub fn tick(&mut self, now_ns: u64) -> Option<LinkState> {
+        let allowance = self.rtt_allowance_s();
         let judged = match self.since_heard_s(now_ns) {
-            _ if !self.peer_alive => LinkState::Lost,
+            _ if self.token == Token::Gone => LinkState::Lost,
             None => LinkState::Lost,
-            Some(s) if s >= self.cfg.lost_after_s => LinkState::Lost,
-            Some(s) if s >= self.cfg.degraded_after_s => LinkState::Degraded,
+            Some(s) if s >= self.cfg.lost_after_s + allowance => LinkState::Lost,
+            Some(s) if s >= self.cfg.degraded_after_s + allowance => LinkState::Degraded,
             Some(_) if self.loss(now_ns) > self.cfg.degraded_loss => LinkState::Degraded,
             Some(_) => LinkState::Up,
         };
@@ -267,6 +312,49 @@ mod tests {
         m.liveliness(false);
         assert_eq!(m.tick(1000 * MS), Some(LinkState::Lost));
         assert_eq!(m.since_ns(), 1000 * MS);
+    }
+
+    #[test]
+    fn a_late_message_after_the_token_went_does_not_bring_the_link_back() {
+        let mut m = LinkMonitor::new(cfg(), 0);
+        drive(&mut m, 0, 1000, Some(100));
+        m.liveliness(false);
+        assert_eq!(m.tick(1000 * MS), Some(LinkState::Lost));
+        // Sent before the cut, delivered after the token was gone.
+        m.heard(1010 * MS);
+        assert_eq!(m.tick(1010 * MS), None);
+        assert_eq!(m.state(), LinkState::Lost);
+        m.liveliness(true);
+        m.heard(1500 * MS);
+        assert_eq!(m.tick(1500 * MS), Some(LinkState::Up));
+    }
+
+    #[test]
+    fn a_long_round_trip_lengthens_the_allowed_silence_by_itself() {
+        // Silence alone: the loss measure would call the gap DEGRADED sooner.
+        let silence_only = MonitorConfig {
+            degraded_loss: 1.0,
+            ..cfg()
+        };
+        let mut m = LinkMonitor::new(silence_only, 0);
+        drive(&mut m, 0, 1000, Some(100));
+        for _ in 0..100 {
+            m.round_trip(0.6);
+        }
+        assert!((m.rtt_allowance_s() - 0.6).abs() < 1e-9);
+        // Last heartbeat at 900 ms: DEGRADED 0.3 + 0.6 s later, LOST 1.0 + 0.6 s later.
+        let cut = drive(&mut m, 1000, 3000, None);
+        assert_eq!(
+            cut,
+            vec![(1800, LinkState::Degraded), (2500, LinkState::Lost)]
+        );
+        // A round trip beyond reason adds at most the cap; nonsense adds nothing.
+        m.round_trip(f64::NAN);
+        m.round_trip(-1.0);
+        for _ in 0..200 {
+            m.round_trip(30.0);
+        }
+        assert!(m.rtt_allowance_s() <= MAX_RTT_ALLOWANCE_S + 1e-9);
     }
 
     #[test]

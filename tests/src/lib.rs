@@ -306,17 +306,74 @@ pub fn zenoh_cell(
     )?;
     let sim = Process::spawn(
         "sim",
-        Command::new(binary("sim")?)
-            .arg("--config")
-            .arg(period_tolerant_sim_config_in(dir)?)
-            .arg("--scenario")
-            .arg(scene)
-            .args(["--duration", "300", "--fri-client"])
-            .arg(format!("127.0.0.1:{fri}"))
-            .args(["--robot-id", robot_id, "--connect", endpoint])
-            .stdout(Stdio::null()),
+        &mut cell_sim(dir, robot_id, endpoint, fri, scene, 300.0)?,
     )?;
     Ok((edge, sim))
+}
+
+/// The simulator of a Zenoh robot cell: real time on `scene` for `duration_s`,
+/// FRI to the edge on `fri`, Zenoh to `endpoint`, tolerant of a loaded machine's
+/// late answers (see [`period_tolerant_sim_config_in`]).
+pub fn cell_sim(
+    dir: &Path,
+    robot_id: &str,
+    endpoint: &str,
+    fri: u16,
+    scene: &Path,
+    duration_s: f64,
+) -> Result<Command> {
+    let mut sim = Command::new(binary("sim")?);
+    sim.arg("--config")
+        .arg(period_tolerant_sim_config_in(dir)?)
+        .arg("--scenario")
+        .arg(scene)
+        .args(["--duration", &format!("{duration_s:.0}"), "--fri-client"])
+        .arg(format!("127.0.0.1:{fri}"))
+        .args(["--robot-id", robot_id, "--connect", endpoint])
+        .stdout(Stdio::null());
+    Ok(sim)
+}
+
+/// A path as the string a command line or a JSON5 file takes.
+pub fn utf8(path: &Path) -> Result<String> {
+    path.to_str()
+        .map(str::to_owned)
+        .with_context(|| format!("{} is not UTF-8", path.display()))
+}
+
+/// What a test subscribes with: every sample kept until taken.
+pub type Subscription =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// A Zenoh session for robot `robot_id` connected to `endpoint` the way the
+/// station's is (a spoke), and the robot's keys.
+pub fn spoke_session(
+    robot_id: &str,
+    endpoint: &str,
+) -> Result<(zenoh::Session, common::wire::keys::RobotId)> {
+    use zenoh::Wait;
+    let args = common::cli::CommonArgs {
+        config: None,
+        robot_id: robot_id.to_owned(),
+        connect: vec![endpoint.to_owned()],
+        listen: Vec::new(),
+        verbose: 0,
+        zenoh_config: None,
+    };
+    let config = common::link::peer_config(&args, common::link::Role::Spoke)?;
+    let session = zenoh::open(config)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("opening a Zenoh session to {endpoint}: {e}"))?;
+    Ok((session, common::wire::keys::RobotId::new(robot_id)?))
+}
+
+/// A subscriber on `key` that keeps what arrives until the test takes it.
+pub fn subscribe(session: &zenoh::Session, key: String) -> Result<Subscription> {
+    use zenoh::Wait;
+    session
+        .declare_subscriber(key.clone())
+        .wait()
+        .map_err(|e| anyhow::anyhow!("subscribing to {key}: {e}"))
 }
 
 /// A number from the summary; `None` when absent or null.

@@ -8,6 +8,11 @@
 //! The edge's view is read by an observer connected to the edge directly (not
 //! through the emulator); the station's from its log lines, stamped as they
 //! arrive, and its run summary.
+//!
+//! The station's session is Zenoh over TCP (through the emulator's TCP lanes,
+//! where a loss holds the stream one retransmission timeout) or over QUIC
+//! (through its UDP lanes, where a loss is a lost datagram and QUIC's own
+//! recovery and congestion control answer it), so a row measures both.
 
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
@@ -17,17 +22,15 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
-use common::cli::CommonArgs;
-use common::link::{Role, peer_config};
 use common::wire::{self, EdgeState, keys};
 use serde_json::Value;
 use sim::outputs::netem::clock::LinkClock;
 use sim::outputs::netem::emulator::{Forward, LinkEmulator, LinkSetup};
 use sim::outputs::netem::profile::LinkProfile;
-use zenoh::Wait;
 
 use crate::{
-    Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
+    Process, Subscription, binary, cell_sim, config_dir, free_tcp_port, free_udp_port,
+    spoke_session, subscribe, utf8,
 };
 
 /// What a row does to the link or to the ends.
@@ -44,10 +47,34 @@ pub enum Disturbance {
     Quiet { secs: f64 },
 }
 
+/// What carries the station's Zenoh session.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Carrier {
+    Tcp,
+    /// Needs TLS: the row makes a throwaway CA and the edge's certificate.
+    Quic,
+}
+
+impl Carrier {
+    pub fn name(self) -> &'static str {
+        match self {
+            Carrier::Tcp => "tcp",
+            Carrier::Quic => "quic",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Carrier::Tcp, Carrier::Quic]
+            .into_iter()
+            .find(|c| c.name() == name)
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Row {
     /// A file of `config/links/` by its name.
     pub profile: String,
+    pub carrier: Carrier,
     pub disturbance: Disturbance,
 }
 
@@ -59,7 +86,7 @@ impl Row {
             Disturbance::EdgeRestartIdle => "edge restart while idle".to_owned(),
             Disturbance::Quiet { secs } => format!("{:.0} min without outage", secs / 60.0),
         };
-        format!("{} / {what}", self.profile)
+        format!("{} {} / {what}", self.profile, self.carrier.name())
     }
 }
 
@@ -98,14 +125,17 @@ type Lines = Arc<Mutex<Vec<(Instant, String)>>>;
 struct Cell {
     dir: PathBuf,
     robot_id: String,
-    edge_port: u16,
+    /// The edge's link arguments, again for a restart.
+    edge_link: Vec<String>,
+    /// The station's: its configuration file and the emulator's end.
+    station_link: Vec<String>,
     fri: u16,
     edge: Process,
     _sim: Process,
     station: Option<Process>,
     lines: Lines,
     link: LinkEmulator,
-    states: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    states: Subscription,
     _session: zenoh::Session,
     /// Every state the observer took, with its arrival.
     seen: Vec<(Instant, EdgeState)>,
@@ -117,56 +147,71 @@ impl Cell {
         let robot_id = format!("matrix-{tag}-{}", std::process::id());
         let edge_port = free_tcp_port()?;
         let fri = free_udp_port()?;
-        let edge = spawn_edge(dir, &robot_id, edge_port, fri)?;
+        let tcp = format!("tcp/127.0.0.1:{edge_port}");
+        let (mut edge_link, forward) = match row.carrier {
+            Carrier::Tcp => (
+                vec!["--listen".to_owned(), tcp.clone()],
+                Forward::tcp(
+                    SocketAddr::from(([127, 0, 0, 1], 0)),
+                    SocketAddr::from(([127, 0, 0, 1], edge_port)),
+                ),
+            ),
+            Carrier::Quic => {
+                let quic_port = free_udp_port()?;
+                quic_files(dir)?;
+                (
+                    vec![
+                        "--zenoh-config".to_owned(),
+                        utf8(&dir.join("edge-quic.json5"))?,
+                        "--listen".to_owned(),
+                        format!("quic/127.0.0.1:{quic_port}"),
+                    ],
+                    Forward::udp(
+                        SocketAddr::from(([127, 0, 0, 1], 0)),
+                        SocketAddr::from(([127, 0, 0, 1], quic_port)),
+                    ),
+                )
+            }
+        };
+        if row.carrier == Carrier::Quic {
+            // The simulator and the observer stay on TCP beside the robot.
+            edge_link.extend(["--listen".to_owned(), tcp.clone()]);
+        }
+        let edge = spawn_edge(dir, &robot_id, &edge_link, fri)?;
         let duration = match row.disturbance {
             Disturbance::Quiet { secs } => secs + 120.0,
             _ => 400.0,
         };
+        let scene = config_dir().join("scenarios/paper-2kg.toml");
         let sim = Process::spawn(
             "sim",
-            Command::new(binary("sim")?)
-                .arg("--config")
-                .arg(period_tolerant_sim_config_in(dir)?)
-                .arg("--scenario")
-                .arg(config_dir().join("scenarios/paper-2kg.toml"))
-                .args(["--duration", &format!("{duration:.0}"), "--fri-client"])
-                .arg(format!("127.0.0.1:{fri}"))
-                .args(["--robot-id", &robot_id, "--connect"])
-                .arg(format!("tcp/127.0.0.1:{edge_port}"))
-                .stdout(Stdio::null()),
+            &mut cell_sim(dir, &robot_id, &tcp, fri, &scene, duration)?,
         )?;
         let profile = LinkProfile::find(&row.profile, &config_dir()).map_err(|e| anyhow!("{e}"))?;
         let link = LinkEmulator::start(
             LinkSetup {
                 profile,
                 seed: 1,
-                ..LinkSetup::new(Forward::tcp(
-                    SocketAddr::from(([127, 0, 0, 1], 0)),
-                    SocketAddr::from(([127, 0, 0, 1], edge_port)),
-                ))
+                ..LinkSetup::new(forward)
             },
             LinkClock::wall(),
         )?;
-        let args = CommonArgs {
-            config: None,
-            robot_id: robot_id.clone(),
-            connect: vec![format!("tcp/127.0.0.1:{edge_port}")],
-            listen: Vec::new(),
-            verbose: 0,
-            zenoh_config: None,
+        let station_link = match row.carrier {
+            Carrier::Tcp => vec!["--connect".to_owned(), format!("tcp/{}", link.local_addr())],
+            Carrier::Quic => vec![
+                "--zenoh-config".to_owned(),
+                utf8(&dir.join("station-quic.json5"))?,
+                "--connect".to_owned(),
+                format!("quic/{}", link.local_addr()),
+            ],
         };
-        let session = zenoh::open(peer_config(&args, Role::Spoke)?)
-            .wait()
-            .map_err(|e| anyhow!("opening the observer's session: {e}"))?;
-        let robot = keys::RobotId::new(&robot_id)?;
-        let states = session
-            .declare_subscriber(keys::state(&robot))
-            .wait()
-            .map_err(|e| anyhow!("{e}"))?;
+        let (session, robot) = spoke_session(&robot_id, &tcp)?;
+        let states = subscribe(&session, keys::state(&robot))?;
         let mut cell = Cell {
             dir: dir.to_owned(),
             robot_id,
-            edge_port,
+            edge_link,
+            station_link,
             fri,
             edge,
             _sim: sim,
@@ -183,12 +228,12 @@ impl Cell {
     }
 
     fn start_station(&mut self, supervise_only: bool, timeout_s: f64) -> Result<()> {
-        let via_link = format!("tcp/{}", self.link.local_addr());
         let mut cmd = Command::new(binary("station")?);
         cmd.arg("run")
             .arg("--config")
             .arg(config_dir().join("station.toml"))
-            .args(["--robot-id", &self.robot_id, "--connect", &via_link])
+            .args(["--robot-id", &self.robot_id])
+            .args(&self.station_link)
             .arg("--summary-json")
             .arg(self.dir.join("station-summary.json"))
             .args(["--timeout-s", &format!("{timeout_s:.0}")])
@@ -320,6 +365,14 @@ impl Cell {
         }
         self.edge.interrupt();
         self.edge.wait(Duration::from_secs(30))?;
+        let log: String = self
+            .lines
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .iter()
+            .map(|(_, line)| format!("{line}\n"))
+            .collect();
+        std::fs::write(self.dir.join("station.log"), log)?;
         let read = |p: PathBuf| -> Result<Value> {
             Ok(serde_json::from_str(
                 &std::fs::read_to_string(&p).with_context(|| p.display().to_string())?,
@@ -331,14 +384,14 @@ impl Cell {
     }
 }
 
-fn spawn_edge(dir: &Path, robot_id: &str, port: u16, fri: u16) -> Result<Process> {
+fn spawn_edge(dir: &Path, robot_id: &str, link: &[String], fri: u16) -> Result<Process> {
     Process::spawn(
         "edge",
         Command::new(binary("edge")?)
             .arg("--config")
             .arg(config_dir().join("edge.toml"))
-            .args(["--robot-id", robot_id, "--listen"])
-            .arg(format!("tcp/127.0.0.1:{port}"))
+            .args(["--robot-id", robot_id])
+            .args(link)
             .arg("--fri-port")
             .arg(fri.to_string())
             .arg("--summary-json")
@@ -347,6 +400,36 @@ fn spawn_edge(dir: &Path, robot_id: &str, port: u16, fri: u16) -> Result<Process
             .stdout(Stdio::null())
             .stderr(Stdio::null()),
     )
+}
+
+/// A throwaway CA and the edge's certificate in `dir/certs`, and the two ends'
+/// QUIC settings beside them (QUIC is TLS: the station checks the edge's
+/// certificate; on loopback nothing more is needed).
+fn quic_files(dir: &Path) -> Result<()> {
+    let out = Command::new("bash")
+        .arg(config_dir().join("zenoh/make-test-certs.sh"))
+        .arg(dir.join("certs"))
+        .output()
+        .context("running make-test-certs.sh")?;
+    anyhow::ensure!(
+        out.status.success(),
+        "make-test-certs.sh failed (it needs openssl): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::write(
+        dir.join("edge-quic.json5"),
+        r#"{ transport: { link: { tls: {
+  listen_certificate: "certs/edge.pem",
+  listen_private_key: "certs/edge-key.pem",
+} } } }
+"#,
+    )?;
+    std::fs::write(
+        dir.join("station-quic.json5"),
+        r#"{ transport: { link: { tls: { root_ca_certificate: "certs/ca.pem" } } } }
+"#,
+    )?;
+    Ok(())
 }
 
 fn seconds(from: Instant, to: Option<Instant>) -> Option<f64> {
@@ -405,7 +488,7 @@ pub fn run(row: &Row, dir: &Path, tag: &str) -> Result<RowResult> {
             cell.until(TASK, "the station heard", |s| s.link == "UP")?;
             cell.edge.kill();
             let t0 = Instant::now();
-            cell.edge = spawn_edge(&cell.dir, &cell.robot_id, cell.edge_port, cell.fri)?;
+            cell.edge = spawn_edge(&cell.dir, &cell.robot_id, &cell.edge_link, cell.fri)?;
             result.station_lost_s = None;
             let up = cell.until(TASK, "the new edge's task", |s| s.fsm_state == "Reach")?;
             result.resumed_s = seconds(t0, Some(up));
@@ -456,12 +539,16 @@ pub fn table(results: &[RowResult]) -> String {
 
 /// The whole matrix of the issue for `profiles`: blackholes of 2 s and 15 s in
 /// each phase, a station restart mid-task, an edge restart while idle, and
-/// `quiet_s` without outage.
-pub fn rows(profiles: &[&str], quiet_s: f64) -> Vec<Row> {
+/// `quiet_s` without outage, over each of `carriers`.
+pub fn rows(profiles: &[&str], carriers: &[Carrier], quiet_s: f64) -> Vec<Row> {
     let mut rows = Vec::new();
-    for profile in profiles {
+    for (profile, carrier) in profiles
+        .iter()
+        .flat_map(|p| carriers.iter().map(move |c| (p, *c)))
+    {
         let row = |disturbance| Row {
             profile: (*profile).to_owned(),
+            carrier,
             disturbance,
         };
         for secs in [2.0, 15.0] {

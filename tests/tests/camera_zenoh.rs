@@ -6,25 +6,19 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, anyhow, bail};
-use common::cli::CommonArgs;
+use anyhow::{Context, Result, bail};
 use common::cloud;
 use common::geometry::TargetSet;
-use common::link::{Role, peer_config};
 use common::wire::{self, keys};
-use system_tests::{Process, binary, config_dir, free_tcp_port, free_udp_port};
-use zenoh::Wait;
-use zenoh::handlers::FifoChannelHandler;
-use zenoh::pubsub::Subscriber;
-use zenoh::sample::Sample;
+use system_tests::{
+    Process, Subscription, binary, config_dir, free_tcp_port, free_udp_port, spoke_session,
+    subscribe,
+};
 
 /// From the simulator's start to the first frame, on a loaded 2-core machine.
 const TIMEOUT: Duration = Duration::from_secs(60);
 
-fn next_payload(
-    subscriber: &Subscriber<FifoChannelHandler<Sample>>,
-    deadline: Instant,
-) -> Result<Vec<u8>> {
+fn next_payload(subscriber: &Subscription, deadline: Instant) -> Result<Vec<u8>> {
     let left = deadline.saturating_duration_since(Instant::now());
     match subscriber.recv_timeout(left) {
         Ok(Some(sample)) => Ok(sample.payload().to_bytes().into_owned()),
@@ -52,26 +46,9 @@ fn sim_publishes_depth_frames_and_ground_truth() -> Result<()> {
             .stdout(Stdio::null()),
     )?;
 
-    let args = CommonArgs {
-        config: None,
-        robot_id: robot_id.clone(),
-        connect: vec![endpoint],
-        listen: Vec::new(),
-        zenoh_config: None,
-        verbose: 0,
-    };
-    let session = zenoh::open(peer_config(&args, Role::Spoke)?)
-        .wait()
-        .map_err(|e| anyhow!("opening the test's Zenoh session: {e}"))?;
-    let robot = keys::RobotId::new(&robot_id)?;
-    let subscribe = |key: String| {
-        session
-            .declare_subscriber(key)
-            .wait()
-            .map_err(|e| anyhow!("subscribing: {e}"))
-    };
-    let frames = subscribe(keys::camera_depth(&robot))?;
-    let truths = subscribe(keys::ground_truth(&robot))?;
+    let (session, robot) = spoke_session(&robot_id, &endpoint)?;
+    let frames = subscribe(&session, keys::camera_depth(&robot))?;
+    let truths = subscribe(&session, keys::ground_truth(&robot))?;
     let deadline = Instant::now() + TIMEOUT;
 
     let bytes = next_payload(&frames, deadline)?;

@@ -11,20 +11,18 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail, ensure};
-use common::cli::CommonArgs;
 use common::geometry::TargetSet;
-use common::link::{Role, peer_config};
 use common::wire::{
     self, Ack, CommandRequest, EdgeEvent, EdgeState, EventHistory, EventKind, Heartbeat,
     ParamValue, ParamsRequest, ReducedCloud, RequestHeader, TargetsRequest, TaskCommandKind,
     WireMessage, keys,
 };
 use system_tests::{
-    Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
-    scratch, wait_for_file,
+    Process, Subscription, binary, config_dir, free_tcp_port, free_udp_port,
+    period_tolerant_sim_config_in, scratch, spoke_session, subscribe, wait_for_file,
 };
 use zenoh::Wait;
-use zenoh::handlers::{FifoChannelHandler, RingChannel, RingChannelHandler};
+use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 
@@ -135,10 +133,7 @@ impl Station {
     }
 }
 
-fn next_state(
-    states: &Subscriber<FifoChannelHandler<Sample>>,
-    deadline: Instant,
-) -> Result<EdgeState> {
+fn next_state(states: &Subscription, deadline: Instant) -> Result<EdgeState> {
     let left = deadline.saturating_duration_since(Instant::now());
     let sample = states
         .recv_timeout(left)
@@ -148,7 +143,7 @@ fn next_state(
 }
 
 fn state_until(
-    states: &Subscriber<FifoChannelHandler<Sample>>,
+    states: &Subscription,
     within: Duration,
     what: &str,
     done: impl Fn(&EdgeState) -> bool,
@@ -201,26 +196,9 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
             .stdout(Stdio::null()),
     )?;
 
-    let args = CommonArgs {
-        config: None,
-        robot_id: robot_id.clone(),
-        connect: vec![endpoint],
-        listen: Vec::new(),
-        verbose: 0,
-        zenoh_config: None,
-    };
-    let session = zenoh::open(peer_config(&args, Role::Spoke)?)
-        .wait()
-        .map_err(|e| anyhow!("opening the station session: {e}"))?;
-    let robot = keys::RobotId::new(&robot_id)?;
-    let states = session
-        .declare_subscriber(keys::state(&robot))
-        .wait()
-        .map_err(|e| anyhow!("{e}"))?;
-    let events = session
-        .declare_subscriber(keys::events(&robot))
-        .wait()
-        .map_err(|e| anyhow!("{e}"))?;
+    let (session, robot) = spoke_session(&robot_id, &endpoint)?;
+    let states = subscribe(&session, keys::state(&robot))?;
+    let events = subscribe(&session, keys::events(&robot))?;
     let _token = session
         .liveliness()
         .declare_token(keys::station_alive(&robot))
@@ -238,9 +216,11 @@ fn the_edge_serves_a_station_over_zenoh() -> Result<()> {
                     schema_version: Heartbeat::SCHEMA_VERSION,
                     seq,
                     sent_ns: started.elapsed().as_nanos() as u64,
+                    rtt_ns: 0,
                 };
                 let _ = session.put(&key, wire::encode(&hb)).wait();
-                std::thread::sleep(Duration::from_millis(100));
+                // The station's heartbeat rate (config/station.toml).
+                std::thread::sleep(Duration::from_millis(50));
             }
         })
     };

@@ -7,12 +7,12 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, ensure};
-use common::cli::CommonArgs;
-use common::link::{Role, peer_config};
 use common::wire::{self, Ack, EdgeState, ParamsRequest, RequestHeader, WireMessage, keys};
-use system_tests::{config_dir, free_tcp_port, scratch, zenoh_cell};
+use system_tests::{
+    Subscription, config_dir, free_tcp_port, scratch, spoke_session, subscribe, zenoh_cell,
+};
 use zenoh::Wait;
-use zenoh::qos::CongestionControl;
+use zenoh::qos::{CongestionControl, Priority};
 
 const START: Duration = Duration::from_secs(60);
 const ANSWER: Duration = Duration::from_secs(5);
@@ -28,10 +28,7 @@ fn rss(pid: u32) -> Result<u64> {
     Ok(kb * 1024)
 }
 
-fn newest_state(
-    states: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    within: Duration,
-) -> Result<EdgeState> {
+fn newest_state(states: &Subscription, within: Duration) -> Result<EdgeState> {
     let deadline = Instant::now() + within;
     let mut last = None;
     while let Ok(Some(sample)) = states.try_recv() {
@@ -50,9 +47,11 @@ fn newest_state(
 /// Sends `payload` as a query on `key` and waits out its answer: the payload, or
 /// why there is none.
 fn ask(session: &zenoh::Session, key: &str, payload: Vec<u8>) -> Result<Result<Vec<u8>, String>> {
+    // The station's priority for requests: above the snapshots' replies.
     let replies = session
         .get(key)
         .payload(payload)
+        .priority(Priority::InteractiveLow)
         .timeout(ANSWER)
         .wait()
         .map_err(|e| anyhow!("{key}: {e}"))?;
@@ -79,22 +78,8 @@ fn oversize_and_malformed_messages_are_counted_and_dropped_and_the_edge_holds() 
         &endpoint,
         &config_dir().join("scenarios/paper-2kg.toml"),
     )?;
-    let args = CommonArgs {
-        config: None,
-        robot_id: robot_id.clone(),
-        connect: vec![endpoint],
-        listen: Vec::new(),
-        verbose: 0,
-        zenoh_config: None,
-    };
-    let session = zenoh::open(peer_config(&args, Role::Spoke)?)
-        .wait()
-        .map_err(|e| anyhow!("opening the session: {e}"))?;
-    let robot = keys::RobotId::new(&robot_id)?;
-    let states = session
-        .declare_subscriber(keys::state(&robot))
-        .wait()
-        .map_err(|e| anyhow!("{e}"))?;
+    let (session, robot) = spoke_session(&robot_id, &endpoint)?;
+    let states = subscribe(&session, keys::state(&robot))?;
     // Measured from a settled edge: commanding, its camera fusion buffers full.
     let deadline = Instant::now() + START;
     let before = loop {
@@ -170,17 +155,30 @@ fn oversize_and_malformed_messages_are_counted_and_dropped_and_the_edge_holds() 
     let answer = answer.map_err(|e| anyhow!("a good request after the flood: {e}"))?;
     let ack: Ack = wire::decode(&answer)?;
     ensure!(ack.accepted && !ack.params.is_empty(), "{ack:?}");
-    // Snapshot queries far beyond what the edge lets wait at once.
+    // Snapshot queries far beyond what the edge lets wait at once, at the
+    // station's priority for them; a request behind them is still answered.
     let snapshot = keys::camera_snapshot(&robot);
     let many: Vec<_> = (0..64)
         .map(|_| {
             session
                 .get(format!("{snapshot}?frames=15"))
+                .priority(Priority::DataLow)
                 .timeout(ANSWER)
                 .wait()
         })
         .collect::<Result<_, _>>()
         .map_err(|e| anyhow!("{e}"))?;
+    let during = ParamsRequest {
+        request_id: "during-the-snapshots".into(),
+        header: read.header.clone().map(|h| RequestHeader { seq: 2, ..h }),
+        ..read.clone()
+    };
+    let asked = Instant::now();
+    let answer = ask(&session, &keys::params(&robot), wire::encode(&during))?
+        .map_err(|e| anyhow!("a request behind 64 snapshot queries: {e}"))?;
+    let behind_snapshots = asked.elapsed();
+    let ack: Ack = wire::decode(&answer)?;
+    ensure!(ack.accepted, "{ack:?}");
     let answered = many
         .iter()
         .filter(|r| r.recv_timeout(ANSWER * 2).ok().flatten().is_some())
@@ -196,7 +194,7 @@ fn oversize_and_malformed_messages_are_counted_and_dropped_and_the_edge_holds() 
     let rss_after = rss(edge.id())?;
     eprintln!(
         "{sent} bad messages and {refused_requests} bad requests: malformed {} → {}, \
-         late answers {} → {}, cycles {} → {}, RSS {:.1} → {:.1} MiB, {answered}/64 snapshot queries answered",
+         late answers {} → {}, cycles {} → {}, RSS {:.1} → {:.1} MiB, {answered}/64 snapshot queries answered, a request behind them answered in {:.0} ms",
         before.malformed,
         after.malformed,
         before.late_answers,
@@ -204,7 +202,8 @@ fn oversize_and_malformed_messages_are_counted_and_dropped_and_the_edge_holds() 
         before.cycle,
         after.cycle,
         rss_before as f64 / 1048576.0,
-        rss_after as f64 / 1048576.0
+        rss_after as f64 / 1048576.0,
+        behind_snapshots.as_secs_f64() * 1e3
     );
     ensure!(
         after.malformed >= before.malformed + sent,

@@ -11,28 +11,22 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, ensure};
-use common::cli::CommonArgs;
-use common::link::{Role, peer_config};
 use common::wire::{self, EdgeState, keys};
 use serde_json::Value;
 use sim::outputs::netem::clock::LinkClock;
 use sim::outputs::netem::control::LinkControl;
 use sim::outputs::netem::emulator::{Forward, LinkEmulator, LinkSetup};
 use system_tests::{
-    Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
-    scratch,
+    Process, Subscription, binary, cell_sim, config_dir, free_tcp_port, free_udp_port, scratch,
+    spoke_session, subscribe,
 };
-use zenoh::Wait;
-use zenoh::handlers::FifoChannelHandler;
-use zenoh::pubsub::Subscriber;
-use zenoh::sample::Sample;
 
 const CUT: Duration = Duration::from_secs(10);
 /// From the start of the binaries to Reach, and for each later phase.
 const PHASE: Duration = Duration::from_secs(90);
 
 struct Observer {
-    states: Subscriber<FifoChannelHandler<Sample>>,
+    states: Subscription,
     last: Option<EdgeState>,
 }
 
@@ -100,7 +94,7 @@ fn cut_once(link: &LinkControl, watch: &mut Observer) -> Result<(f64, f64, Vec<E
 
 #[test]
 fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()> {
-    let (sim, edge, station) = (binary("sim")?, binary("edge")?, binary("station")?);
+    let (edge, station) = (binary("edge")?, binary("station")?);
     let dir = scratch("link-cut")?;
     let edge_port = free_tcp_port()?;
     let edge_endpoint = format!("tcp/127.0.0.1:{edge_port}");
@@ -131,18 +125,10 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
             .args(["--timeout", "400"])
             .stdout(Stdio::null()),
     )?;
-    let sim_config = period_tolerant_sim_config_in(&dir)?;
+    let scene = config_dir().join("scenarios/paper-2kg.toml");
     let _sim = Process::spawn(
         "sim",
-        Command::new(sim)
-            .arg("--config")
-            .arg(&sim_config)
-            .arg("--scenario")
-            .arg(config_dir().join("scenarios/paper-2kg.toml"))
-            .args(["--duration", "300", "--fri-client"])
-            .arg(format!("127.0.0.1:{fri}"))
-            .args(["--robot-id", &robot_id, "--connect", &edge_endpoint])
-            .stdout(Stdio::null()),
+        &mut cell_sim(&dir, &robot_id, &edge_endpoint, fri, &scene, 300.0)?,
     )?;
     let mut station = Process::spawn(
         "station",
@@ -159,23 +145,9 @@ fn a_cut_link_pauses_reach_continues_pick_and_the_task_completes() -> Result<()>
             .stdout(Stdio::null()),
     )?;
 
-    let args = CommonArgs {
-        config: None,
-        robot_id: robot_id.clone(),
-        connect: vec![edge_endpoint.clone()],
-        listen: Vec::new(),
-        verbose: 0,
-        zenoh_config: None,
-    };
-    let session = zenoh::open(peer_config(&args, Role::Spoke)?)
-        .wait()
-        .map_err(|e| anyhow!("opening the observer's session: {e}"))?;
-    let robot = keys::RobotId::new(&robot_id)?;
+    let (session, robot) = spoke_session(&robot_id, &edge_endpoint)?;
     let mut watch = Observer {
-        states: session
-            .declare_subscriber(keys::state(&robot))
-            .wait()
-            .map_err(|e| anyhow!("{e}"))?,
+        states: subscribe(&session, keys::state(&robot))?,
         last: None,
     };
 

@@ -8,24 +8,30 @@
 //! hour per profile plus its quiet run); it prints a Markdown table:
 //!
 //! ```sh
-//! LINK_MATRIX_PROFILES=lan,lte LINK_MATRIX_QUIET_S=600 LINK_MATRIX_ONLY="in Reach" \
+//! LINK_MATRIX_PROFILES=lan,lte LINK_MATRIX_CARRIERS=tcp,quic LINK_MATRIX_QUIET_S=600 \
+//!   LINK_MATRIX_ONLY="in Reach" \
 //!   cargo test --workspace --locked -- --ignored the_link_loss_matrix --nocapture
 //! ```
+//!
+//! `LINK_MATRIX_CARRIERS` (`tcp` by default) carries the station's session over
+//! Zenoh's TCP or QUIC link (QUIC rows make a throwaway certificate with openssl).
 //!
 //! It is a test rather than a cargo bench so it builds with the test suite's
 //! profile and features, which the binaries it starts are built with too.
 
-use anyhow::{Result, ensure};
-use system_tests::matrix::{self, Disturbance, Row, RowResult};
+use anyhow::{Context, Result, ensure};
+use system_tests::matrix::{self, Carrier, Disturbance, Row, RowResult};
 use system_tests::scratch;
 
-/// The edge's and the station's `lost_after_s` (1 s), with the heartbeat and
-/// state periods and a loaded machine's scheduling on top.
-const DETECTED_WITHIN_S: f64 = 2.0;
+/// The edge's and the station's `lost_after_s` (0.35 s) and the round trip, with
+/// a loaded machine's scheduling on top (the goal, 0.5 s, is the matrix's to
+/// show on a quiet machine).
+const DETECTED_WITHIN_S: f64 = 1.0;
 
 fn blackhole(profile: &str, phase: &str, tag: &str) -> Result<()> {
     let row = Row {
         profile: profile.to_owned(),
+        carrier: Carrier::Tcp,
         disturbance: Disturbance::Blackhole {
             phase: phase.to_owned(),
             secs: 2.0,
@@ -66,8 +72,14 @@ fn the_link_loss_matrix() -> Result<()> {
     let profiles = var("LINK_MATRIX_PROFILES", "lan,lte,satcom,wifi-flaky");
     let quiet_s: f64 = var("LINK_MATRIX_QUIET_S", "600").parse()?;
     let only = var("LINK_MATRIX_ONLY", "");
+    let carriers = var("LINK_MATRIX_CARRIERS", "tcp")
+        .split(',')
+        .map(|c| {
+            Carrier::from_name(c.trim()).with_context(|| format!("no carrier {c:?}: tcp, quic"))
+        })
+        .collect::<Result<Vec<_>>>()?;
     let names: Vec<&str> = profiles.split(',').map(str::trim).collect();
-    let rows: Vec<Row> = matrix::rows(&names, quiet_s)
+    let rows: Vec<Row> = matrix::rows(&names, &carriers, quiet_s)
         .into_iter()
         .filter(|r| only.is_empty() || only.split(',').any(|o| r.name().contains(o.trim())))
         .collect();

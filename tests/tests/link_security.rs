@@ -32,7 +32,7 @@ use common::wire::{
 };
 use system_tests::{
     Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
-    scratch, wait_for_file,
+    scratch, utf8, wait_for_file,
 };
 use zenoh::Wait;
 use zenoh::liveliness::LivelinessToken;
@@ -66,10 +66,6 @@ fn samples(name: &str) -> Result<PathBuf> {
         }
     }
     Ok(dir)
-}
-
-fn utf8(path: &Path) -> Result<String> {
-    Ok(path.to_str().context("a UTF-8 scratch path")?.to_owned())
 }
 
 fn common_args(robot_id: &str, file: Option<&Path>, connect: &str) -> CommonArgs {
@@ -249,6 +245,7 @@ fn heartbeat(seq: u64) -> Vec<u8> {
         schema_version: Heartbeat::SCHEMA_VERSION,
         seq,
         sent_ns: 0,
+        rtt_ns: 0,
     })
 }
 
@@ -260,7 +257,7 @@ fn param(ack: &Ack, key: &str) -> Result<f64> {
         .with_context(|| format!("{key} not in {ack:?}"))
 }
 
-/// The station's session: state watched, token declared, heartbeat at 10 Hz
+/// The station's session: state watched, token declared, heartbeat at 20 Hz
 /// until `beating` clears.
 fn station(
     config: zenoh::Config,
@@ -302,7 +299,8 @@ fn station(
             while beating.load(Ordering::Relaxed) {
                 seq += 1;
                 let _ = session.put(&key, heartbeat(seq)).wait();
-                std::thread::sleep(Duration::from_millis(100));
+                // The station's heartbeat rate (config/station.toml).
+                std::thread::sleep(Duration::from_millis(50));
             }
         })
     };

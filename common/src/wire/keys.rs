@@ -6,7 +6,7 @@
 //! | `state` | edge → station | put, 100 Hz by default (configurable) | `InteractiveHigh`, drop on congestion: only the latest state matters |
 //! | `events` | edge → station | put, one [`EdgeEvent`](super::EdgeEvent) with a gap-free sequence number | `DataHigh`, block on congestion (reliable) |
 //! | `history/events` | station → edge | query with `after=SEQ`: the edge's cache of recent events, so a station that reconnects recovers what it missed | `DataHigh`, block |
-//! | `heartbeat` | station → edge | put, 10 Hz; echoed in `state` for the round-trip time | `RealTime`, drop on congestion |
+//! | `heartbeat` | station → edge | put, 20 Hz; echoed in `state` for the round-trip time | `RealTime`, drop on congestion |
 //! | `camera/depth` | camera driver (the sim) → edge, robot site only | put, 30 Hz, one full [`DepthFrame`](super::DepthFrame) (≈ 600 kB) | `Background`, drop on congestion: dropped before anything else |
 //! | `camera/reduced` | edge → station | put, cropped, voxel-reduced, zstd, at a rate fitting the link budget | `DataLow`, drop on congestion |
 //! | `camera/snapshot` | station → edge | query, no payload: one [`ReducedCloud`](super::ReducedCloud) of the latest frame at a fine voxel, for perception | `DataHigh`, block |

@@ -30,7 +30,7 @@ use crate::core::params::Params;
 use crate::runtime::{Controls, EventReceiver};
 
 /// How often the link monitor re-judges the link. Its verdicts turn on silences
-/// of a few heartbeat periods (100 ms at the station's 10 Hz), so a tenth of
+/// of a few heartbeat periods (50 ms at the station's 20 Hz), so a fifth of
 /// that period adds no noticeable delay to a change reaching the controller.
 const LINK_WATCH: Duration = Duration::from_millis(10);
 
@@ -244,8 +244,9 @@ const MAX_SETTLE: Duration = Duration::from_secs(10);
 /// How often waiting requests look at the controller's status: a few cycles.
 const SETTLE_CHECK: Duration = Duration::from_millis(2);
 
-/// Snapshot queries waiting for frames at once; more are refused.
-const MAX_SNAPSHOT_QUERIES: usize = 16;
+/// Snapshot queries waiting for frames at once; more are refused. A station asks
+/// for one at a time; each fuses up to a window of frames on this machine's CPU.
+const MAX_SNAPSHOT_QUERIES: usize = 4;
 
 impl MainTask {
     async fn declare(

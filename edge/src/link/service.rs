@@ -127,6 +127,9 @@ impl LinkService {
         match wire::decode::<Heartbeat>(payload) {
             Ok(hb) => {
                 self.monitor.heard(now_ns);
+                if hb.rtt_ns > 0 {
+                    self.monitor.round_trip(hb.rtt_ns as f64 * 1e-9);
+                }
                 self.heartbeat_echo = (hb.seq, hb.sent_ns, now_ns);
             }
             Err(_) => self.malformed += 1,
@@ -753,6 +756,7 @@ mod tests {
             schema_version: Heartbeat::SCHEMA_VERSION,
             seq: 1,
             sent_ns: now_ns,
+            rtt_ns: 0,
         });
         s.heartbeat(&beat, now_ns);
         s.tick(now_ns, controls);

@@ -103,11 +103,11 @@ mod tests {
     fn the_shipped_link_section_judges_the_state_rate() {
         let cfg = StationConfig::load(&shipped()).unwrap();
         assert_eq!(cfg.link.monitor.expected_period_s, 0.01);
-        assert_eq!(cfg.link.heartbeat_period(), Duration::from_millis(100));
+        assert_eq!(cfg.link.heartbeat_period(), Duration::from_millis(50));
         let text = std::fs::read_to_string(shipped())
             .unwrap()
             .replace("retries = 3", "retries = 99")
-            .replace("lost_after_s = 1.0", "lost_after_s = 0.1");
+            .replace("lost_after_s = 0.35", "lost_after_s = 0.1");
         let err = config::parse::<StationConfig>(&text, Path::new("station.toml")).unwrap_err();
         let fields: Vec<_> = err
             .field_errors()

@@ -702,9 +702,11 @@ impl EdgeLink {
     pub async fn camera_snapshot(&self, frames: u32) -> Result<ReducedCloud, RequestError> {
         let key = keys::camera_snapshot(&self.robot);
         let selector = format!("{key}?frames={frames}");
+        // Zenoh answers at the query's priority: megabytes at DataHigh would
+        // queue the edge's states behind them on a slow link.
         let answer = self
             .requester()
-            .raw(&selector, None, Priority::DataHigh)
+            .raw(&selector, None, Priority::DataLow)
             .await
             .and_then(|bytes| {
                 let cloud: ReducedCloud =
@@ -899,6 +901,7 @@ async fn heartbeat(
             schema_version: Heartbeat::SCHEMA_VERSION,
             seq,
             sent_ns: now,
+            rtt_ns: shared.mirror().smoothed_rtt_ns(),
         };
         // Dropped on congestion by design; the next one follows.
         let _ = publisher.put(wire::encode(&beat)).await;

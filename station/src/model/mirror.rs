@@ -643,6 +643,13 @@ impl EdgeMirror {
             self.rtt_ms.pop_front();
         }
         self.rtt_ms.push_back(rtt_ms);
+        self.monitor.round_trip(rtt_ms * 1e-3);
+    }
+
+    /// The smoothed round trip the monitor allows on top of its thresholds, ns;
+    /// the heartbeat carries it so the edge allows the same.
+    pub fn smoothed_rtt_ns(&self) -> u64 {
+        (self.monitor.rtt_allowance_s() * 1e9) as u64
     }
 
     pub fn set_params_version(&mut self, version: u64) {

@@ -507,7 +507,14 @@ impl Sequencer {
             return None;
         }
         match self.phase.clone() {
-            Phase::Perceive { .. } if self.tasks == 0 && self.attach(mirror) => {
+            // Until this station's first task, a task seen running came from a
+            // station before it, also after a view or a refused start.
+            Phase::Perceive { .. }
+            | Phase::Publish { .. }
+            | Phase::AwaitGo
+            | Phase::Start { .. }
+                if self.tasks == 0 && self.attach(mirror) =>
+            {
                 self.poll(now_ns, mirror)
             }
             Phase::Perceive { empty, not_before } if now_ns >= not_before => {
@@ -974,7 +981,8 @@ mod tests {
     }
 
     /// Drives one stick from the view to the running task; returns the time.
-    fn start_one(s: &mut Sequencer, c: &EdgeMirror, now: u64, sticks: usize) -> u64 {
+    /// A view of `sticks`, its targets acked, up to the START sent.
+    fn up_to_start(s: &mut Sequencer, c: &EdgeMirror, now: u64, sticks: usize) {
         assert_eq!(s.poll(now, c), Some(Request::Snapshot { frames: 1 }));
         s.on_view(now, Ok(view(sticks, now)));
         assert!(matches!(s.poll(now, c), Some(Request::Targets(t)) if t.targets.len() == sticks));
@@ -983,6 +991,10 @@ mod tests {
             s.poll(now, c),
             Some(Request::Command(TaskCommandKind::Start))
         );
+    }
+
+    fn start_one(s: &mut Sequencer, c: &EdgeMirror, now: u64, sticks: usize) -> u64 {
+        up_to_start(s, c, now, sticks);
         s.on_ack(now, ack(true, "", now + 1));
         assert_eq!(s.poll(now, c), None, "watching the task");
         now + 1
@@ -1210,6 +1222,33 @@ mod tests {
     }
 
     #[test]
+    fn a_start_refused_because_a_task_runs_attaches_to_it_instead_of_retrying() {
+        let mut c = mirror();
+        let mut s = sequencer(false, &c);
+        // The first view went out before the edge's first state arrived.
+        up_to_start(&mut s, &c, 0, 1);
+        c.on_state(
+            common::wire::EdgeState {
+                stamp_ns: S,
+                fsm_state: "Pick".into(),
+                stiffness: vec![100.0; 6],
+                f_ext: vec![0.0; 6],
+                ..common::wire::EdgeState::default()
+            },
+            S,
+        );
+        s.on_ack(S, ack(false, TASK_RUNNING, S));
+        assert_eq!(s.poll(3 * S, &c), None, "no second start");
+        assert!(s.attached());
+        assert!(
+            s.take_lines()
+                .iter()
+                .any(|l| l.starts_with("attached to the task running on the edge (Pick")),
+            "the operator is told"
+        );
+    }
+
+    #[test]
     fn a_designation_sends_a_target_where_the_view_saw_none_and_ends_with_the_task() {
         let mut c = mirror();
         let mut s = sequencer(false, &c);
@@ -1272,14 +1311,7 @@ mod tests {
     fn a_running_task_after_an_unanswered_start_is_ours_and_otherwise_a_refusal() {
         let c = mirror();
         let mut s = sequencer(false, &c);
-        assert_eq!(s.poll(0, &c), Some(Request::Snapshot { frames: 1 }));
-        s.on_view(0, Ok(view(1, 0)));
-        s.poll(0, &c);
-        s.on_ack(0, ack(true, "", 0));
-        assert_eq!(
-            s.poll(0, &c),
-            Some(Request::Command(TaskCommandKind::Start))
-        );
+        up_to_start(&mut s, &c, 0, 1);
         s.on_ack(0, ack(false, TASK_RUNNING, 5));
         assert_eq!(s.poll(S / 2, &c), None, "a refusal waits for the retry");
         assert_eq!(

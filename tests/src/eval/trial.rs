@@ -474,6 +474,7 @@ impl Cell<'_> {
                 schema_version: Heartbeat::SCHEMA_VERSION,
                 seq: self.heartbeat_seq,
                 sent_ns: now,
+                rtt_ns: 0,
             });
             if self.net.passes(now) {
                 self.service.heartbeat(&beat, now);
