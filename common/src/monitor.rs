@@ -81,9 +81,10 @@ impl Validate for MonitorConfig {
     }
 }
 
-/// The most a round trip may add to the thresholds, s: beyond that the link is
-/// too slow to supervise a robot, and LOST is the truthful answer.
-pub const MAX_RTT_ALLOWANCE_S: f64 = 2.0;
+/// The most a round trip may add to the thresholds, s: a satellite's 600 ms
+/// and its loss stalls fit, and a silence is LOST within 1.5 s however long a
+/// saturated link's queues make the round trip.
+pub const MAX_RTT_ALLOWANCE_S: f64 = 1.0;
 
 /// What the peer's liveliness token says.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
