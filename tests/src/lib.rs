@@ -334,6 +334,22 @@ pub fn cell_sim(
     Ok(sim)
 }
 
+/// A throwaway CA and the certificates the TLS samples name, in `certs`, made
+/// by `script` (`config/zenoh/make-test-certs.sh` or a copy of it); needs openssl.
+pub fn make_test_certs(script: &Path, certs: &Path) -> Result<()> {
+    let out = Command::new("bash")
+        .arg(script)
+        .arg(certs)
+        .output()
+        .context("running make-test-certs.sh")?;
+    anyhow::ensure!(
+        out.status.success(),
+        "make-test-certs.sh failed (it needs openssl): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Ok(())
+}
+
 /// A path as the string a command line or a JSON5 file takes.
 pub fn utf8(path: &Path) -> Result<String> {
     path.to_str()

@@ -30,7 +30,7 @@ use sim::outputs::netem::profile::LinkProfile;
 
 use crate::{
     Process, Subscription, binary, cell_sim, config_dir, free_tcp_port, free_udp_port,
-    spoke_session, subscribe, utf8,
+    make_test_certs, spoke_session, subscribe, utf8,
 };
 
 /// What a row does to the link or to the ends.
@@ -406,16 +406,10 @@ fn spawn_edge(dir: &Path, robot_id: &str, link: &[String], fri: u16) -> Result<P
 /// QUIC settings beside them (QUIC is TLS: the station checks the edge's
 /// certificate; on loopback nothing more is needed).
 fn quic_files(dir: &Path) -> Result<()> {
-    let out = Command::new("bash")
-        .arg(config_dir().join("zenoh/make-test-certs.sh"))
-        .arg(dir.join("certs"))
-        .output()
-        .context("running make-test-certs.sh")?;
-    anyhow::ensure!(
-        out.status.success(),
-        "make-test-certs.sh failed (it needs openssl): {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    make_test_certs(
+        &config_dir().join("zenoh/make-test-certs.sh"),
+        &dir.join("certs"),
+    )?;
     std::fs::write(
         dir.join("edge-quic.json5"),
         r#"{ transport: { link: { tls: {

@@ -31,8 +31,8 @@ use common::wire::{
     ParamsRequest, ReducedCloud, RequestHeader, TargetsRequest, TaskCommandKind, WireMessage, keys,
 };
 use system_tests::{
-    Process, binary, config_dir, free_tcp_port, free_udp_port, period_tolerant_sim_config_in,
-    scratch, utf8, wait_for_file,
+    Process, binary, config_dir, free_tcp_port, free_udp_port, make_test_certs,
+    period_tolerant_sim_config_in, scratch, utf8, wait_for_file,
 };
 use zenoh::Wait;
 use zenoh::liveliness::LivelinessToken;
@@ -591,16 +591,7 @@ fn only_the_station_changes_the_edge(setup: Setup) -> Result<()> {
 #[test]
 fn over_mutual_tls_only_the_station_certificate_changes_the_edge() -> Result<()> {
     let dir = samples("link-security-tls")?;
-    let out = Command::new("bash")
-        .arg(dir.join("make-test-certs.sh"))
-        .arg(dir.join("certs"))
-        .output()
-        .context("running make-test-certs.sh")?;
-    ensure!(
-        out.status.success(),
-        "make-test-certs.sh failed (it needs openssl): {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    make_test_certs(&dir.join("make-test-certs.sh"), &dir.join("certs"))?;
     let robot_id = format!("security-tls-{}", std::process::id());
     let tls = format!("tls/127.0.0.1:{}", free_tcp_port()?);
     let tcp = format!("tcp/127.0.0.1:{}", free_tcp_port()?);
