@@ -141,8 +141,11 @@ fn replay(log: &std::path::Path, json: bool) -> anyhow::Result<ExitCode> {
 }
 
 /// Exits 1 when a check failed, so a bring-up script stops there.
-fn doctor(args: &edge::app::doctor::DoctorArgs) -> anyhow::Result<ExitCode> {
-    let report = edge::app::doctor::run(args, |line| eprintln!("{line}"));
+/// The controller's address and period default to the configuration's `[fri]`.
+fn doctor(shared: &CommonArgs, args: &edge::app::doctor::DoctorArgs) -> anyhow::Result<ExitCode> {
+    let config =
+        common::config::load::<edge::core::config::EdgeConfig>(&shared.config_path("edge.toml"))?;
+    let report = edge::app::doctor::run(args, &config.fri, |line| eprintln!("{line}"))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -173,6 +176,6 @@ fn main() -> anyhow::Result<ExitCode> {
             edge::app::inspect::run(&cli.common, args)?;
             Ok(ExitCode::SUCCESS)
         }
-        Some(Command::Doctor(args)) => doctor(args),
+        Some(Command::Doctor(args)) => doctor(&cli.common, args),
     }
 }

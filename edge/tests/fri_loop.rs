@@ -28,7 +28,7 @@ fn run_args() -> RunArgs {
     RunArgs {
         targets: None,
         once: false,
-        fri_port: 0,
+        fri_port: Some(0),
         summary_json: None,
         record: None,
         robot: None,

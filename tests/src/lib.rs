@@ -281,6 +281,9 @@ pub fn paper_run_with(
             .arg(format!("127.0.0.1:{port}"))
             .arg("--ground-truth-targets")
             .arg(&targets)
+            // The task ends the run, not the scenario's length: a paper run
+            // takes 59.5 of its 60 s, a dry run's slower Place Down more.
+            .args(["--duration", "120"])
             .stdout(Stdio::null()),
     )?;
     wait_for_file(&targets, Duration::from_secs(60))?;

@@ -27,30 +27,55 @@ fn max_abs(values: impl IntoIterator<Item = f64>) -> f64 {
     values.into_iter().fold(0.0, |m, v| m.max(v.abs()))
 }
 
+/// The FSM states a run passed through, in order.
+fn states(summary: &Value) -> Vec<String> {
+    summary["states"]
+        .as_array()
+        .expect("states")
+        .iter()
+        .filter_map(|s| s["name"].as_str().map(str::to_owned))
+        .collect()
+}
+
+fn peaks(summary: &Value, which: &str) -> Vec<f64> {
+    summary["torques"][which]
+        .as_array()
+        .expect("seven peaks")
+        .iter()
+        .filter_map(Value::as_f64)
+        .collect()
+}
+
 #[test]
-fn a_dry_run_leaves_the_arm_still_and_logs_the_torques_a_normal_run_starts_with() {
+fn a_dry_run_leaves_the_arm_still_through_the_whole_task_and_logs_a_normal_runs_torques() {
     let dry = paper_run_with("dry-run", "paper-2kg.toml", None, &["--dry-run"]).expect("a dry run");
-    let torques = &dry.summary["torques"];
-    assert_eq!(torques["scale"], 0.0);
-    let commanded = torques["commanded_max_nm"].as_array().expect("seven peaks");
+    let normal =
+        paper_run_with("dry-run-normal", "paper-2kg.toml", None, &[]).expect("a normal run");
+    // The whole task, state for state as the normal run went through it.
+    assert_eq!(dry.summary["outcome"], "done", "{}", dry.summary["outcome"]);
+    assert!(dry.edge_status.success(), "a dry run ending done exits 0");
+    assert_eq!(normal.summary["outcome"], "done");
+    assert_eq!(states(&dry.summary), states(&normal.summary));
     assert!(
-        commanded.iter().all(|t| t.as_f64() == Some(0.0)),
-        "{torques}"
+        states(&dry.summary).iter().any(|s| s == "PlaceDown"),
+        "{:?}",
+        states(&dry.summary)
     );
-    let computed = max_abs(
-        torques["computed_max_nm"]
-            .as_array()
-            .expect("seven peaks")
+
+    assert_eq!(dry.summary["torques"]["scale"], 0.0);
+    assert!(
+        peaks(&dry.summary, "commanded_max_nm")
             .iter()
-            .filter_map(Value::as_f64),
+            .all(|t| *t == 0.0)
     );
+    let computed = max_abs(peaks(&dry.summary, "computed_max_nm"));
     assert!(
         computed > 5.0,
         "the controller computed at most {computed} Nm"
     );
 
     let dry_cycles = cycles(&dry.log);
-    assert!(dry_cycles.len() > 1000, "{} cycles", dry_cycles.len());
+    assert!(dry_cycles.len() > 10_000, "{} cycles", dry_cycles.len());
     let q0 = dry_cycles[0].q.clone();
     let travel = max_abs(
         dry_cycles
@@ -61,20 +86,15 @@ fn a_dry_run_leaves_the_arm_still_and_logs_the_torques_a_normal_run_starts_with(
         travel < 1e-3,
         "the arm moved {travel} rad with no torque sent"
     );
-    // Logged torques are the controller's own: a replay computes the same.
+    // Logged torques are the controller's own: a replay, rehearsing as the
+    // dry run did, computes the same.
     let replay = edge::runtime::replay::replay_file(&dry.log).expect("a replay");
     assert_eq!(replay.max_torque_difference, 0.0);
+    assert_eq!(replay.state_mismatches, 0);
 
-    // A normal run from the same start computes the same torques for as long as
-    // its arm is where the dry run's is: until the first torque it sent has
+    // The normal run from the same start computes the same torques for as long
+    // as its arm is where the dry run's is: until the first torque it sent has
     // moved it, a few cycles in.
-    let normal = paper_run_with(
-        "dry-run-normal",
-        "paper-2kg.toml",
-        None,
-        &["--timeout", "3"],
-    )
-    .expect("a normal run");
     let normal_cycles = cycles(&normal.log);
     let commanding = |c: &&proto::Cycle| c.tau_cmd.iter().any(|t| *t != 0.0);
     let pairs: Vec<(&proto::Cycle, &proto::Cycle)> = dry_cycles
@@ -99,6 +119,14 @@ fn a_dry_run_leaves_the_arm_still_and_logs_the_torques_a_normal_run_starts_with(
         max_abs(d.q.iter().zip(&n.q).map(|(a, b)| a - b))
     });
     assert!(moved > 0.0, "the normal run's arm never moved");
+    eprintln!(
+        "dry run: {} cycles, arm travel {travel:.2e} rad, computed peaks {:?} Nm; \
+         normal run's commanded peaks {:?} Nm; {} cycles identical before the normal arm moved",
+        dry_cycles.len(),
+        peaks(&dry.summary, "computed_max_nm"),
+        peaks(&normal.summary, "commanded_max_nm"),
+        same_place.len()
+    );
 }
 
 #[test]

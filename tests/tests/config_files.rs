@@ -24,9 +24,11 @@ fn files_under(dir: &Path, out: &mut Vec<PathBuf>) {
 fn check(path: &Path, relative: &str) -> Result<&'static str, String> {
     let fail = |e: &dyn std::fmt::Display| e.to_string();
     match relative {
-        "edge.toml" => common::config::load::<edge::core::config::EdgeConfig>(path)
-            .map(|_| "edge")
-            .map_err(|e| fail(&e)),
+        "edge.toml" | "edge-iiwa.toml" => {
+            common::config::load::<edge::core::config::EdgeConfig>(path)
+                .map(|_| "edge")
+                .map_err(|e| fail(&e))
+        }
         "sim.toml" => sim::config::SimConfig::load(path)
             .map(|_| "sim")
             .map_err(|e| fail(&e)),

@@ -50,5 +50,3 @@ pub const COMMAND_MESSAGE_ID: u32 = 0x34001;
 pub const MAX_DATAGRAM_LEN: usize = 1500;
 /// The length prefix and the CRC around the protobuf bytes.
 pub const FRAME_OVERHEAD: usize = 8;
-/// UDP port the client binds unless configured otherwise.
-pub const DEFAULT_PORT: u16 = 30200;

@@ -3,17 +3,15 @@
 //! the fix). The facts are read from the live host ([`HostFacts::read`]); the
 //! judgement of them ([`judge`]) is a pure function, tested on made-up hosts.
 
-use std::net::Ipv4Addr;
+use std::net::{IpAddr, Ipv4Addr};
 use std::path::Path;
 use std::time::Duration;
 
 use common::priority::{self, RtRequest};
 use serde::Serialize;
 
+use crate::core::config::fri::FriConfig;
 use crate::runtime::loopback::{self, TimingError, TimingReport};
-
-/// KUKA's factory address of the controller on KONI.
-pub const DEFAULT_CONTROLLER: Ipv4Addr = Ipv4Addr::new(172, 31, 1, 147);
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct DoctorArgs {
@@ -23,12 +21,14 @@ pub struct DoctorArgs {
     /// Length of the loopback timing run, s.
     #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
     pub seconds: f64,
-    /// The send period the controller will use, ms: 1, 2, 5 or 10.
-    #[arg(long, value_name = "MS", default_value_t = 1, value_parser = send_period)]
-    pub period_ms: u64,
-    /// The controller's KONI address: the network check follows the route to it.
-    #[arg(long, value_name = "IP", default_value_t = DEFAULT_CONTROLLER)]
-    pub controller: Ipv4Addr,
+    /// The send period the controller will use, ms: 1, 2, 5 or 10
+    /// [default: the configuration's fri.send_period_ms].
+    #[arg(long, value_name = "MS", value_parser = send_period)]
+    pub period_ms: Option<u64>,
+    /// The controller's KONI address: the network check follows the route to
+    /// it [default: the configuration's fri.controller].
+    #[arg(long, value_name = "IP")]
+    pub controller: Option<Ipv4Addr>,
     /// The CPU `edge run --cpu` will pin the FRI loop to.
     #[arg(long, value_name = "N")]
     pub cpu: Option<usize>,
@@ -344,6 +344,16 @@ pub fn judge(
     ));
 
     rows.push(match &facts.route {
+        _ if facts.controller.is_loopback() => check(
+            "NIC to the controller",
+            Verdict::Warn,
+            format!(
+                "{} is this host (a simulator): no NIC to check",
+                facts.controller
+            ),
+            "check the robot's configuration (`edge --config config/edge-iiwa.toml doctor`) \
+             or give --controller",
+        ),
         None => check(
             "NIC to the controller",
             Verdict::Fail,
@@ -415,8 +425,14 @@ pub fn judge(
                     t.late_answers,
                     t.sent
                 ),
-                "the checks above (real-time kernel, SCHED_FIFO, isolated CPU, performance \
-                 governor); or a 2 ms send period in the Sunrise application",
+                if t.period_us < 2000.0 {
+                    "the checks above (real-time kernel, SCHED_FIFO, isolated CPU, performance \
+                     governor); or a 2 ms send period (the Sunrise application's and \
+                     fri.send_period_ms)"
+                } else {
+                    "the checks above (real-time kernel, SCHED_FIFO, isolated CPU, performance \
+                     governor)"
+                },
             )
         }
     });
@@ -484,12 +500,31 @@ impl Report {
     }
 }
 
-/// Reads the host, runs the timing, judges. Progress goes to `progress`.
-pub fn run(args: &DoctorArgs, progress: impl Fn(&str)) -> Report {
-    let facts = HostFacts::read(args.controller, args.rt_priority);
+#[derive(Debug, thiserror::Error)]
+pub enum DoctorError {
+    #[error(
+        "fri.controller is \"any\" (or not IPv4) in the configuration: give the controller's \
+         KONI address with --controller"
+    )]
+    NoController,
+}
+
+/// Reads the host, runs the timing, judges. The controller's address and send
+/// period are `args`' or else `fri`'s. Progress goes to `progress`.
+pub fn run(
+    args: &DoctorArgs,
+    fri: &FriConfig,
+    progress: impl Fn(&str),
+) -> Result<Report, DoctorError> {
+    let controller = match (args.controller, fri.controller.ip()) {
+        (Some(ip), _) | (None, Some(IpAddr::V4(ip))) => ip,
+        _ => return Err(DoctorError::NoController),
+    };
+    let period_ms = args.period_ms.unwrap_or(u64::from(fri.send_period_ms));
+    let facts = HostFacts::read(controller, args.rt_priority);
     progress(&format!(
-        "edge doctor: timing the FRI loop at {} ms for {:.0} s",
-        args.period_ms, args.seconds
+        "edge doctor: timing the FRI loop at {period_ms} ms for {:.0} s",
+        args.seconds
     ));
     let request = RtRequest {
         priority: args.rt_priority,
@@ -497,15 +532,15 @@ pub fn run(args: &DoctorArgs, progress: impl Fn(&str)) -> Report {
         lock_memory: true,
     };
     let timing = loopback::run(
-        Duration::from_millis(args.period_ms),
+        Duration::from_millis(period_ms),
         Duration::from_secs_f64(args.seconds.clamp(0.1, 600.0)),
         request,
     )
     .map_err(|e: TimingError| e.to_string());
-    Report {
+    Ok(Report {
         checks: judge(&facts, &timing, args.cpu),
         timing: timing.ok(),
-    }
+    })
 }
 
 #[cfg(test)]
@@ -536,7 +571,7 @@ enp3s0\t00011FAC\t00000000\t0001\t0\t0\t0\t00FFFFFF\t0\t0\t0
             cpus: 4,
             isolated: "2-3".into(),
             nohz_full: "2-3".into(),
-            controller: DEFAULT_CONTROLLER,
+            controller: Ipv4Addr::new(172, 31, 1, 147),
             route: Some(Route {
                 interface: "enp3s0".into(),
                 gateway: None,
@@ -658,6 +693,22 @@ enp3s0\t00011FAC\t00000000\t0001\t0\t0\t0\t00FFFFFF\t0\t0\t0
         let rows = judge(&good_host(), &timing(60.0, 0), Some(1));
         assert_eq!(rows[4].verdict, Verdict::Warn);
         assert!(rows[4].measured.contains("--cpu 1"));
+    }
+
+    #[test]
+    fn a_simulator_on_this_host_has_no_nic_to_check() {
+        let host = HostFacts {
+            controller: Ipv4Addr::LOCALHOST,
+            route: None,
+            ..good_host()
+        };
+        let rows = judge(&host, &timing(60.0, 0), Some(3));
+        assert_eq!(rows[5].verdict, Verdict::Warn);
+        assert!(
+            rows[5].measured.contains("this host"),
+            "{}",
+            rows[5].measured
+        );
     }
 
     #[test]

@@ -47,9 +47,10 @@ pub struct RunArgs {
     #[arg(long)]
     pub no_link: bool,
 
-    /// UDP port the FRI client binds; 0 picks a free one (printed at start).
-    #[arg(long, value_name = "N", default_value_t = common::fri::DEFAULT_PORT)]
-    pub fri_port: u16,
+    /// UDP port the FRI client binds; 0 picks a free one (printed at start)
+    /// [default: the configuration's fri.port].
+    #[arg(long, value_name = "N")]
+    pub fri_port: Option<u16>,
 
     /// Write the run summary (JSON) here when the run ends.
     #[arg(long, value_name = "FILE")]
@@ -108,7 +109,7 @@ impl RunArgs {
     pub fn any_given(&self) -> bool {
         self.targets.is_some()
             || self.once
-            || self.fri_port != common::fri::DEFAULT_PORT
+            || self.fri_port.is_some()
             || self.summary_json.is_some()
             || self.record.is_some()
             || self.robot.is_some()
@@ -178,12 +179,13 @@ pub fn settings(common: &CommonArgs, args: &RunArgs) -> Result<RunSettings, RunE
         urdf: read(&robot.urdf)?,
     };
     let model = RobotModel::from_config(&robot)?;
+    let fri_port = args.fri_port.unwrap_or(params.config().fri.port);
     Ok(RunSettings {
         params,
         params_file: args.params_file.clone(),
         texts,
         model,
-        fri_port: args.fri_port,
+        fri_port,
         record: args.record.clone(),
         rt: RtRequest {
             priority: args.rt_priority,

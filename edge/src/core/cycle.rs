@@ -276,6 +276,20 @@ impl Cycle {
     /// the safety limits above all, stays as the edge was built. Allocates and
     /// frees nothing, for the RT thread. A new default K_c applies at the next
     /// state that resets K; K outside new bounds moves in at the bound rate.
+    pub fn config(&self) -> &EdgeConfig {
+        &self.cfg
+    }
+
+    /// A dry run: the task's decisions follow the reference ([`Fsm::rehearse`]);
+    /// the torques are computed as in any run.
+    pub fn rehearse(&mut self) {
+        self.fsm.rehearse();
+    }
+
+    pub fn is_rehearsal(&self) -> bool {
+        self.fsm.is_rehearsal()
+    }
+
     pub fn apply_config(&mut self, cfg: &EdgeConfig) {
         crate::core::config::registry::copy_tunable(cfg, &mut self.cfg);
         let c = &self.cfg.controller;
@@ -392,10 +406,16 @@ impl Cycle {
     pub fn step(&mut self, input: &CycleInput, out: &mut CycleOutput, events: &mut impl EventSink) {
         let t = input.robot_time_ns;
         let dt = self.advance_clock(input);
+        let thresholds = &self.cfg.fri.quality;
+        let least = if self.commanding {
+            thresholds.command_at
+        } else {
+            thresholds.start_at
+        };
         let commanding = matches!(
             input.session,
             SessionState::CommandingWait | SessionState::CommandingActive
-        ) && input.quality as i32 >= ConnectionQuality::Good as i32;
+        ) && least.admits(input.quality);
         if commanding != self.commanding {
             events.push(Event::CommandingChanged {
                 t_ns: t,
@@ -641,7 +661,8 @@ impl Cycle {
                 self.hold = Hold::None;
                 let x_d = self.fsm.desired(self.task_ns).pose;
                 let off = (x_d.translation.vector - x_a.translation.vector).norm();
-                if off > self.cfg.fsm.motion.resume_tolerance {
+                // A rehearsal's arm was never at X_d.
+                if off > self.cfg.fsm.motion.resume_tolerance && !self.fsm.is_rehearsal() {
                     self.fsm
                         .stop(Outcome::CommandingLost, *x_a, self.task_ns, t, events);
                 }
@@ -1310,6 +1331,31 @@ mod tests {
                 ..
             }
         )));
+    }
+
+    #[test]
+    fn commanding_starts_at_start_at_and_stops_below_command_at() {
+        use crate::core::config::fri::QualityLevel;
+        use ConnectionQuality::{Excellent, Fair, Good};
+        let mut cfg = sample();
+        cfg.fri.quality.command_at = QualityLevel::Good;
+        cfg.fri.quality.start_at = QualityLevel::Excellent;
+        let mut edge = Cycle::new(&cfg, model()).expect("edge");
+        let (mut out, mut log) = (CycleOutput::default(), Log::default());
+        let q = JointVector::from(cfg.fsm.homing.q);
+        let mut commanding = Vec::new();
+        for (i, quality) in [Good, Excellent, Good, Fair, Good, Excellent]
+            .into_iter()
+            .enumerate()
+        {
+            let inp = CycleInput {
+                quality,
+                ..input(i as u64 * 1_000_000, q, JointVector::zeros())
+            };
+            edge.step(&inp, &mut out, &mut log);
+            commanding.push(out.commanding);
+        }
+        assert_eq!(commanding, [false, true, true, false, false, true]);
     }
 
     #[test]

@@ -20,6 +20,7 @@ use common::fri::{
 };
 use common::model::JointVector;
 
+use crate::core::config::fri::HandIo;
 use crate::core::cycle::{Cycle, CycleInput, CycleOutput};
 use crate::core::events::{Event, EventSink};
 use crate::runtime::channels::{CycleLog, Inbound, LogItem, StatusCell, TargetsFate};
@@ -32,11 +33,6 @@ use common::monitor::LinkState;
 
 /// Answer deadline when the controller does not state its send period.
 const DEFAULT_PERIOD: Duration = Duration::from_millis(1);
-/// Sunrise IO the SoftHand's closure is commanded on (0 open .. 1 closed); the
-/// controller's IO configuration (and the simulator's) must use these names.
-pub const HAND_COMMAND_IO: &str = "SoftHandClose";
-/// Sunrise IO carrying the hand's measured closure.
-pub const HAND_STATE_IO: &str = "SoftHandClosure";
 /// Cycles between the percentile figures in [`Status`] and the stats records.
 const STATS_EVERY: u64 = 1000;
 
@@ -83,15 +79,16 @@ impl EventSink for LogSink<'_> {
 
 /// Decodes a datagram into the controller's input; `None` when it lacks what
 /// a step needs.
-fn decode(datagram: &[u8]) -> Result<(MonitoringMessage, CycleInput), FriError> {
+fn decode(datagram: &[u8], hand_io: &str) -> Result<(MonitoringMessage, CycleInput), FriError> {
     let message = MonitoringMessage::decode(datagram)?;
-    let input = cycle_input(&message).ok_or(FriError::MissingField {
+    let input = cycle_input(&message, hand_io).ok_or(FriError::MissingField {
         field: "monitorData",
     })?;
     Ok((message, input))
 }
 
-fn cycle_input(m: &MonitoringMessage) -> Option<CycleInput> {
+/// `hand_io` names the IO carrying the hand's measured closure.
+fn cycle_input(m: &MonitoringMessage, hand_io: &str) -> Option<CycleInput> {
     Some(CycleInput {
         robot_time_ns: m.timestamp_ns()?,
         q: JointVector::from(*m.measured_joint_position()?),
@@ -101,7 +98,7 @@ fn cycle_input(m: &MonitoringMessage) -> Option<CycleInput> {
         quality: m.quality()?,
         // An open hand when the controller reports no closure.
         hand_measured: m
-            .read_io(HAND_STATE_IO)
+            .read_io(hand_io)
             .and_then(|io| io.analog_value)
             .unwrap_or(0.0),
     })
@@ -148,12 +145,17 @@ pub struct FriClient {
     /// Also the share of the controller's torque that goes to the robot: 1
     /// normally, 0 in a dry run.
     torques: TorquePeaks,
+    /// `fri.hand` and `fri.send_period_ms`, copied so the step owns them.
+    hand: HandIo,
+    send_period_ms: u32,
 }
 
 impl FriClient {
     pub fn new(edge: Cycle, channels: LoopChannels, port: u16) -> Self {
         // The version the caller started the controller with.
         let config_version = channels.status.load().config_version;
+        let fri = &edge.config().fri;
+        let (hand, send_period_ms) = (fri.hand.clone(), fri.send_period_ms);
         let mut client = FriClient {
             edge,
             channels,
@@ -175,6 +177,8 @@ impl FriClient {
                 scale: 1.0,
                 ..TorquePeaks::default()
             },
+            hand,
+            send_period_ms,
         };
         client.publish_status(0);
         client
@@ -196,7 +200,7 @@ impl FriClient {
 
     /// Steps on one datagram; a malformed one is counted and dropped, unanswered.
     pub fn receive(&mut self, datagram: &[u8]) -> Option<Stepped> {
-        let (message, input) = match decode(datagram) {
+        let (message, input) = match decode(datagram, &self.hand.state) {
             Ok(decoded) => decoded,
             Err(_) => {
                 self.counters.malformed += 1;
@@ -207,6 +211,12 @@ impl FriClient {
             }
         };
         self.count_missed(message.header.sequence_counter);
+        if message
+            .send_period_ms()
+            .is_some_and(|ms| ms != self.send_period_ms)
+        {
+            self.counters.other_period += 1;
+        }
         self.apply_inbound(input.robot_time_ns);
 
         let started = Instant::now();
@@ -412,7 +422,7 @@ impl FriClient {
         );
         // The hand IO is an extra: a command without it still moves the arm.
         match IoValue::analog(
-            HAND_COMMAND_IO,
+            &self.hand.command,
             IoDirection::Output,
             self.output.hand_command,
         )
@@ -498,7 +508,9 @@ impl<T: FriTransport> FriLoop<T> {
         while !self.stop.load(Ordering::Relaxed) {
             // Errors (an ICMP "port unreachable" from a previous answer) say
             // nothing about the next datagram; `None` is the idle case.
-            let Ok(Some(len)) = self.transport.receive(&mut self.receive) else {
+            let received = self.transport.receive(&mut self.receive);
+            self.client.counters.foreign = self.transport.foreign();
+            let Ok(Some(len)) = received else {
                 continue;
             };
             let arrived = Instant::now();

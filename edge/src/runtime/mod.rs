@@ -80,8 +80,8 @@ pub struct RunSettings {
     pub record: Option<PathBuf>,
     /// What the FRI loop's thread asks of the host.
     pub rt: RtRequest,
-    /// Share of the controller's torques sent to the robot: 1 normally, 0 for
-    /// a dry run.
+    /// Share of the controller's torques sent to the robot: 1 normally; 0 is
+    /// a dry run, whose task rehearses ([`Cycle::rehearse`]).
     pub torque_scale: f64,
 }
 
@@ -204,6 +204,7 @@ impl Wiring {
                         robot_toml: texts.robot_toml.clone(),
                         urdf: texts.urdf.clone(),
                         params_toml: settings.params.overlay_toml(),
+                        dry_run: settings.torque_scale == 0.0,
                     },
                 )?;
                 Some(r)
@@ -212,7 +213,10 @@ impl Wiring {
         };
         // Probe before the RT side counts, so the probe's own count is not mixed in.
         let counter_installed = common::alloc_count::counter_installed();
-        let edge = Cycle::new(settings.params.config(), settings.model)?;
+        let mut edge = Cycle::new(settings.params.config(), settings.model)?;
+        if settings.torque_scale == 0.0 {
+            edge.rehearse();
+        }
         let (log_tx, log_rx) = rtrb::RingBuffer::new(LOG_RING_CAPACITY);
         let (inbound_tx, inbound_rx) = rtrb::RingBuffer::new(INBOUND_RING_CAPACITY);
         let status: StatusCell = Arc::new(AtomicCell::new(Status {
@@ -283,10 +287,11 @@ impl Running {
                 }
             })?;
         let (request, torque_scale) = (settings.rt, settings.torque_scale);
+        let controller = settings.params.config().fri.controller;
         let w = Wiring::new(settings)?;
         let stop = Arc::new(AtomicBool::new(false));
         let sink_done = Arc::new(AtomicBool::new(false));
-        let transport = UdpTransport::new(socket).map_err(RuntimeError::Socket)?;
+        let transport = UdpTransport::new(socket, controller).map_err(RuntimeError::Socket)?;
         let fri = FriLoop::new(transport, w.edge, w.channels, stop.clone())
             .with_torque_scale(torque_scale);
         let port = fri.port();

@@ -122,6 +122,9 @@ pub fn replay(mcap: &[u8]) -> Result<ReplayReport, ReplayError> {
     let mut tuned = start.config().clone();
     let model = recorded_model(&config.robot_toml, &config.urdf)?;
     let mut edge = Cycle::new(&tuned, model)?;
+    if config.dry_run {
+        edge.rehearse();
+    }
     let mut output = CycleOutput::default();
     let mut stepped: Option<u64> = None;
     let mut report = ReplayReport {

@@ -74,6 +74,10 @@ pub struct LoopCounters {
     pub malformed: u64,
     /// Records the recorder could not take in time (the RT thread never waits).
     pub dropped_records: u64,
+    /// Monitoring messages stating another send period than `fri.send_period_ms`.
+    pub other_period: u64,
+    /// Datagrams from another sender than `fri.controller`, dropped unanswered.
+    pub foreign: u64,
 }
 
 /// The figures of one task (one stick), from leaving Idle to its end.

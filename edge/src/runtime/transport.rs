@@ -11,6 +11,8 @@ use std::time::Duration;
 
 use common::fri::MAX_DATAGRAM_LEN;
 
+use crate::core::config::fri::ControllerAddress;
+
 /// How long one receive waits before the loop checks for a stop request.
 pub const RECEIVE_TIMEOUT: Duration = Duration::from_millis(50);
 
@@ -30,23 +32,32 @@ pub trait FriTransport {
 
     /// The UDP port the controller sends to, for the status; 0 when there is none.
     fn port(&self) -> u16;
+
+    /// Datagrams dropped so far because they came from another sender than the
+    /// controller.
+    fn foreign(&self) -> u64;
 }
 
-/// The bound FRI socket: answers go back to the sender of the last datagram.
+/// The bound FRI socket: datagrams from the controller's address only; answers
+/// go back to the sender of the last datagram.
 pub struct UdpTransport {
     socket: UdpSocket,
+    controller: ControllerAddress,
     peer: Option<SocketAddr>,
     port: u16,
+    foreign: u64,
 }
 
 impl UdpTransport {
-    pub fn new(socket: UdpSocket) -> io::Result<Self> {
+    pub fn new(socket: UdpSocket, controller: ControllerAddress) -> io::Result<Self> {
         socket.set_read_timeout(Some(RECEIVE_TIMEOUT))?;
         let port = socket.local_addr()?.port();
         Ok(UdpTransport {
             socket,
+            controller,
             peer: None,
             port,
+            foreign: 0,
         })
     }
 }
@@ -54,6 +65,10 @@ impl UdpTransport {
 impl FriTransport for UdpTransport {
     fn receive(&mut self, buf: &mut [u8]) -> io::Result<Option<usize>> {
         match self.socket.recv_from(buf) {
+            Ok((_, from)) if !self.controller.accepts(from.ip()) => {
+                self.foreign += 1;
+                Ok(None)
+            }
             Ok((len, from)) => {
                 self.peer = Some(from);
                 Ok(Some(len))
@@ -77,6 +92,10 @@ impl FriTransport for UdpTransport {
 
     fn port(&self) -> u16 {
         self.port
+    }
+
+    fn foreign(&self) -> u64 {
+        self.foreign
     }
 }
 
@@ -154,6 +173,10 @@ impl FriTransport for MemoryTransport {
     fn port(&self) -> u16 {
         0
     }
+
+    fn foreign(&self) -> u64 {
+        0
+    }
 }
 
 impl MemoryController {
@@ -209,7 +232,7 @@ mod tests {
     #[test]
     fn a_udp_answer_goes_to_the_last_sender() {
         let edge = UdpSocket::bind("127.0.0.1:0").expect("bind");
-        let mut transport = UdpTransport::new(edge).expect("the transport");
+        let mut transport = UdpTransport::new(edge, ControllerAddress::Any).expect("the transport");
         let mut buf = [0u8; MAX_DATAGRAM_LEN];
         assert!(
             transport.answer(&[1]).is_err(),
@@ -227,5 +250,26 @@ mod tests {
         let mut back = [0u8; 8];
         let (len, _) = controller.recv_from(&mut back).expect("the answer");
         assert_eq!(&back[..len], [7]);
+    }
+
+    #[test]
+    fn only_the_controllers_datagrams_are_received_the_rest_counted() {
+        let edge = UdpSocket::bind("127.0.0.1:0").expect("bind");
+        let controller = ControllerAddress::Only("127.0.0.1".parse().expect("an address"));
+        let mut transport = UdpTransport::new(edge, controller).expect("the transport");
+        let port = transport.port();
+        // Another host, as loopback can stand one in: any 127/8 source.
+        let stranger = UdpSocket::bind("127.0.0.2:0").expect("bind 127.0.0.2");
+        stranger
+            .send_to(&[1, 2, 3], ("127.0.0.1", port))
+            .expect("sent");
+        let mut buf = [0u8; MAX_DATAGRAM_LEN];
+        assert_eq!(transport.receive(&mut buf).expect("dropped"), None);
+        assert_eq!(transport.foreign(), 1);
+        assert!(transport.answer(&[1]).is_err(), "the stranger was answered");
+        let robot = UdpSocket::bind("127.0.0.1:0").expect("bind");
+        robot.send_to(&[5, 6], ("127.0.0.1", port)).expect("sent");
+        assert_eq!(transport.receive(&mut buf).expect("received"), Some(2));
+        assert_eq!(transport.foreign(), 1);
     }
 }

@@ -5,6 +5,7 @@
 //! path (`selftune.translation.alpha`) when it is tuned remotely. Units are SI and
 //! given on each field.
 
+pub mod fri;
 pub mod link;
 pub mod registry;
 
@@ -44,6 +45,7 @@ pub struct EdgeConfig {
     pub safety: SafetyConfig,
     pub targets: TargetPolicy,
     pub link: link::LinkConfig,
+    pub fri: fri::FriConfig,
 }
 
 impl EdgeConfig {
@@ -377,6 +379,7 @@ impl Validate for EdgeConfig {
         v.nested("fsm", &self.fsm);
         v.nested("safety", &self.safety);
         v.nested("link", &self.link);
+        v.nested("fri", &self.fri);
         let c = &self.controller;
         for (name, law, k) in [
             (
@@ -601,6 +604,49 @@ pub(crate) mod tests {
         );
         let err = EdgeConfig::parse(&text, Path::new("edge.toml")).unwrap_err();
         assert_eq!(err.field_errors()[0].field, "safety.torque_limits[6]");
+    }
+
+    #[test]
+    fn the_robots_configuration_is_the_simulators_but_for_fri_and_the_hold() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/edge-iiwa.toml");
+        let mut robot: EdgeConfig = config::load(&path).expect("config/edge-iiwa.toml");
+        let sim = sample();
+        assert_eq!(robot.fri.port, 30200);
+        assert_eq!(robot.fri.send_period_ms, 2);
+        assert_eq!(robot.fri.quality.start_at, fri::QualityLevel::Excellent);
+        assert!(
+            robot
+                .fri
+                .controller
+                .ip()
+                .is_some_and(|ip| !ip.is_loopback())
+        );
+        robot.fri = sim.fri.clone();
+        robot.fsm.hold = sim.fsm.hold.clone();
+        assert_eq!(
+            robot, sim,
+            "a change to config/edge.toml that edge-iiwa.toml lacks"
+        );
+    }
+
+    #[test]
+    fn fri_settings_out_of_range_are_named() {
+        let text = SAMPLE.replace("send_period_ms = 2 ", "send_period_ms = 3 ");
+        let err = EdgeConfig::parse(&text, Path::new("edge.toml")).unwrap_err();
+        assert_eq!(err.field_errors()[0].field, "fri.send_period_ms");
+        let text = SAMPLE.replace("command_at = \"good\"", "command_at = \"excellent\"");
+        let err = EdgeConfig::parse(&text, Path::new("edge.toml")).unwrap_err();
+        assert_eq!(err.field_errors()[0].field, "fri.quality.start_at");
+        let text = SAMPLE.replace("command_at = \"good\"", "command_at = \"fair\"");
+        let msg = EdgeConfig::parse(&text, Path::new("edge.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("fair") && msg.contains("excellent"), "{msg}");
+        let text = SAMPLE.replace("controller = \"127.0.0.1\"", "controller = \"koni\"");
+        let msg = EdgeConfig::parse(&text, Path::new("edge.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("koni"), "{msg}");
     }
 
     #[test]

@@ -31,7 +31,7 @@ impl Fsm {
         let weight = self.f_grasp[2] - inp.filtered[2];
         let risen = self.segment.sample(t).pose.translation.z - self.segment.start().translation.z;
         if !confirmed && risen >= self.cfg.pick.confirm_lift {
-            if weight >= self.cfg.pick.payload_min_force {
+            if weight >= self.cfg.pick.payload_min_force || self.rehearsal {
                 events.push(Event::GraspConfirmed {
                     t_ns: inp.robot_ns,
                     weight_n: weight,
@@ -207,7 +207,7 @@ impl Fsm {
         light_since: Option<u64>,
         t: u64,
     ) -> Option<Option<u64>> {
-        if weight >= self.cfg.pick.lost_force {
+        if weight >= self.cfg.pick.lost_force || self.rehearsal {
             return Some(None);
         }
         let from = light_since.unwrap_or(t);

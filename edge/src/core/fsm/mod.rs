@@ -202,6 +202,9 @@ pub struct Fsm {
     grasp_attempt: Option<usize>,
     /// After an empty grasp: the offset to search from once the hand is open.
     retry_attempt: Option<usize>,
+    /// A dry run's: the arm is not moved, so what waits on it follows the
+    /// reference instead ([`Fsm::rehearse`]).
+    rehearsal: bool,
 }
 
 impl Fsm {
@@ -237,7 +240,22 @@ impl Fsm {
             pending_field: FieldOp::Keep,
             grasp_attempt: None,
             retry_attempt: None,
+            rehearsal: false,
         }
+    }
+
+    /// For a dry run, where the torques are computed but not sent: the arm stays
+    /// where it is, so every decision that waits on it takes the reference for
+    /// it. A motion has arrived when its reference has; the search touches the
+    /// stick at the surface vision expected; the lift confirms the grasp and the
+    /// weight stays; the ground is met once the stick is lowered by as much as
+    /// it was lifted. The hand is the real one and is read as it is.
+    pub fn rehearse(&mut self) {
+        self.rehearsal = true;
+    }
+
+    pub fn is_rehearsal(&self) -> bool {
+        self.rehearsal
     }
 
     /// Live retuning at a cycle boundary: exchanges the task parameters with
@@ -358,6 +376,17 @@ impl Fsm {
     }
 
     pub fn step(&mut self, inp: &FsmInput, events: &mut impl EventSink) -> FsmOutput {
+        let (reference, rehearsed);
+        let inp = if self.rehearsal {
+            reference = self.segment.sample(inp.task_ns).pose;
+            rehearsed = FsmInput {
+                x_a: &reference,
+                ..*inp
+            };
+            &rehearsed
+        } else {
+            inp
+        };
         self.advance(inp, events);
         let state = self.state();
         FsmOutput {

@@ -197,7 +197,13 @@ impl Fsm {
     /// The ground carries part of the stick: F_z rose since `baseline_z` by the
     /// contact force and by a share of the weight the hand held, so turning a
     /// heavy stick (which moves its weight about the wrist) is not taken for it.
+    /// In a rehearsal: lowered by as much as Pick lifted it.
     pub(super) fn grounded(&self, inp: &FsmInput, baseline_z: f64) -> bool {
+        if self.rehearsal {
+            let lowered = self.segment.start().translation.z
+                - self.segment.sample(inp.task_ns).pose.translation.z;
+            return matches!(self.stage, Stage::PlaceLower { .. }) && lowered >= self.cfg.pick.lift;
+        }
         let d = &self.cfg.place_down;
         let held = (self.f_grasp[2] - baseline_z).max(0.0);
         inp.force[2] - baseline_z > d.contact_force.max(d.contact_share * held)

@@ -62,6 +62,8 @@ struct World {
     /// from where vision put it, m: the hand holds it only when it closes
     /// within 2 cm of that.
     stick_across: f64,
+    /// The FSM rehearses ([`Fsm::rehearse`]).
+    rehearse: bool,
 }
 
 impl Default for World {
@@ -76,6 +78,7 @@ impl Default for World {
             ground_drop: 0.3,
             ground_after_place_s: None,
             stick_across: 0.0,
+            rehearse: false,
         }
     }
 }
@@ -89,6 +92,8 @@ struct Run {
     adjust_force_max: f64,
     /// Farthest the palm pushed the stick's surface before the hand closed, m.
     stick_pushed_max: f64,
+    /// X_d when the hand began to close.
+    grasped_at: Option<Isometry3<f64>>,
 }
 
 fn run(world: World, max_s: f64) -> Run {
@@ -98,6 +103,10 @@ fn run(world: World, max_s: f64) -> Run {
     let home = Isometry3::from_parts(Translation3::new(0.55, 0.0, 0.65), target().grasp.rotation);
     let k = Vector6::new(100.0, 100.0, 100.0, 20.0, 20.0, 20.0);
     let mut fsm = Fsm::new(&cfg, home, k, home, arm());
+    if world.rehearse {
+        fsm.rehearse();
+    }
+    let mut grasp_pose = None;
     let mut log = Log::default();
     let mut x_a = home;
     let mut k_law = k;
@@ -208,6 +217,9 @@ fn run(world: World, max_s: f64) -> Run {
         );
         if *states.last().unwrap() != fsm.state() {
             states.push(fsm.state());
+            if fsm.state() == FsmState::Grasp {
+                grasp_pose.get_or_insert(out.desired.pose);
+            }
         }
     }
     Run {
@@ -217,20 +229,21 @@ fn run(world: World, max_s: f64) -> Run {
         fsm,
         adjust_force_max,
         stick_pushed_max,
+        grasped_at: grasp_pose,
     }
 }
 
 use FsmState::*;
 
+/// The states of a task that ends done.
+const WHOLE_TASK: [FsmState; 11] = [
+    Homing, Reach, Adjust, Grasp, Pick, Hold, MoveAway, PlaceDown, Ungrasp, Homing, Idle,
+];
+
 #[test]
 fn the_task_runs_through_every_state_and_ends_done() {
     let r = run(World::default(), 200.0);
-    assert_eq!(
-        r.states,
-        vec![
-            Homing, Reach, Adjust, Grasp, Pick, Hold, MoveAway, PlaceDown, Ungrasp, Homing, Idle
-        ]
-    );
+    assert_eq!(r.states, WHOLE_TASK);
     assert_eq!(r.outcome, Some(Outcome::Done));
     assert!(
         r.events
@@ -243,6 +256,39 @@ fn the_task_runs_through_every_state_and_ends_done() {
             .any(|e| matches!(e, Event::GroundContact { found: true, .. }))
     );
     assert!(r.fsm.target().is_none());
+}
+
+#[test]
+fn a_rehearsal_runs_the_whole_task_on_its_reference_while_the_arm_stays_still() {
+    let still = || World {
+        stuck: true,
+        contact_depth: None,
+        weight: 0.0,
+        ..World::default()
+    };
+    let r = run(
+        World {
+            rehearse: true,
+            ..still()
+        },
+        200.0,
+    );
+    assert_eq!(r.states, WHOLE_TASK);
+    assert_eq!(r.outcome, Some(Outcome::Done));
+    assert!(
+        r.events
+            .iter()
+            .any(|e| matches!(e, Event::GroundContact { found: true, .. }))
+    );
+    // The touch is taken where vision put the stick's surface: the grasp
+    // point, within one step of the search's advance.
+    let grasp = r.fsm.grasp_pose_of(&target()).translation.vector;
+    let at = r.grasped_at.expect("the hand closed").translation.vector;
+    assert!((at - grasp).norm() < 1e-3, "{}", (at - grasp).norm());
+
+    // The same still arm without the rehearsal never gets past Reach.
+    let r = run(still(), 200.0);
+    assert_eq!(r.outcome, Some(Outcome::ReachTimeout));
 }
 
 #[test]

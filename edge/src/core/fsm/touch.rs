@@ -25,7 +25,7 @@ impl Fsm {
     /// Toward the standoff: a touch on the way grasps there, arriving starts the search.
     pub(super) fn advance_reach_approach(&mut self, inp: &FsmInput, events: &mut impl EventSink) {
         let t = inp.task_ns;
-        if self.touched(inp.filtered, &self.f_free) {
+        if self.touched(inp, &self.f_free) {
             // Nearer than vision said: the hand is at it already.
             let at = self.touched_pose(inp);
             self.grasp_attempt = self.cfg.adjust.enabled.then_some(0);
@@ -47,7 +47,7 @@ impl Fsm {
         events: &mut impl EventSink,
     ) {
         let t = inp.task_ns;
-        if self.touched(inp.filtered, baseline) {
+        if self.touched(inp, baseline) {
             let at = self.touched_pose(inp);
             self.grasp_attempt = Some(attempt);
             self.enter_grasp(at, inp, events);
@@ -211,9 +211,23 @@ impl Fsm {
     }
 
     /// A contact since `baseline`: the external force changed by more than
-    /// Adjust's contact force, whichever way (the paper's ΔF_ext ≠ 0).
-    pub(super) fn touched(&self, force: &Vector6<f64>, baseline: &Vector6<f64>) -> bool {
-        (force.fixed_rows::<3>(0) - baseline.fixed_rows::<3>(0)).norm()
+    /// Adjust's contact force, whichever way (the paper's ΔF_ext ≠ 0). In a
+    /// rehearsal: the first advance's reference has reached the expected surface.
+    pub(super) fn touched(&self, inp: &FsmInput, baseline: &Vector6<f64>) -> bool {
+        if self.rehearsal {
+            let advanced = (self.segment.sample(inp.task_ns).pose.translation.vector
+                - self.segment.start().translation.vector)
+                .norm();
+            return matches!(
+                self.stage,
+                Stage::Adjust {
+                    attempt: 0,
+                    advancing: true,
+                    ..
+                }
+            ) && advanced >= self.surface_depth() + self.cfg.adjust.standoff;
+        }
+        (inp.filtered.fixed_rows::<3>(0) - baseline.fixed_rows::<3>(0)).norm()
             > self.cfg.adjust.contact_force
     }
 }

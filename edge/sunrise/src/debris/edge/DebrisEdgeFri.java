@@ -36,13 +36,12 @@ import com.kuka.sensitivity.controlmode.JointImpedanceControlMode;
 public class DebrisEdgeFri extends RoboticsAPIApplication {
 
     /**
-     * The SoftHand's IO group and signals. The signal names are the edge's
-     * (HAND_COMMAND_IO and HAND_STATE_IO in edge/src/runtime/fri_loop.rs): the
-     * closure command 0 (open) .. 1 (closed) the edge writes, and the measured
-     * closure it reads. Which terminal channel carries each is the IO
-     * configuration's business (WorkVisual), not this application's. FRI
-     * names a registered signal by group and name, "SoftHand.SoftHandClose";
-     * the README says what that means for the edge.
+     * The SoftHand's IO group and signals: the closure command 0 (open) .. 1
+     * (closed) the edge writes, and the measured closure it reads. FRI names a
+     * registered signal by group and name, "SoftHand.SoftHandClose": the
+     * names the edge uses, fri.hand in config/edge-iiwa.toml. Which terminal
+     * channel carries each is the IO configuration's business (WorkVisual),
+     * not this application's.
      */
     static final String HAND_IO_GROUP = "SoftHand";
     static final String HAND_COMMAND_IO = "SoftHandClose";

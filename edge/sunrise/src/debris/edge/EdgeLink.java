@@ -22,14 +22,14 @@ final class EdgeLink {
     static final int DEFAULT_PORT = 30200;
 
     /**
-     * 1 ms is the rate the edge's controller is tuned at (1 kHz). 2 ms is the
-     * alternative when a session will not stay GOOD at 1 ms (a client without a
-     * real-time kernel, a loaded edge computer): it doubles the edge's deadline,
-     * and the edge needs no change, since it steps on the controller's
-     * timestamps and reads the period from every message. Torque mode wants a
-     * command at least every 5 ms; with a receive multiplier of 1 both qualify.
+     * 2 ms, as fri.send_period_ms in config/edge-iiwa.toml: the usual torque-mode
+     * period, at which a session stays GOOD on an edge computer whose timing
+     * would not hold at 1 ms. 1 ms only together with the file, once `edge
+     * doctor` passes at 1 ms. The edge steps on the controller's timestamps and
+     * reads the period from every message. Torque mode wants a command at least
+     * every 5 ms; with a receive multiplier of 1 both qualify.
      */
-    static final int DEFAULT_SEND_PERIOD_MS = 1;
+    static final int DEFAULT_SEND_PERIOD_MS = 2;
 
     final String ip;
     final int port;
