@@ -425,14 +425,16 @@ pub fn judge(
                     t.late_answers,
                     t.sent
                 ),
-                if t.period_us < 2000.0 {
+                &format!(
                     "the checks above (real-time kernel, SCHED_FIFO, isolated CPU, performance \
-                     governor); or a 2 ms send period (the Sunrise application's and \
-                     fri.send_period_ms)"
-                } else {
-                    "the checks above (real-time kernel, SCHED_FIFO, isolated CPU, performance \
-                     governor)"
-                },
+                     governor){}",
+                    if t.period_us < 2000.0 {
+                        "; or a 2 ms send period (the Sunrise application's and \
+                         fri.send_period_ms)"
+                    } else {
+                        ""
+                    }
+                ),
             )
         }
     });

@@ -271,11 +271,6 @@ impl Cycle {
         })
     }
 
-    /// Takes the remotely tunable parameters of `cfg` ([`crate::core::config::registry::PARAMS`],
-    /// validated by [`crate::core::params::Params::set`]) between two steps; the rest,
-    /// the safety limits above all, stays as the edge was built. Allocates and
-    /// frees nothing, for the RT thread. A new default K_c applies at the next
-    /// state that resets K; K outside new bounds moves in at the bound rate.
     pub fn config(&self) -> &EdgeConfig {
         &self.cfg
     }
@@ -286,10 +281,11 @@ impl Cycle {
         self.fsm.rehearse();
     }
 
-    pub fn is_rehearsal(&self) -> bool {
-        self.fsm.is_rehearsal()
-    }
-
+    /// Takes the remotely tunable parameters of `cfg` ([`crate::core::config::registry::PARAMS`],
+    /// validated by [`crate::core::params::Params::set`]) between two steps; the rest,
+    /// the safety limits above all, stays as the edge was built. Allocates and
+    /// frees nothing, for the RT thread. A new default K_c applies at the next
+    /// state that resets K; K outside new bounds moves in at the bound rate.
     pub fn apply_config(&mut self, cfg: &EdgeConfig) {
         crate::core::config::registry::copy_tunable(cfg, &mut self.cfg);
         let c = &self.cfg.controller;

@@ -192,6 +192,7 @@ struct Wiring {
 
 impl Wiring {
     fn new(settings: RunSettings) -> Result<Wiring, RuntimeError> {
+        let dry_run = settings.torque_scale == 0.0;
         let recorder = match &settings.record {
             Some(path) => {
                 let mut r = FlightRecorder::create(path)?;
@@ -204,7 +205,7 @@ impl Wiring {
                         robot_toml: texts.robot_toml.clone(),
                         urdf: texts.urdf.clone(),
                         params_toml: settings.params.overlay_toml(),
-                        dry_run: settings.torque_scale == 0.0,
+                        dry_run,
                     },
                 )?;
                 Some(r)
@@ -214,7 +215,7 @@ impl Wiring {
         // Probe before the RT side counts, so the probe's own count is not mixed in.
         let counter_installed = common::alloc_count::counter_installed();
         let mut edge = Cycle::new(settings.params.config(), settings.model)?;
-        if settings.torque_scale == 0.0 {
+        if dry_run {
             edge.rehearse();
         }
         let (log_tx, log_rx) = rtrb::RingBuffer::new(LOG_RING_CAPACITY);
